@@ -1,0 +1,135 @@
+"""Many ``MjData`` of one compiled scene, stepped in a tight loop: the physics behind the batched env.
+
+The env's per-step Python work is one loop over the physics instances; everything else (actions,
+noise, rewards, success) is batched torch. Arrays cross the loop as preallocated NumPy buffers.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+__all__ = ["BatchedPhysics"]
+
+# MuJoCo warnings that mean the simulation state is no longer trustworthy.
+_FAILURE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+)
+
+
+class BatchedPhysics:
+    """``num_envs`` independent ``MjData`` of one ``MjModel``.
+
+    Args:
+        model: the compiled scene.
+        num_envs: number of physics instances ``B``.
+        arm_qpos_adr: ``[N*J]`` qpos addresses of the arm joints, robot-major.
+        arm_dof_adr: ``[N*J]`` dof addresses of the same joints.
+        ee_site_ids: ``[N]`` site ids of the end effectors.
+        arm_actuator_ids: ``[N*J]`` actuator ids, same order as the joints.
+        object_qpos_adr: qpos address of the object's free joint (``-1``: none, kinematic scenes).
+
+    Buffers exchanged with the caller are NumPy float64: joints ``[B, N*J]``, end effectors
+    ``[B, N, 3]``.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        num_envs: int,
+        *,
+        arm_qpos_adr: np.ndarray,
+        arm_dof_adr: np.ndarray,
+        ee_site_ids: np.ndarray,
+        arm_actuator_ids: np.ndarray,
+        object_qpos_adr: int = -1,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.model = model
+        self.num_envs = num_envs
+        self.datas = [mujoco.MjData(model) for _ in range(num_envs)]
+        self._qadr = np.asarray(arm_qpos_adr)
+        self._dadr = np.asarray(arm_dof_adr)
+        self._sites = np.asarray(ee_site_ids)
+        self._act = np.asarray(arm_actuator_ids)
+        self._obj = int(object_qpos_adr)
+        # Where the arm joints are the whole qpos (kinematic scenes), whole-array copies are cheaper
+        # than fancy indexing.
+        self._qpos_is_arms = np.array_equal(self._qadr, np.arange(model.nq))
+        self._ctrl_is_arms = np.array_equal(self._act, np.arange(model.nu))
+        self._sites_contiguous = np.array_equal(
+            self._sites, np.arange(self._sites[0], self._sites[0] + len(self._sites))
+        )
+        self.end_effectors = np.zeros((num_envs, len(self._sites), 3))
+        # NumPy views into each MjData's buffers, made once (attribute access costs more than a copy).
+        self._qpos_views = [data.qpos for data in self.datas]
+        s0 = int(self._sites[0])
+        self._site_views = [data.site_xpos[s0 : s0 + len(self._sites)] for data in self.datas]
+
+    # ------------------------------------------------------------------ kinematic mode
+    def set_joints(self, q: np.ndarray, env_ids=None) -> None:
+        """Write arm joint angles ``q [B, N*J]`` (rows ``env_ids`` if given), zero their velocities,
+        and recompute forward kinematics (``mj_kinematics``) into :attr:`end_effectors`."""
+        model, ee = self.model, self.end_effectors
+        kinematics = mujoco.mj_kinematics
+        ids = range(self.num_envs) if env_ids is None else env_ids
+        if self._qpos_is_arms and self._sites_contiguous:  # the hot path of kinematic scenes
+            qpos, sites = self._qpos_views, self._site_views
+            for i in ids:
+                qpos[i][:] = q[i]
+                kinematics(model, self.datas[i])
+                ee[i] = sites[i]
+            return
+        for i in ids:
+            data = self.datas[i]
+            data.qpos[self._qadr] = q[i]
+            data.qvel[self._dadr] = 0.0
+            kinematics(model, data)
+            ee[i] = data.site_xpos[self._sites]
+
+    # ------------------------------------------------------------------ dynamic mode
+    def step_servos(self, ctrl: np.ndarray, substeps: int, active: np.ndarray) -> np.ndarray:
+        """Set position-servo targets ``ctrl [B, N*J]`` and run ``substeps`` of ``mj_step`` on every
+        ``active`` instance. Returns ``failed [B]`` (bool): a MuJoCo divergence warning was raised or
+        the state is not finite; failed instances are left as they are, for the caller to reset."""
+        model = self.model
+        failed = np.zeros(self.num_envs, dtype=bool)
+        for i in np.flatnonzero(active):
+            data = self.datas[i]
+            before = sum(data.warning[w].number for w in _FAILURE_WARNINGS)
+            if self._ctrl_is_arms:
+                data.ctrl[:] = ctrl[i]
+            else:
+                data.ctrl[self._act] = ctrl[i]
+            for _ in range(substeps):
+                mujoco.mj_step(model, data)
+            after = sum(data.warning[w].number for w in _FAILURE_WARNINGS)
+            failed[i] = after != before or not np.isfinite(data.qpos).all()
+        self.read_end_effectors()
+        return failed
+
+    def read_end_effectors(self) -> np.ndarray:
+        """Refresh and return :attr:`end_effectors` ``[B, N, 3]`` from the current ``site_xpos``."""
+        for i, data in enumerate(self.datas):
+            self.end_effectors[i] = data.site_xpos[self._sites]
+        return self.end_effectors
+
+    def joints(self) -> np.ndarray:
+        """Current arm joint angles ``[B, N*J]``."""
+        return np.stack([data.qpos[self._qadr] for data in self.datas])
+
+    def reset_instances(self, env_ids, q: np.ndarray, free_qpos: np.ndarray | None = None) -> None:
+        """Reset instances ``env_ids`` to rest at joints ``q [len(env_ids), N*J]`` (servo targets
+        too); ``free_qpos [len(env_ids), 7]`` places the free object where the scene has one."""
+        for row, i in enumerate(env_ids):
+            data = self.datas[i]
+            mujoco.mj_resetData(self.model, data)
+            data.qpos[self._qadr] = q[row]
+            if free_qpos is not None:
+                data.qpos[self._obj : self._obj + 7] = free_qpos[row]
+            data.ctrl[self._act] = q[row]
+            mujoco.mj_forward(self.model, data)
+            self.end_effectors[i] = data.site_xpos[self._sites]

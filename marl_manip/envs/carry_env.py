@@ -1,0 +1,339 @@
+"""``CooperativeCarryEnv``: the cooperative-carry task as a natively batched TorchRL multi-agent env.
+
+Layout (TorchRL's multi-agent convention, as ``VmasEnv``): a group ``"agents"`` of size ``N`` holds the
+per-robot entries, the shared ``done`` sits at the root and is repeated under the group so that
+per-agent losses (TorchRL's ``DQNLoss`` with ``set_keys``, :class:`~marl_manip.losses.IndependentQLoss`)
+find it where they look. With ``B = num_envs``:
+
+=================================  ============================  =========================================
+key                                shape, dtype                  meaning
+=================================  ============================  =========================================
+``("agents", "observation")``      ``[B, N, state_dim + N]`` f32 common state ``s`` + one-hot agent index
+``"state"``                        ``[B, state_dim]`` f32        ``s = (q^1..q^N, p^1..p^N[, targets])``
+``("agents", "action")``           ``[B, N]`` int64              action index per robot (Categorical)
+``("agents", "reward")``           ``[B, N, 1]`` f32             ``r^k`` (RS-1 or RS-2)
+``"system_reward"``                ``[B, 1]`` f32                ``sum_k r^k`` (Figure 2's y-axis)
+``"success"``                      ``[B, 1]`` bool               target position and posture reached
+``"physics_failure"``              ``[B, 1]`` bool               MuJoCo diverged (dynamic mode; ends it)
+``"done"/"terminated"/"truncated"`` ``[B, 1]`` bool              root; the same ``[B, N, 1]`` in ``"agents"``
+=================================  ============================  =========================================
+
+Success or a physics failure terminates an episode; the horizon truncates it. Partial resets follow
+TorchRL's ``"_reset"`` masks (root or group level).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from marl_manip.envs.batched_physics import BatchedPhysics
+from marl_manip.envs.carry_task import CarryConfig, CooperativeCarry
+
+__all__ = ["CooperativeCarryEnv", "CarryKeys"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CarryKeys:
+    """Every TensorDict key the env reads or writes (see the module docstring for shapes)."""
+
+    group: str = "agents"
+    observation: tuple[str, str] = ("agents", "observation")
+    action: tuple[str, str] = ("agents", "action")
+    reward: tuple[str, str] = ("agents", "reward")
+    state: str = "state"
+    system_reward: str = "system_reward"
+    success: str = "success"
+    physics_failure: str = "physics_failure"
+    done: str = "done"
+    terminated: str = "terminated"
+    truncated: str = "truncated"
+    reset: str = "_reset"
+
+
+KEYS = CarryKeys()
+
+
+class CooperativeCarryEnv(EnvBase):
+    """N robot arms carry one object to a target position and posture; ``num_envs`` copies in one env.
+
+    Args:
+        num_envs: batch size ``B`` (independent physics instances of one compiled scene).
+        config: a :class:`~marl_manip.envs.carry_task.CarryConfig`; or pass its fields as keyword
+            arguments (``robot="planar3", n_agents=3, dynamics="dynamic", reward="rs2", ...``).
+        device: where the output TensorDicts live (physics always runs on the CPU).
+        seed: seeds the env's generator (initial joints, targets, noise).
+
+    Raises:
+        ValueError: an unknown keyword, an invalid config value, ``num_envs < 1``; at ``step``, an action
+            of the wrong shape, dtype or range.
+
+    Example:
+        >>> env = CooperativeCarryEnv(num_envs=4, robot="planar3", seed=0)
+        >>> td = env.rand_step(env.reset())
+        >>> td["agents", "observation"].shape, td["next", "agents", "reward"].shape
+        (torch.Size([4, 2, 14]), torch.Size([4, 2, 1]))
+        >>> td["next", "done"].shape, td["next", "agents", "done"].shape
+        (torch.Size([4, 1]), torch.Size([4, 2, 1]))
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    batch_locked = True
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        config: CarryConfig | None = None,
+        device=None,
+        seed: int | None = None,
+        **config_kwargs,
+    ) -> None:
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        self.config = _make_config(config, config_kwargs)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.task = CooperativeCarry(self.config)
+        self._mj_physics = self.task.scene.compile()
+        self._idx = self.task.scene.indices(self._mj_physics)
+        self.physics = BatchedPhysics(
+            self._mj_physics.model.ptr,
+            num_envs,
+            arm_qpos_adr=self._idx["qpos_adr"],
+            arm_dof_adr=self._idx["dof_adr"],
+            ee_site_ids=self._idx["ee_site_ids"],
+            arm_actuator_ids=self._idx["actuator_ids"],
+            object_qpos_adr=int(self._idx["object_qpos_adr"]),
+        )
+        n, j = self.task.n_agents, self.task.num_joints
+        self.n_agents, self.num_actions = n, self.task.num_actions
+        self._generator = torch.Generator()
+        self._generator.manual_seed(0 if seed is None else seed)
+        # Episode state, [B, ...]; float64 on the CPU, next to the physics.
+        self._q = self.task.home_qpos.expand(num_envs, n, j).clone()
+        self._command = self._q.clone()  # dynamic mode: the servos' reference joints
+        self._ee = torch.from_numpy(self.physics.end_effectors)  # shares the physics buffer
+        self._targets = self.task.sample_targets(num_envs, self._generator)
+        self._steps = torch.zeros(num_envs, dtype=torch.int64)
+        self._failed = torch.zeros(num_envs, dtype=torch.bool)
+        self._agent_onehot = torch.eye(n, dtype=torch.float32).expand(num_envs, n, n)
+        self._make_specs()
+        self._renderer: mujoco.Renderer | None = None
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        n, obs_dim, state_dim = self.n_agents, self.task.state_dim + self.n_agents, self.task.state_dim
+        # One Composite per agent, stacked into the group: [N] unbatched, [B, N] batched.
+        agent_obs = torch.stack([Composite(observation=Unbounded((obs_dim,))) for _ in range(n)], 0)
+        agent_action = torch.stack(
+            [Composite(action=Categorical(self.num_actions, shape=(), dtype=torch.int64)) for _ in range(n)], 0
+        )
+        agent_reward = torch.stack([Composite(reward=Unbounded((1,))) for _ in range(n)], 0)
+        flag = Categorical(2, shape=(1,), dtype=torch.bool)
+        agent_flags = torch.stack(
+            [Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone()) for _ in range(n)], 0
+        )
+        self.observation_spec_unbatched = Composite(
+            {
+                KEYS.group: agent_obs,
+                KEYS.state: Unbounded((state_dim,)),
+                KEYS.system_reward: Unbounded((1,)),
+                KEYS.success: flag.clone(),
+                KEYS.physics_failure: flag.clone(),
+            }
+        )
+        self.action_spec_unbatched = Composite({KEYS.group: agent_action})
+        self.reward_spec_unbatched = Composite({KEYS.group: agent_reward})
+        self.done_spec_unbatched = Composite(
+            {KEYS.done: flag.clone(), KEYS.terminated: flag.clone(), KEYS.truncated: flag.clone(),
+             KEYS.group: agent_flags}
+        )
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self._generator.manual_seed(seed)
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = self._reset_mask(tensordict)
+        ids = torch.nonzero(mask).squeeze(-1)
+        if len(ids):
+            q0 = self.task.sample_initial_joints(len(ids), self._generator)
+            self._targets[ids] = self.task.sample_targets(len(ids), self._generator)
+            self._q[ids] = q0
+            self._command[ids] = q0
+            self._steps[ids] = 0
+            self._failed[ids] = False
+            ids_np = ids.numpy()
+            if self.config.dynamics == "kinematic":
+                self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy(), ids_np)
+            else:
+                self.physics.reset_instances(
+                    ids_np, q0.reshape(len(ids), -1).numpy(), self._free_object_poses(q0)
+                )
+        no = torch.zeros_like(mask)
+        return self._output(None, no, no, no)
+
+    def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor:
+        if tensordict is None:
+            return torch.ones(self.batch_size[0], dtype=torch.bool)
+        root = tensordict.get(KEYS.reset, None)
+        if root is not None:
+            return root.reshape(self.batch_size[0], -1).any(-1).cpu()
+        group = tensordict.get((KEYS.group, KEYS.reset), None)
+        if group is not None:
+            return group.reshape(self.batch_size[0], -1).any(-1).cpu()
+        return torch.ones(self.batch_size[0], dtype=torch.bool)
+
+    def _free_object_poses(self, q0: torch.Tensor) -> np.ndarray:
+        """Object pose ``[len, 7]`` consistent with the end effectors at joints ``q0 [len, N, J]``."""
+        data = mujoco.MjData(self.physics.model)
+        out = np.zeros((len(q0), 7))
+        for row, q in enumerate(q0.reshape(len(q0), -1).numpy()):
+            data.qpos[self._idx["qpos_adr"]] = q
+            mujoco.mj_kinematics(self.physics.model, data)
+            self.task.object_pose(data.site_xpos[self._idx["ee_site_ids"]], out[row, :3], out[row, 3:])
+        return out
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = self._check_actions(tensordict.get(KEYS.action))
+        if self.config.dynamics == "kinematic":
+            self._q = self.task.next_joints(self._q, actions, self._generator)
+            self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy())
+        else:
+            # The servo reference integrates the increments (as a joint position controller does);
+            # the state is the measured joints.
+            self._command = self.task.next_joints(self._command, actions, self._generator)
+            failed = self.physics.step_servos(
+                self._command.view(self.batch_size[0], -1).numpy(), self.config.substeps,
+                (~self._failed).numpy(),
+            )
+            self._failed |= torch.from_numpy(failed)
+            self._q = torch.from_numpy(self.physics.joints()).view_as(self._q)
+        self._steps += 1
+        rewards, success = self.task.evaluate(self._ee, self._targets)
+        failed = self._failed
+        if failed.any():
+            # A diverged instance ends its episode with zero reward and no success, never NaN.
+            rewards = torch.where(failed.unsqueeze(-1), torch.zeros_like(rewards), rewards)
+            success = success & ~failed
+        truncated = self._steps >= self.config.horizon
+        return self._output(rewards, success, success | failed, truncated)
+
+    def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        expected = (*self.batch_size, self.n_agents)
+        if tuple(actions.shape) != expected:
+            raise ValueError(
+                f"{KEYS.action} must have shape {expected} (one action index per agent), "
+                f"got {tuple(actions.shape)}"
+            )
+        if actions.dtype.is_floating_point or actions.dtype in (torch.bool, torch.complex64):
+            raise ValueError(f"{KEYS.action} must be an integer tensor, got dtype {actions.dtype}")
+        actions = actions.to("cpu", torch.int64)
+        bad = (actions < 0) | (actions >= self.num_actions)
+        if bad.any():
+            env, agent = (int(i) for i in torch.nonzero(bad)[0])
+            raise ValueError(
+                f"action {int(actions[env, agent])} of env {env}, agent {agent} is out of range; "
+                f"expected an index in [0, {self.num_actions})"
+            )
+        return actions
+
+    def _output(self, rewards, success, terminated, truncated) -> TensorDictBase:
+        """Assemble observation, reward and done entries from the current episode state
+        (``rewards [B, N]``, or ``None`` at reset: no reward, a zero system reward)."""
+        b, n = self.batch_size[0], self.n_agents
+        state = self.task.state(self._q, self._ee, self._targets).to(torch.float32)
+        obs = torch.cat([state.unsqueeze(1).expand(b, n, -1), self._agent_onehot], -1)
+        terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
+        done = terminated | truncated
+
+        def per_agent(flag: torch.Tensor) -> torch.Tensor:
+            return flag.unsqueeze(1).expand(b, n, 1)
+
+        group = {
+            "observation": obs,
+            KEYS.done: per_agent(done),
+            KEYS.terminated: per_agent(terminated),
+            KEYS.truncated: per_agent(truncated),
+        }
+        if rewards is None:
+            system = torch.zeros(b, 1)
+        else:
+            group["reward"] = rewards.to(torch.float32).unsqueeze(-1)
+            system = group["reward"].sum(1)
+        out = TensorDict(
+            {
+                KEYS.group: TensorDict(group, batch_size=(b, n)),
+                KEYS.state: state,
+                KEYS.system_reward: system,
+                KEYS.success: success.unsqueeze(-1),
+                KEYS.physics_failure: self._failed.unsqueeze(-1).clone(),
+                KEYS.done: done,
+                KEYS.terminated: terminated,
+                KEYS.truncated: truncated,
+            },
+            batch_size=self.batch_size,
+        )
+        return out if self.device is None or self.device.type == "cpu" else out.to(self.device)
+
+    # ------------------------------------------------------------------ privileged views
+    @property
+    def end_effectors(self) -> torch.Tensor:
+        """Current end-effector positions ``[B, N, 3]`` (float64 copy)."""
+        return self._ee.clone()
+
+    @property
+    def targets(self) -> torch.Tensor:
+        """Current target end-effector positions ``[B, N, 3]`` (float64 copy)."""
+        return self._targets.clone()
+
+    @property
+    def joints(self) -> torch.Tensor:
+        """Current joint angles ``[B, N, J]`` (float64 copy)."""
+        return self._q.clone()
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, env_index: int = 0, *, height: int = 240, width: int = 320,
+               camera: str = "workspace") -> np.ndarray:
+        """RGB frame ``uint8 [height, width, 3]`` of instance ``env_index`` from the named camera.
+
+        Headless: set ``MUJOCO_GL=egl`` (the package's default) or ``osmesa`` before importing mujoco.
+        """
+        if not 0 <= env_index < self.batch_size[0]:
+            raise ValueError(f"env_index must be in [0, {self.batch_size[0]}), got {env_index}")
+        model, data = self.physics.model, self.physics.datas[env_index]
+        if self._renderer is None or (self._renderer.height, self._renderer.width) != (height, width):
+            model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        if self.config.dynamics == "kinematic":
+            self.task.object_pose(self._ee[env_index].numpy(), data.mocap_pos[0], data.mocap_quat[0])
+        for k, site in enumerate(self.task.target_sites):
+            model.site_pos[self._mj_physics.bind(site).element_id] = self._targets[env_index, k].numpy()
+        mujoco.mj_kinematics(model, data)
+        self._renderer.update_scene(data, camera=camera)
+        return self._renderer.render()
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def _make_config(config: CarryConfig | None, kwargs: dict) -> CarryConfig:
+    fields = {f.name for f in dataclasses.fields(CarryConfig)}
+    unknown = sorted(set(kwargs) - fields)
+    if unknown:
+        raise ValueError(f"unknown CooperativeCarryEnv argument(s) {unknown}; valid: {sorted(fields)}")
+    base = config or CarryConfig()
+    return dataclasses.replace(base, **kwargs) if kwargs else base

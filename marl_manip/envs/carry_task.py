@@ -1,0 +1,375 @@
+"""The cooperative-carry task: episode initialisation, joint-increment dynamics, rewards, success.
+
+:class:`CooperativeCarry` is a ``dm_control.composer.Task`` (run one episode at a time with
+``composer.Environment``) whose logic is written batched in torch: the same methods drive the
+natively batched TorchRL env (:class:`~marl_manip.envs.CooperativeCarryEnv`), which only adds many
+physics instances around them. Shapes: ``B`` episodes, ``N`` robots, ``J`` joints per robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import torch
+from dm_control import composer
+from dm_control.composer.observation import observable
+from dm_env import specs
+
+from marl_manip.envs import rewards as rewards_lib
+from marl_manip.envs.action_sets import ACTION_SETS, increment_table
+from marl_manip.envs.robots import ARM_KINDS
+from marl_manip.envs.scene import DYNAMICS, CarryScene, build_carry_scene, minimal_rotation
+
+__all__ = ["CarryConfig", "CooperativeCarry", "TARGETS"]
+
+TARGETS = ("fixed", "random")
+
+# The fixed target (paper: the state holds no target) and the box the random targets are drawn from:
+# a rigid motion of the home grasp points about the object's centre. Rigid motions keep the object's
+# shape, so a target that is reachable by the arms is one the object can actually take.
+_FIXED_TARGET = {"translation": (0.05, 0.05, 0.12), "yaw": 0.3, "pitch": 0.0}
+_FIXED_TARGET_PLANAR = {"translation": (0.06, 0.0, 0.10), "yaw": 0.0, "pitch": 0.25}
+_RANDOM_TRANSLATION = (0.08, 0.08, 0.08)  # +- m per axis
+_RANDOM_YAW = 0.3  # +- rad about z
+_RANDOM_PITCH = 0.2  # +- rad about y
+
+
+@dataclasses.dataclass(frozen=True)
+class CarryConfig:
+    """Every knob of the task. Units: metres, radians, seconds.
+
+    Attributes:
+        n_agents: number of arms ``N`` (>= 2).
+        robot: ``"sawyer"`` (built-in), ``"sawyer_menagerie"`` (local Menagerie model) or ``"planar3"``.
+        dynamics: ``"kinematic"`` (paper: ``q' = clip(q + Delta a Delta t + eps)``, positions by forward
+            kinematics) or ``"dynamic"`` (MuJoCo simulation, position servos, object welded to the hands).
+        actions: ``"single_joint"`` (``2J + 1`` actions) or ``"factored"`` (``3^|action_joints|``).
+        action_joints: joint subset for ``"factored"`` (default: all joints).
+        delta: joint speed ``|Delta a|`` of an action (rad/s).
+        dt: control period ``Delta t`` (s); one action moves a joint by ``delta * dt``.
+        noise_std: ``sigma`` of the per-joint Gaussian noise ``eps`` (rad), 0 allowed.
+        substeps: MuJoCo steps per control step in ``"dynamic"`` mode (physics timestep ``dt / substeps``).
+        target: ``"fixed"`` or ``"random"`` (goal-conditioned: the targets join the observation).
+        reward: ``"rs1"`` (eq. 1) or ``"rs2"`` (eq. 2).
+        kappa: posture weight ``kappa`` of RS-2, and ``sum_k kappa_k`` of RS-1.
+        kappas: per-robot RS-1 weights (default ``kappa / N`` each).
+        pos_tol: success needs every ``||p^k - p^k_target||_1 <= pos_tol`` (m) ...
+        ang_tol: ... and the posture angle ``<= ang_tol`` (rad).
+        horizon: steps before truncation.
+        init_noise: initial joints are ``home + U(-init_noise, init_noise)`` per joint (rad).
+    """
+
+    n_agents: int = 2
+    robot: str = "sawyer"
+    dynamics: str = "kinematic"
+    actions: str = "single_joint"
+    action_joints: tuple[int, ...] | None = None
+    delta: float = 1.0
+    dt: float = 0.04
+    noise_std: float = 0.002
+    substeps: int = 20
+    target: str = "fixed"
+    reward: str = "rs1"
+    kappa: float = 0.2
+    kappas: tuple[float, ...] | None = None
+    pos_tol: float = 0.05
+    ang_tol: float = 0.1
+    horizon: int = 100
+    init_noise: float = 0.05
+
+    def __post_init__(self) -> None:
+        choices = {
+            "robot": (self.robot, ARM_KINDS),
+            "dynamics": (self.dynamics, DYNAMICS),
+            "actions": (self.actions, ACTION_SETS),
+            "target": (self.target, TARGETS),
+            "reward": (self.reward, rewards_lib.REWARD_STRUCTURES),
+        }
+        for key, (value, valid) in choices.items():
+            if value not in valid:
+                raise ValueError(f"unknown {key} {value!r}; expected one of {valid}")
+        if not isinstance(self.n_agents, int) or self.n_agents < 2:
+            raise ValueError(f"n_agents must be an int >= 2, got {self.n_agents!r}")
+        positive = {"delta": self.delta, "dt": self.dt, "kappa": self.kappa,
+                    "pos_tol": self.pos_tol, "ang_tol": self.ang_tol}
+        for key, value in positive.items():
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
+        for key, value in {"noise_std": self.noise_std, "init_noise": self.init_noise}.items():
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
+        for key, value in {"horizon": self.horizon, "substeps": self.substeps}.items():
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{key} must be an int >= 1, got {value!r}")
+        if self.kappas is not None and len(self.kappas) != self.n_agents:
+            raise ValueError(f"kappas needs {self.n_agents} values (one per robot), got {self.kappas}")
+        if self.action_joints is not None and self.actions != "factored":
+            raise ValueError("action_joints only applies to actions='factored'")
+
+
+class CooperativeCarry(composer.Task):
+    """N arms carry one object to a target position and posture (the seed paper's task).
+
+    Args:
+        config: a :class:`CarryConfig`.
+        scene: a prebuilt scene (default: :func:`~marl_manip.envs.scene.build_carry_scene` of the
+            config's robot, ``n_agents`` and dynamics).
+
+    The composer hooks (``initialize_episode``, ``before_step``, ``after_step``, ``get_reward``,
+    ``should_terminate_episode``) run one episode on one ``physics``; they call the batched methods
+    :meth:`sample_initial_joints`, :meth:`sample_targets`, :meth:`next_joints` and :meth:`evaluate`
+    with ``B = 1``. A composer action is ``int [N]``, one action index per robot.
+
+    Example:
+        >>> from dm_control import composer
+        >>> task = CooperativeCarry(CarryConfig(robot="planar3"))
+        >>> env = composer.Environment(task, time_limit=1.0, random_state=0)
+        >>> ts = env.reset()
+        >>> ts = env.step(np.zeros(2, dtype=np.int64))
+        >>> ts.reward.shape, sorted(ts.observation)[:2]
+        ((2,), ['end_effectors', 'joint_positions'])
+    """
+
+    def __init__(self, config: CarryConfig = CarryConfig(), scene: CarryScene | None = None) -> None:
+        self.config = config
+        self.scene = scene or build_carry_scene(config.robot, config.n_agents, config.dynamics)
+        n, j = self.scene.n_agents, self.scene.num_joints
+        self.increments = increment_table(config.actions, j, config.action_joints)  # [A, J]
+        self.home_qpos = torch.as_tensor(self.scene.home_qpos)  # [N, J]
+        rng = torch.as_tensor(self.scene.joint_range)  # [N, J, 2]
+        self.joint_low, self.joint_high = rng[..., 0], rng[..., 1]
+        self.home_end_effectors = torch.as_tensor(self.scene.home_end_effectors)  # [N, 3]
+        self._kappas = rewards_lib.check_kappas(config.kappas or [config.kappa / n] * n, n)
+        self._fixed_target = self._rigid_motion(**self._fixed_target_params())  # [1, N, 3]
+        if config.dynamics == "kinematic":
+            self.set_timesteps(control_timestep=config.dt, physics_timestep=config.dt)
+        else:
+            self.set_timesteps(control_timestep=config.dt, physics_timestep=config.dt / config.substeps)
+        # Per-episode state of the composer path (B = 1).
+        self._generator = torch.Generator().manual_seed(0)
+        self._targets = self._fixed_target.clone()
+        self._command = self.home_qpos.unsqueeze(0).clone()
+        self._indices: dict[str, np.ndarray] | None = None
+        self._add_target_markers(n)
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_agents(self) -> int:
+        return self.scene.n_agents
+
+    @property
+    def num_joints(self) -> int:
+        return self.scene.num_joints
+
+    @property
+    def num_actions(self) -> int:
+        return self.increments.shape[0]
+
+    @property
+    def state_dim(self) -> int:
+        """``N * (J + 3)``, plus ``N * 3`` target coordinates when ``target="random"``."""
+        n, j = self.n_agents, self.num_joints
+        return n * (j + 3) + (3 * n if self.config.target == "random" else 0)
+
+    @property
+    def root_entity(self) -> composer.Arena:
+        return self.scene.arena
+
+    # ------------------------------------------------------------------ batched task logic
+    def sample_initial_joints(self, batch: int, generator: torch.Generator) -> torch.Tensor:
+        """``home + U(-init_noise, init_noise)``, clipped to the joint ranges: ``[batch, N, J]`` float64."""
+        u = torch.rand((batch, self.n_agents, self.num_joints), generator=generator, dtype=torch.float64)
+        q = self.home_qpos + self.config.init_noise * (2 * u - 1)
+        return torch.minimum(torch.maximum(q, self.joint_low), self.joint_high)
+
+    def sample_targets(self, batch: int, generator: torch.Generator) -> torch.Tensor:
+        """Target end-effector positions ``[batch, N, 3]`` float64 (fixed, or a random rigid motion)."""
+        if self.config.target == "fixed":
+            return self._fixed_target.expand(batch, -1, -1).clone()
+        u = 2 * torch.rand((batch, 5), generator=generator, dtype=torch.float64) - 1
+        trans = u[:, :3] * torch.tensor(_RANDOM_TRANSLATION, dtype=torch.float64)
+        yaw, pitch = u[:, 3] * _RANDOM_YAW, u[:, 4] * _RANDOM_PITCH
+        if self.scene.planar:
+            # Arms in vertical planes through the centre: keep every grasp point in its arm's plane.
+            trans[:, 1] = 0.0
+            yaw = torch.zeros_like(yaw)
+            if self.n_agents > 2:
+                trans[:, 0] = 0.0
+                pitch = torch.zeros_like(pitch)
+        return self._rigid_motion(trans, yaw, pitch)
+
+    def next_joints(
+        self, q: torch.Tensor, actions: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        """The paper's dynamics ``q' = clip(q + Delta a * Delta t + eps, joint limits)``.
+
+        Args:
+            q: joints ``[B, N, J]`` float64.
+            actions: action indices ``[B, N]`` int64 in ``[0, num_actions)`` (validated by the caller).
+            generator: source of ``eps ~ N(0, noise_std^2)``.
+
+        Returns:
+            ``[B, N, J]`` float64.
+        """
+        cfg = self.config
+        q = q + self.increments[actions] * (cfg.delta * cfg.dt)
+        if cfg.noise_std > 0:
+            q = q + cfg.noise_std * torch.randn(q.shape, generator=generator, dtype=q.dtype)
+        return q.clamp_(self.joint_low, self.joint_high)
+
+    def evaluate(self, ee: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rewards and success at end effectors ``ee [B, N, 3]`` for ``targets [B, N, 3]``.
+
+        Returns:
+            per-robot rewards ``[B, N]`` of the configured structure, and ``success`` ``bool [B]``: every
+            ``||p^k - p^k_target||_1 <= pos_tol`` and the posture angle ``<= ang_tol``.
+        """
+        cfg = self.config
+        dist = rewards_lib.l1_distance(ee, targets)  # [B, N]
+        angle = rewards_lib.object_rotation_angle(ee, targets)  # [B]
+        if cfg.reward == "rs1":
+            rewards = rewards_lib.rs1_from_terms(dist, angle, self._kappas)
+        else:
+            rewards = rewards_lib.rs2_from_terms(dist, angle, cfg.kappa)
+        success = (dist <= cfg.pos_tol).all(-1) & (angle <= cfg.ang_tol)
+        return rewards, success
+
+    def state(self, q: torch.Tensor, ee: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """The common state ``s = (q^1..q^N, p^1..p^N[, targets])``: ``[B, state_dim]``."""
+        parts = [q.flatten(1), ee.flatten(1)]
+        if self.config.target == "random":
+            parts.append(targets.flatten(1))
+        return torch.cat(parts, -1)
+
+    def object_pose(self, ee: np.ndarray, out_pos: np.ndarray, out_quat: np.ndarray) -> None:
+        """Object pose from the end effectors ``ee [N, 3]`` of one scene, written into ``out_pos [3]``
+        and ``out_quat [4]`` (wxyz): the centre of the grasp points, and the rotation taking the home
+        grasp points onto the current ones (for a rod, the minimal rotation of its axis; for a plate,
+        Kabsch) applied to the object's home orientation."""
+        centre = ee.mean(0)
+        home = self.scene.home_end_effectors
+        if self.n_agents == 2:
+            delta = minimal_rotation(home[0] - home[1], ee[0] - ee[1])
+        else:
+            h = (home - home.mean(0)).T @ (ee - centre)
+            u, _, vt = np.linalg.svd(h)
+            d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+            delta = np.zeros(4)
+            mujoco.mju_mat2Quat(delta, (vt.T @ np.diag([1.0, 1.0, d]) @ u.T).reshape(-1))
+        mujoco.mju_mulQuat(out_quat, delta, self.scene.object_home_quat)
+        out_pos[:] = centre
+
+    # ------------------------------------------------------------------ composer hooks (B = 1)
+    def initialize_episode(self, physics, random_state: np.random.RandomState) -> None:
+        self._generator.manual_seed(int(random_state.randint(2**31 - 1)))
+        self._indices = self._indices or self.scene.indices(physics)
+        q0 = self.sample_initial_joints(1, self._generator)
+        self._targets = self.sample_targets(1, self._generator)
+        self._command = q0
+        self._write_joints(physics, q0[0])
+        if self.config.dynamics == "dynamic":
+            physics.data.ctrl[self._indices["actuator_ids"]] = q0[0].reshape(-1).numpy()
+            self._place_free_object(physics)
+        physics.forward()
+        self._show_targets(physics)
+
+    def action_spec(self, physics):
+        return specs.BoundedArray(
+            shape=(self.n_agents,), dtype=np.int64, minimum=0, maximum=self.num_actions - 1,
+            name="\t".join(f"arm{k}" for k in range(self.n_agents)),
+        )
+
+    def get_reward_spec(self):
+        return specs.Array(shape=(self.n_agents,), dtype=np.float64, name="rewards")
+
+    def before_step(self, physics, action, random_state) -> None:
+        action = torch.as_tensor(np.asarray(action, dtype=np.int64)).reshape(1, self.n_agents)
+        if (action < 0).any() or (action >= self.num_actions).any():
+            raise ValueError(f"actions must be in [0, {self.num_actions}), got {action.tolist()}")
+        if self.config.dynamics == "kinematic":
+            self._command = self.next_joints(self._command, action, self._generator)
+        else:
+            self._command = self.next_joints(self._command, action, self._generator)
+            physics.data.ctrl[self._indices["actuator_ids"]] = self._command.reshape(-1).numpy()
+
+    def after_step(self, physics, random_state) -> None:
+        if self.config.dynamics == "kinematic":
+            # The composer loop ran one physics step; the paper's state is the commanded joints.
+            self._write_joints(physics, self._command[0])
+            physics.data.qvel[:] = 0.0
+            mujoco.mj_kinematics(physics.model.ptr, physics.data.ptr)
+            pos, quat = physics.data.mocap_pos[0], physics.data.mocap_quat[0]
+            self.object_pose(self._end_effectors(physics)[0].numpy(), pos, quat)
+
+    def get_reward(self, physics) -> np.ndarray:
+        return self.evaluate(self._end_effectors(physics), self._targets)[0][0].numpy()
+
+    def should_terminate_episode(self, physics) -> bool:
+        return bool(self.evaluate(self._end_effectors(physics), self._targets)[1][0])
+
+    @property
+    def task_observables(self):
+        return {
+            "joint_positions": observable.Generic(
+                lambda physics: physics.data.qpos[self._indices["qpos_adr"]].copy()
+            ),
+            "end_effectors": observable.Generic(
+                lambda physics: self._end_effectors(physics)[0].numpy().reshape(-1)
+            ),
+            "targets": observable.Generic(lambda physics: self._targets[0].numpy().reshape(-1)),
+        }
+
+    # ------------------------------------------------------------------ helpers
+    def _fixed_target_params(self) -> dict:
+        params = _FIXED_TARGET_PLANAR if self.scene.planar else _FIXED_TARGET
+        trans = torch.tensor([params["translation"]], dtype=torch.float64)
+        if self.scene.planar and self.n_agents > 2:
+            trans[:, 0] = 0.0
+            return {"trans": trans, "yaw": torch.zeros(1, dtype=torch.float64),
+                    "pitch": torch.zeros(1, dtype=torch.float64)}
+        return {"trans": trans, "yaw": torch.tensor([params["yaw"]], dtype=torch.float64),
+                "pitch": torch.tensor([params["pitch"]], dtype=torch.float64)}
+
+    def _rigid_motion(self, trans: torch.Tensor, yaw: torch.Tensor, pitch: torch.Tensor) -> torch.Tensor:
+        """Rotate the home grasp points about their centre (pitch about y, then yaw about z) and
+        translate: ``trans [B, 3], yaw [B], pitch [B] -> [B, N, 3]``."""
+        cy, sy, cp, sp = yaw.cos(), yaw.sin(), pitch.cos(), pitch.sin()
+        zero, one = torch.zeros_like(yaw), torch.ones_like(yaw)
+        rz = torch.stack([cy, -sy, zero, sy, cy, zero, zero, zero, one], -1).view(-1, 3, 3)
+        ry = torch.stack([cp, zero, sp, zero, one, zero, -sp, zero, cp], -1).view(-1, 3, 3)
+        centre = self.home_end_effectors.mean(0)
+        rel = self.home_end_effectors - centre  # [N, 3]
+        return centre + trans.unsqueeze(1) + rel @ (rz @ ry).transpose(-1, -2)
+
+    def _write_joints(self, physics, q: torch.Tensor) -> None:
+        physics.data.qpos[self._indices["qpos_adr"]] = q.reshape(-1).numpy()
+
+    def _end_effectors(self, physics) -> torch.Tensor:
+        sites = self._indices["ee_site_ids"]
+        return torch.as_tensor(physics.data.site_xpos[sites].copy()).unsqueeze(0)  # [1, N, 3]
+
+    def _place_free_object(self, physics) -> None:
+        mujoco.mj_kinematics(physics.model.ptr, physics.data.ptr)
+        adr = int(self._indices["object_qpos_adr"])
+        pos, quat = np.zeros(3), np.zeros(4)
+        self.object_pose(self._end_effectors(physics)[0].numpy(), pos, quat)
+        physics.data.qpos[adr : adr + 3], physics.data.qpos[adr + 3 : adr + 7] = pos, quat
+
+    def _add_target_markers(self, n: int) -> None:
+        worldbody = self.scene.arena.mjcf_model.worldbody
+        self._target_sites = [
+            worldbody.add("site", name=f"target{k}", size=(0.02,), rgba=(0.1, 0.8, 0.2, 0.5), group=0)
+            for k in range(n)
+        ]
+
+    @property
+    def target_sites(self) -> list:
+        """The visual target markers, one site per robot (positions set per episode)."""
+        return self._target_sites
+
+    def _show_targets(self, physics) -> None:
+        physics.bind(self._target_sites).pos = self._targets[0].numpy()
+
