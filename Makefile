@@ -22,8 +22,9 @@ $(STAMP): $(PY) pyproject.toml constraints.txt
 
 install: $(STAMP)
 
+# Until the trainer lands: a random-policy rollout of the default task and a rendered frame.
 train: $(STAMP)
-	$(VENV)/bin/marl-manip train
+	$(VENV)/bin/marl-manip demo
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check marl_manip tests benchmarks

@@ -3,6 +3,10 @@
 from marl_manip.envs.action_sets import ACTION_SETS, increment_table
 from marl_manip.envs.carry_env import CarryKeys, CooperativeCarryEnv
 from marl_manip.envs.carry_task import TARGETS, CarryConfig, CooperativeCarry
+from marl_manip.envs.evaluation import episode_outcomes, success_ratio
+from marl_manip.envs.gym_env import GYM_ID, CentralizedCarryEnv, register
+from marl_manip.envs.oracle import JacobianOracle
+from marl_manip.envs.rendering import record_rollout, rollout_frames, write_video
 from marl_manip.envs.rewards import (
     REWARD_STRUCTURES,
     carry_rewards,
@@ -15,8 +19,18 @@ from marl_manip.envs.rewards import (
 )
 from marl_manip.envs.scene import DYNAMICS, build_carry_scene
 
+register()
+
 __all__ = [
     "ACTION_SETS",
+    "GYM_ID",
+    "CentralizedCarryEnv",
+    "JacobianOracle",
+    "episode_outcomes",
+    "record_rollout",
+    "rollout_frames",
+    "success_ratio",
+    "write_video",
     "DYNAMICS",
     "REWARD_STRUCTURES",
     "TARGETS",

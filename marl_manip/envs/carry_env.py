@@ -320,6 +320,8 @@ class CooperativeCarryEnv(EnvBase):
         for k, site in enumerate(self.task.target_sites):
             model.site_pos[self._mj_physics.bind(site).element_id] = self._targets[env_index, k].numpy()
         mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_camlight(model, data)  # camera and light poses: mj_kinematics leaves them stale
         self._renderer.update_scene(data, camera=camera)
         return self._renderer.render()
 

@@ -360,8 +360,11 @@ class CooperativeCarry(composer.Task):
 
     def _add_target_markers(self, n: int) -> None:
         worldbody = self.scene.arena.mjcf_model.worldbody
+        # A non-zero initial pos matters: MuJoCo treats a site at its body's origin as "same frame"
+        # and then ignores later edits of its position.
         self._target_sites = [
-            worldbody.add("site", name=f"target{k}", size=(0.02,), rgba=(0.1, 0.8, 0.2, 0.5), group=0)
+            worldbody.add("site", name=f"target{k}", pos=self._fixed_target[0, k].numpy(), size=(0.03,),
+                          rgba=(0.1, 0.9, 0.2, 0.6), group=0)
             for k in range(n)
         ]
 

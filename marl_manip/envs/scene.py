@@ -29,7 +29,6 @@ _GRASP_RADIUS = {"sawyer": 0.2, "sawyer_menagerie": 0.2, "planar3": 0.15}
 _OBJECT_THICKNESS = 0.02  # rod radius / plate half-thickness, m
 _OBJECT_MASS = 0.5  # kg
 _OBJECT_RGBA = (0.9, 0.6, 0.1, 1.0)
-_TARGET_RGBA = (0.1, 0.8, 0.2, 0.35)
 _WELD_SOLREF = (0.02, 1.0)
 
 
@@ -46,6 +45,10 @@ class CarryArena(composer.Arena):
             "texture", name="grid", type="2d", builtin="checker", width=256, height=256,
             rgb1=(0.32, 0.36, 0.4), rgb2=(0.25, 0.28, 0.32),
         )
+        root.asset.add(
+            "texture", name="sky", type="skybox", builtin="gradient", width=64, height=64,
+            rgb1=(0.45, 0.55, 0.65), rgb2=(0.1, 0.1, 0.12),
+        )
         grid = root.asset.add("material", name="grid", texture=checker, texrepeat=(8, 8))
         root.worldbody.add(
             "geom", name="floor", type="plane", size=(4, 4, 0.1), material=grid,
@@ -57,7 +60,7 @@ class CarryArena(composer.Arena):
 
     def frame_workspace(self, centre: np.ndarray, extent: float) -> None:
         """Point the ``workspace`` camera at ``centre`` from the front, far enough to see ``extent`` m."""
-        distance = 1.6 * extent + 0.6
+        distance = 1.05 * extent + 0.3
         eye = np.array([centre[0], centre[1] - distance, centre[2] + 0.6 * distance])
         z = eye - centre
         z /= np.linalg.norm(z)
@@ -237,9 +240,6 @@ def build_carry_scene(robot: str = "sawyer", n_agents: int = 2, dynamics: str = 
         frame = arena.add_free_entity(carried)
         frame.pos, frame.quat = centre, quat
         _weld_to_end_effectors(arena, arms, carried, physics, centre, quat)
-    arena.mjcf_model.worldbody.add(
-        "site", name="target_centre", pos=centre, size=(0.015,), rgba=_TARGET_RGBA, group=4
-    )
     arena.frame_workspace(centre, extent=2 * radius)
     return CarryScene(
         arena=arena, arms=arms, carried=carried, object_frame=frame, dynamics=dynamics,
