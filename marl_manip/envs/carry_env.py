@@ -25,6 +25,7 @@ TorchRL's ``"_reset"`` masks (root or group level).
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import mujoco
 import numpy as np
@@ -314,7 +315,14 @@ class CooperativeCarryEnv(EnvBase):
         if self._renderer is None or (self._renderer.height, self._renderer.width) != (height, width):
             model.vis.global_.offheight = max(model.vis.global_.offheight, height)
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-            self._renderer = mujoco.Renderer(model, height=height, width=width)
+            try:
+                self._renderer = mujoco.Renderer(model, height=height, width=width)
+            except mujoco.FatalError as err:
+                raise RuntimeError(
+                    f"offscreen rendering failed ({err}); MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}. "
+                    "Set MUJOCO_GL=egl (or osmesa) before mujoco is first imported (marl_manip sets egl "
+                    "when it is imported first; import it before torchrl or dm_control)."
+                ) from err
         if self.config.dynamics == "kinematic":
             self.task.object_pose(self._ee[env_index].numpy(), data.mocap_pos[0], data.mocap_quat[0])
         for k, site in enumerate(self.task.target_sites):

@@ -1,0 +1,5 @@
+defaults:
+  - base
+
+name: planar2
+robot: planar3

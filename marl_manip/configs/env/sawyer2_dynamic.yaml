@@ -1,0 +1,5 @@
+defaults:
+  - base
+
+name: sawyer2_dynamic
+dynamics: dynamic

@@ -1,0 +1,4 @@
+defaults:
+  - base
+
+name: sawyer2_kinematic

@@ -1,0 +1,5 @@
+defaults:
+  - base
+
+name: sawyer3_kinematic
+n_agents: 3

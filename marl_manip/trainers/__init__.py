@@ -1,0 +1,1 @@
+"""Training loop, evaluation, checkpoints and CLI helpers."""

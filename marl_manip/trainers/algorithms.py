@@ -1,0 +1,187 @@
+"""Build each algorithm's networks, acting policy, loss and target updater from a :class:`TrainConfig`.
+
+=============  ===========================================  =============================================
+algo           value network                                loss
+=============  ===========================================  =============================================
+``da_rl``      per-agent Q ``[*B, N, A]`` (MultiAgentMLP)   :class:`~marl_manip.losses.IndependentQLoss`
+``gt_rl``      joint Q ``[*B, N, A, ..., A]``               :class:`~marl_manip.losses.NashQLoss`
+``central_dqn``  one Q over joint actions ``[*B, A^N]``     TorchRL ``DQNLoss`` on the system reward
+``vdn``        per-agent Q + ``VDNMixer``                   TorchRL ``QMixerLoss`` on the system reward
+``qmix``       per-agent Q + ``QMixer`` (reads ``state``)   TorchRL ``QMixerLoss`` on the system reward
+=============  ===========================================  =============================================
+
+Every acting policy ends with TorchRL's ``EGreedyModule`` (annealed by ``exploration.step(frames)``)
+and is greedy under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Categorical
+from torchrl.modules import MLP, EGreedyModule, MultiAgentMLP, QMixer, QValueModule, VDNMixer
+from torchrl.objectives import (
+    DQNLoss,
+    HardUpdate,
+    LossModule,
+    QMixerLoss,
+    SoftUpdate,
+    ValueEstimators,
+)
+
+from marl_manip.envs import CooperativeCarryEnv
+from marl_manip.losses import IndependentQLoss, NashQLoss
+from marl_manip.modules import EquilibriumPolicy, JointActionQNet
+from marl_manip.nash import NashValueOperator
+from marl_manip.trainers.config import TrainConfig
+
+__all__ = ["Algorithm", "build_algorithm", "JointActionDecoder"]
+
+OBS = ("agents", "observation")
+ACTION = ("agents", "action")
+ACTION_VALUE = ("agents", "action_value")
+CHOSEN_VALUE = ("agents", "chosen_action_value")
+JOINT_Q = ("agents", "joint_action_value")
+_ESTIMATORS = {"td0": ValueEstimators.TD0, "td1": ValueEstimators.TD1, "td_lambda": ValueEstimators.TDLambda}
+
+
+@dataclasses.dataclass
+class Algorithm:
+    """What the training loop needs.
+
+    Attributes:
+        policy: the exploration policy handed to the collector (greedy under DETERMINISTIC exploration).
+        exploration: its ``EGreedyModule`` (``.step(frames)`` anneals epsilon; ``.eps`` reads it).
+        loss: the TorchRL loss module (holds the online and target parameters).
+        target_updater: ``HardUpdate`` or ``SoftUpdate`` on ``loss``; ``.step()`` once per update.
+    """
+
+    policy: TensorDictSequential
+    exploration: EGreedyModule
+    loss: LossModule
+    target_updater: HardUpdate | SoftUpdate
+
+
+class JointActionDecoder(nn.Module):
+    """Joint action index ``[*B]`` -> per-agent actions ``[*B, N]`` (agent 1 most significant)."""
+
+    def __init__(self, num_actions: int, n_agents: int) -> None:
+        super().__init__()
+        self.register_buffer("radix", num_actions ** torch.arange(n_agents - 1, -1, -1), persistent=False)
+        self.num_actions = num_actions
+
+    def forward(self, joint_action: torch.Tensor) -> torch.Tensor:
+        return (joint_action.unsqueeze(-1) // self.radix) % self.num_actions
+
+
+def _per_agent_q(cfg: TrainConfig, env: CooperativeCarryEnv) -> TensorDictModule:
+    obs_dim = env.observation_spec[OBS].shape[-1]
+    mlp = MultiAgentMLP(
+        n_agent_inputs=obs_dim, n_agent_outputs=env.num_actions, n_agents=env.n_agents,
+        centralized=False, share_params=cfg.algo.share_params, depth=len(cfg.algo.hidden),
+        num_cells=list(cfg.algo.hidden), activation_class=nn.ReLU,
+    )
+    return TensorDictModule(mlp, in_keys=[OBS], out_keys=[ACTION_VALUE])
+
+
+def _greedy_per_agent(env: CooperativeCarryEnv) -> QValueModule:
+    return QValueModule(
+        action_space=None, spec=env.full_action_spec_unbatched, action_value_key=ACTION_VALUE,
+        out_keys=[ACTION, ACTION_VALUE, CHOSEN_VALUE],
+    )
+
+
+def _egreedy(cfg: TrainConfig, spec, action_key) -> EGreedyModule:
+    a = cfg.algo
+    return EGreedyModule(
+        spec=spec, eps_init=a.eps_start, eps_end=a.eps_end, annealing_num_steps=a.eps_anneal_frames,
+        action_key=action_key,
+    )
+
+
+def _da_rl(cfg, env):
+    qnet = _per_agent_q(cfg, env)
+    loss = IndependentQLoss(
+        qnet, loss_function=cfg.algo.loss_function, delay_value=True, double_dqn=cfg.algo.double_dqn
+    )
+    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
+    return TensorDictSequential(qnet, _greedy_per_agent(env), explore), explore, loss
+
+
+def _gt_rl(cfg, env):
+    a = cfg.algo
+    obs_dim = env.observation_spec[OBS].shape[-1]
+    net = JointActionQNet(
+        obs_dim, env.num_actions, env.n_agents, share_params=a.share_params,
+        depth=len(a.hidden), num_cells=list(a.hidden),
+    )
+    qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
+    operator = NashValueOperator(n_agents=env.n_agents, method=a.nash_method, selection=a.nash_selection)
+    loss = NashQLoss(qnet, operator=operator, loss_function=a.loss_function, delay_value=True,
+                     double_nash=a.double_nash)
+    acting = EquilibriumPolicy(operator, mode="sample" if a.act_sample else "argmax")
+    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
+    return TensorDictSequential(qnet, acting, explore), explore, loss
+
+
+def _central_dqn(cfg, env):
+    joint = env.num_actions**env.n_agents
+    spec = Categorical(joint)
+    mlp = MLP(in_features=env.task.state_dim, out_features=joint, num_cells=list(cfg.algo.hidden))
+    qnet = TensorDictModule(mlp, in_keys=["state"], out_keys=["joint_action_value"])
+    greedy = QValueModule(
+        spec=spec, action_value_key="joint_action_value",
+        out_keys=["joint_action", "joint_action_value", "joint_chosen_action_value"],
+    )
+    explore = _egreedy(cfg, spec, "joint_action")
+    decode = TensorDictModule(
+        JointActionDecoder(env.num_actions, env.n_agents), in_keys=["joint_action"], out_keys=[ACTION]
+    )
+    actor = TensorDictSequential(qnet, greedy)
+    loss = DQNLoss(actor, action_space=spec, loss_function=cfg.algo.loss_function, delay_value=True,
+                   double_dqn=cfg.algo.double_dqn)
+    loss.set_keys(action_value="joint_action_value", action="joint_action",
+                  value="joint_chosen_action_value", reward="system_reward", done="done",
+                  terminated="terminated")
+    return TensorDictSequential(actor, explore, decode), explore, loss
+
+
+def _mixer(cfg, env):
+    qnet = _per_agent_q(cfg, env)
+    greedy = TensorDictSequential(qnet, _greedy_per_agent(env))
+    if cfg.algo.name == "vdn":
+        mixer = TensorDictModule(VDNMixer(n_agents=env.n_agents, device="cpu"),
+                                 in_keys=[CHOSEN_VALUE], out_keys=["chosen_action_value"])
+    else:
+        mixer = TensorDictModule(
+            QMixer(state_shape=(env.task.state_dim,), mixing_embed_dim=cfg.algo.mixing_embed_dim,
+                   n_agents=env.n_agents, device="cpu"),
+            in_keys=[CHOSEN_VALUE, "state"], out_keys=["chosen_action_value"],
+        )
+    loss = QMixerLoss(greedy, mixer, loss_function=cfg.algo.loss_function, delay_value=True,
+                      action_space="categorical")
+    loss.set_keys(action_value=ACTION_VALUE, local_value=CHOSEN_VALUE, global_value="chosen_action_value",
+                  action=ACTION, reward="system_reward", done="done", terminated="terminated")
+    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
+    return TensorDictSequential(greedy, explore), explore, loss
+
+
+_BUILDERS = {"da_rl": _da_rl, "gt_rl": _gt_rl, "central_dqn": _central_dqn, "vdn": _mixer, "qmix": _mixer}
+
+
+def build_algorithm(cfg: TrainConfig, env: CooperativeCarryEnv) -> Algorithm:
+    """Networks, policy, loss (with its value estimator) and target updater of ``cfg.algo.name``."""
+    policy, explore, loss = _BUILDERS[cfg.algo.name](cfg, env)
+    a = cfg.algo
+    params = {"gamma": a.gamma}
+    if a.value_estimator == "td_lambda":
+        params["lmbda"] = a.lmbda
+    loss.make_value_estimator(_ESTIMATORS[a.value_estimator], **params)
+    if a.target_update == "hard":
+        updater = HardUpdate(loss, value_network_update_interval=a.target_update_interval)
+    else:
+        updater = SoftUpdate(loss, tau=a.tau)
+    return Algorithm(policy=policy, exploration=explore, loss=loss, target_updater=updater)

@@ -1,0 +1,236 @@
+"""Structured training configs: every default lives here, registered in hydra's ConfigStore.
+
+The YAML files under ``configs/`` (shipped inside the package as ``marl_manip/configs``) only override
+these dataclasses; hydra composes them in struct mode, so an unknown key or a value of the wrong type
+is an error naming the key before anything starts, and :meth:`TrainConfig.__post_init__` (run by
+:func:`load_config`) rejects out-of-range values the same way.
+
+Groups: ``algo`` (``da_rl``, ``gt_rl``, ``central_dqn``, ``vdn``, ``qmix``), ``env``
+(``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``planar2``), ``reward`` (``rs1``,
+``rs2``), ``collector`` (``sync``, ``multiprocess``, ``ray``), ``logger`` (``wandb``, ``csv``,
+``tensorboard``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, OmegaConf
+
+__all__ = [
+    "ALGOS",
+    "LOGGER_BACKENDS",
+    "AlgoConfig",
+    "CollectorConfig",
+    "EnvConfig",
+    "LoggerConfig",
+    "ReplayConfig",
+    "RewardConfig",
+    "TrainConfig",
+    "load_config",
+    "register_configs",
+]
+
+ALGOS = ("da_rl", "gt_rl", "central_dqn", "vdn", "qmix")
+LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
+
+
+def _check(condition: bool, key: str, value, expected: str) -> None:
+    if not condition:
+        raise ValueError(f"config value {key}={value!r} is invalid; expected {expected}")
+
+
+def _positive(key: str, value) -> None:
+    _check(isinstance(value, int | float) and math.isfinite(value) and value > 0, key, value, "a number > 0")
+
+
+@dataclass
+class EnvConfig:
+    """The task (:class:`~marl_manip.envs.CarryConfig` fields) and the number of parallel instances."""
+
+    name: str = "sawyer2_kinematic"
+    num_envs: int = 16
+    n_agents: int = 2
+    robot: str = "sawyer"
+    dynamics: str = "kinematic"
+    actions: str = "single_joint"
+    action_joints: list[int] | None = None
+    delta: float = 1.0
+    dt: float = 0.04
+    noise_std: float = 0.002
+    substeps: int = 20
+    target: str = "fixed"
+    horizon: int = 100
+    init_noise: float = 0.05
+    pos_tol: float = 0.05
+    ang_tol: float = 0.1
+
+
+@dataclass
+class RewardConfig:
+    """RS-1 (eq. 1) or RS-2 (eq. 2); ``kappa = kappa_1 + kappa_2`` (RS-1 splits it evenly unless
+    ``kappas`` is given)."""
+
+    name: str = "rs1"
+    kappa: float = 0.2
+    kappas: list[float] | None = None
+
+
+@dataclass
+class AlgoConfig:
+    """Learner and exploration. ``hidden``: MLP widths; ``utd``: gradient updates per collected batch."""
+
+    name: str = "da_rl"
+    gamma: float = 0.95
+    lr: float = 1e-3
+    hidden: list[int] = field(default_factory=lambda: [128, 128])
+    share_params: bool = True
+    batch_size: int = 256
+    utd: int = 8
+    loss_function: str = "smooth_l1"
+    double_dqn: bool = True
+    value_estimator: str = "td0"  # td0 | td1 | td_lambda
+    lmbda: float = 0.9
+    target_update: str = "hard"  # hard | soft
+    target_update_interval: int = 100  # updates between hard copies
+    tau: float = 0.01  # soft update rate
+    max_grad_norm: float = 10.0
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_anneal_frames: int = 40_000
+    # GT-RL
+    nash_method: str = "auto"
+    nash_selection: str = "welfare"
+    double_nash: bool = False
+    act_sample: bool = False  # act on a sample of the equilibrium strategy instead of its argmax
+    # QMIX
+    mixing_embed_dim: int = 32
+
+
+@dataclass
+class CollectorConfig:
+    """``kind``: sync (one process), multiprocess (``num_workers`` processes) or ray."""
+
+    kind: str = "sync"
+    frames_per_batch: int = 320
+    num_workers: int = 2
+    init_random_frames: int = 1_000
+
+
+@dataclass
+class ReplayConfig:
+    capacity: int = 100_000
+    storage: str = "lazy_tensor"  # lazy_tensor | lazy_memmap
+    sampler: str = "uniform"  # uniform | prioritized
+    alpha: float = 0.6
+    beta: float = 0.4
+    in_checkpoint: bool = True  # save the buffer's contents with each checkpoint
+
+
+@dataclass
+class LoggerConfig:
+    """``backends`` from :data:`LOGGER_BACKENDS`; wandb runs with ``wandb_mode`` (offline by default)."""
+
+    backends: list[str] = field(default_factory=lambda: ["wandb", "csv"])
+    project: str = "marl-manip"
+    wandb_mode: str = "offline"
+    video: bool = True  # an evaluation video at the end of training (rendered offscreen)
+    log_every_batches: int = 1
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Budgets are in episodes (the paper's unit)."""
+
+    algo: AlgoConfig = MISSING
+    env: EnvConfig = MISSING
+    reward: RewardConfig = MISSING
+    collector: CollectorConfig = MISSING
+    logger: LoggerConfig = MISSING
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    seed: int = 0
+    episodes: int = 3_000
+    eval_every_episodes: int = 200
+    eval_episodes: int = 32
+    checkpoint_every_episodes: int = 500
+    run_dir: str = "runs/${algo.name}_${reward.name}_${env.name}_s${seed}"
+    resume: bool = False
+    device: str = "cpu"
+    torch_threads: int = 1
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        a, e, c, r = self.algo, self.env, self.collector, self.replay
+        _check(a.name in ALGOS, "algo.name", a.name, f"one of {ALGOS}")
+        for key, value in {"algo.lr": a.lr, "algo.tau": a.tau, "algo.max_grad_norm": a.max_grad_norm,
+                           "reward.kappa": self.reward.kappa}.items():
+            _positive(key, value)
+        _check(0 <= a.gamma < 1, "algo.gamma", a.gamma, "a discount in [0, 1)")
+        _check(0 <= a.eps_end <= a.eps_start <= 1, "algo.eps_end/eps_start", (a.eps_end, a.eps_start),
+               "0 <= eps_end <= eps_start <= 1")
+        _check(a.target_update in ("hard", "soft"), "algo.target_update", a.target_update, "'hard' or 'soft'")
+        _check(a.value_estimator in ("td0", "td1", "td_lambda"), "algo.value_estimator", a.value_estimator,
+               "one of ('td0', 'td1', 'td_lambda')")
+        _check(a.loss_function in ("l1", "l2", "smooth_l1"), "algo.loss_function", a.loss_function,
+               "one of ('l1', 'l2', 'smooth_l1')")
+        for key, value in {"algo.batch_size": a.batch_size, "algo.utd": a.utd,
+                           "algo.target_update_interval": a.target_update_interval,
+                           "algo.eps_anneal_frames": a.eps_anneal_frames,
+                           "env.num_envs": e.num_envs, "collector.frames_per_batch": c.frames_per_batch,
+                           "collector.num_workers": c.num_workers, "replay.capacity": r.capacity,
+                           "episodes": self.episodes, "eval_every_episodes": self.eval_every_episodes,
+                           "eval_episodes": self.eval_episodes,
+                           "checkpoint_every_episodes": self.checkpoint_every_episodes,
+                           "torch_threads": self.torch_threads}.items():
+            _check(isinstance(value, int) and value >= 1, key, value, "an int >= 1")
+        _check(all(h >= 1 for h in a.hidden) and len(a.hidden) > 0, "algo.hidden", a.hidden,
+               "a non-empty list of positive widths")
+        _check(c.frames_per_batch % e.num_envs == 0, "collector.frames_per_batch", c.frames_per_batch,
+               f"a multiple of env.num_envs={e.num_envs}")
+        bad = [b for b in self.logger.backends if b not in LOGGER_BACKENDS]
+        _check(not bad, "logger.backends", self.logger.backends, f"a list drawn from {LOGGER_BACKENDS}")
+        _check(self.logger.wandb_mode in ("offline", "online", "disabled"), "logger.wandb_mode",
+               self.logger.wandb_mode, "'offline', 'online' or 'disabled'")
+
+    def carry_kwargs(self) -> dict:
+        """Keyword arguments of :class:`~marl_manip.envs.CooperativeCarryEnv` (without ``num_envs``)."""
+        env = dataclasses.asdict(self.env)
+        env.pop("name")
+        env.pop("num_envs")
+        if env["action_joints"] is not None:
+            env["action_joints"] = tuple(env["action_joints"])
+        kappas = self.reward.kappas
+        return {**env, "reward": self.reward.name, "kappa": self.reward.kappa,
+                "kappas": tuple(kappas) if kappas is not None else None}
+
+
+def register_configs() -> ConfigStore:
+    """Register the schemas: ``base_config`` and one ``base`` node per group (YAML extends them)."""
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=TrainConfig)
+    for group, node in (("algo", AlgoConfig), ("env", EnvConfig), ("reward", RewardConfig),
+                        ("collector", CollectorConfig), ("logger", LoggerConfig)):
+        cs.store(group=group, name="base", node=node)
+    return cs
+
+
+def load_config(overrides: list[str] | tuple[str, ...] = (), config_name: str = "config") -> TrainConfig:
+    """Compose ``config_name`` (from the packaged ``marl_manip/configs``) with hydra-style ``overrides``
+    (``["algo=gt_rl", "reward=rs2", "seed=3"]``) and return the validated :class:`TrainConfig`.
+
+    Raises:
+        hydra.errors.ConfigCompositionException / omegaconf.errors.ValidationError: an unknown key or
+            group option, or a value of the wrong type (the message names it).
+        ValueError: a value out of range (the message names the key).
+    """
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="marl_manip.configs", version_base="1.3"):
+        cfg = compose(config_name=config_name, overrides=list(overrides))
+    return OmegaConf.to_object(cfg)

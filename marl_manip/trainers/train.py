@@ -1,0 +1,271 @@
+"""The training loop, top to bottom: collect, store, update, sync targets, anneal, log, evaluate, checkpoint.
+
+``train(cfg)`` runs one :class:`~marl_manip.trainers.config.TrainConfig`; ``marl-manip train key=value ...``
+is its command line. Episodes are the paper's unit: the budget is ``cfg.episodes`` finished training
+episodes, evaluations and checkpoints are every K episodes, and everything is logged against frames
+and episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import random
+import signal
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+from marl_manip.collectors import make_collector, make_replay_buffer
+from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
+from marl_manip.trainers.algorithms import build_algorithm
+from marl_manip.trainers.checkpoint import (
+    CHECKPOINT_NAME,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from marl_manip.trainers.config import TrainConfig
+from marl_manip.trainers.run_logger import RunLogger
+
+__all__ = ["train", "EpisodeTracker"]
+
+
+class EpisodeTracker:
+    """Accumulates per-env returns across collector batches and emits one row per finished episode.
+
+    ``update(batch)`` takes a collector batch ``[..., T]`` (time last) and returns the rows of the
+    episodes that ended in it, in time order.
+    """
+
+    def __init__(self) -> None:
+        self._ret = self._len = self._agent = None
+
+    def update(self, batch: TensorDictBase, episode: int, frames: int) -> list[dict]:
+        batch = batch.reshape(-1, batch.shape[-1])  # [E, T]
+        nxt = batch["next"]
+        system = nxt["system_reward"][..., 0].double()  # [E, T]
+        agents = nxt["agents", "reward"][..., 0].double()  # [E, T, N]
+        done = nxt["done"][..., 0]
+        success = nxt["success"][..., 0]
+        if self._ret is None or self._ret.shape[0] != batch.shape[0]:
+            self._ret = torch.zeros(batch.shape[0], dtype=torch.float64)
+            self._len = torch.zeros(batch.shape[0], dtype=torch.int64)
+            self._agent = torch.zeros(batch.shape[0], agents.shape[-1], dtype=torch.float64)
+        rows = []
+        for t in range(batch.shape[1]):
+            self._ret += system[:, t]
+            self._len += 1
+            self._agent += agents[:, t]
+            for e in torch.nonzero(done[:, t]).flatten().tolist():
+                episode += 1
+                length = int(self._len[e])
+                row = {
+                    "episode": episode, "frames": frames + (t + 1) * batch.shape[0],
+                    "system_return": float(self._ret[e]),
+                    "mean_system_reward": float(self._ret[e]) / length,
+                    "success": int(success[e, t]), "length": length,
+                }
+                row.update({f"return_agent{k}": float(v) for k, v in enumerate(self._agent[e])})
+                rows.append(row)
+                self._ret[e], self._len[e] = 0.0, 0
+                self._agent[e] = 0.0
+        return rows
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _loss_metrics(outputs: list[TensorDictBase]) -> dict[str, float]:
+    """Mean over the batch's updates of every scalar the loss reported, under ``losses/`` or ``nash/``."""
+    metrics: dict[str, float] = {}
+    for key in outputs[0].keys(True, True):
+        values = torch.stack([o.get(key).detach().float() for o in outputs])  # [U, ...]
+        key = (key,) if isinstance(key, str) else key
+        prefix = "nash" if key[0] == "nash" else "losses"
+        name = "/".join(key[1:] if key[0] == "nash" else key)
+        if values[0].numel() == 1:
+            metrics[f"{prefix}/{name}"] = float(values.max() if name.endswith("max") else values.mean())
+        else:  # per-agent entries, e.g. ("agents", "loss") [N]
+            for k, v in enumerate(values.mean(0).flatten()):
+                metrics[f"{prefix}/{name}_agent{k}"] = float(v)
+    return metrics
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run one training job; returns a summary (episodes, frames, final success ratio, paths)."""
+    # ---------------------------------------------------------------- set-up: seeds, run dir, threads
+    torch.set_num_threads(cfg.torch_threads)
+    run_dir = Path(cfg.run_dir)
+    ckpt_path = run_dir / CHECKPOINT_NAME
+    resume = cfg.resume and ckpt_path.is_file()
+    ckpt = load_checkpoint(ckpt_path) if resume else None
+    counters = ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
+    _seed_everything(cfg.seed)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+
+    # ---------------------------------------------------------------- envs, algorithm, optimiser
+    env_kwargs = cfg.carry_kwargs()
+    # A resumed run continues with fresh episodes, seeded past the ones already played.
+    env_seed = cfg.seed + 1_000_003 * counters["batches"]
+    make_env = functools.partial(CooperativeCarryEnv, num_envs=cfg.env.num_envs, **env_kwargs)
+    proto_env = make_env(seed=env_seed)
+    eval_env = CooperativeCarryEnv(num_envs=cfg.eval_episodes, seed=cfg.seed + 99_991, **env_kwargs)
+    alg = build_algorithm(cfg, proto_env)
+    optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
+    buffer = make_replay_buffer(
+        cfg.replay.capacity, cfg.algo.batch_size, storage=cfg.replay.storage,
+        sampler=cfg.replay.sampler, alpha=cfg.replay.alpha, beta=cfg.replay.beta,
+        scratch_dir=str(run_dir / "replay"), seed=cfg.seed,
+    )
+    if ckpt:
+        alg.loss.load_state_dict(ckpt["loss"])
+        alg.policy.load_state_dict(ckpt["policy"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        if "replay" in ckpt:
+            buffer.load_state_dict(ckpt["replay"])
+        set_rng_state(ckpt["rng"])
+    logger = RunLogger(cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None)
+    collector = make_collector(
+        cfg.collector.kind, functools.partial(make_env, seed=env_seed), alg.policy,
+        frames_per_batch=cfg.collector.frames_per_batch, num_workers=cfg.collector.num_workers,
+        init_random_frames=0 if ckpt else cfg.collector.init_random_frames, seed=env_seed,
+    )
+    proto_env.close()
+
+    def checkpoint() -> None:
+        state = {
+            "config": dataclasses.asdict(cfg), "counters": dict(counters), "rng": rng_state(),
+            "loss": alg.loss.state_dict(), "policy": alg.policy.state_dict(),
+            "optimizer": optimizer.state_dict(), "wall_clock_s": prior_wall + time.perf_counter() - start,
+        }
+        if cfg.replay.in_checkpoint:
+            state["replay"] = buffer.state_dict()
+        save_checkpoint(state, ckpt_path)
+
+    def evaluate() -> dict:
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            out = episode_outcomes(eval_env, alg.policy)
+        row = {"episode": counters["episodes"], "frames": counters["frames"],
+               "success_ratio": float(out["success"].float().mean()),
+               "system_return": float(out["system_return"].mean())}
+        logger.log_eval(row)
+        return row
+
+    # ---------------------------------------------------------------- the loop
+    tracker = EpisodeTracker()
+    recent_success: deque[int] = deque(maxlen=100)
+    last_eval = evaluate() if not resume else {"episode": -1, "success_ratio": float("nan")}
+    next_eval = (counters["episodes"] // cfg.eval_every_episodes + 1) * cfg.eval_every_episodes
+    next_ckpt = (counters["episodes"] // cfg.checkpoint_every_episodes + 1) * cfg.checkpoint_every_episodes
+    bar = tqdm(total=cfg.episodes, initial=min(counters["episodes"], cfg.episodes), unit="ep",
+               disable=not cfg.progress, dynamic_ncols=True)
+    interrupted = False
+    previous_sigterm = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    start, start_frames = time.perf_counter(), counters["frames"]
+    prior_wall = ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0
+    try:
+        for batch in collector:
+            # -- bookkeeping: episodes that ended in this batch (Figure 2's data)
+            rows = tracker.update(batch, counters["episodes"], counters["frames"])
+            counters["frames"] += batch.numel()
+            counters["batches"] += 1
+            counters["episodes"] += len(rows)
+            logger.log_episodes(rows)
+            recent_success.extend(r["success"] for r in rows)
+
+            # -- store, then learn: `utd` gradient steps per batch once the buffer can fill a minibatch
+            buffer.extend(batch.reshape(-1))
+            outputs = []
+            if len(buffer) >= max(cfg.algo.batch_size, cfg.collector.init_random_frames):
+                for _ in range(cfg.algo.utd):
+                    sample = buffer.sample()
+                    loss_td = alg.loss(sample)
+                    optimizer.zero_grad(set_to_none=True)
+                    loss_td["loss"].backward()
+                    torch.nn.utils.clip_grad_norm_(alg.loss.parameters(), cfg.algo.max_grad_norm)
+                    optimizer.step()
+                    alg.target_updater.step()  # hard copy every N updates, or Polyak averaging
+                    if cfg.replay.sampler == "prioritized":
+                        buffer.update_tensordict_priority(sample)
+                    outputs.append(loss_td.detach())
+                    counters["updates"] += 1
+            alg.exploration.step(batch.numel())  # anneal epsilon by frames
+            collector.update_policy_weights_()
+
+            # -- logging
+            fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
+            metrics = {"charts/epsilon": float(alg.exploration.eps), "charts/fps": fps,
+                       "charts/episodes": counters["episodes"], "charts/updates": counters["updates"]}
+            if rows:
+                metrics.update({
+                    "charts/episode_return": np.mean([r["system_return"] for r in rows]),
+                    "charts/episode_mean_system_reward": np.mean([r["mean_system_reward"] for r in rows]),
+                    "charts/episode_success": np.mean([r["success"] for r in rows]),
+                    "charts/episode_length": np.mean([r["length"] for r in rows]),
+                })
+                for key in rows[0]:
+                    if key.startswith("return_agent"):
+                        metrics[f"charts/episode_{key}"] = np.mean([r[key] for r in rows])
+            if outputs:
+                metrics.update(_loss_metrics(outputs))
+            if counters["batches"] % cfg.logger.log_every_batches == 0:
+                logger.log_scalars(metrics, step=counters["frames"])
+
+            # -- evaluation and checkpoints, every K episodes (Figure 3's data)
+            if counters["episodes"] >= next_eval:
+                last_eval = evaluate()
+                next_eval += cfg.eval_every_episodes * math.ceil(
+                    (counters["episodes"] - next_eval + 1) / cfg.eval_every_episodes)
+            if counters["episodes"] >= next_ckpt:
+                checkpoint()
+                next_ckpt += cfg.checkpoint_every_episodes * math.ceil(
+                    (counters["episodes"] - next_ckpt + 1) / cfg.checkpoint_every_episodes)
+            bar.update(min(counters["episodes"], cfg.episodes) - bar.n)
+            bar.set_postfix(success=f"{np.mean(recent_success) if recent_success else 0:.2f}",
+                            eval=f"{last_eval['success_ratio']:.2f}", fps=f"{fps:.0f}")
+            if counters["episodes"] >= cfg.episodes:
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        signal.signal(signal.SIGTERM, previous_sigterm)
+        bar.close()
+        collector.shutdown()
+
+    # ---------------------------------------------------------------- wrap-up
+    if not interrupted and last_eval.get("episode") != counters["episodes"]:
+        last_eval = evaluate()
+    checkpoint()
+    video = None
+    if cfg.logger.video and not interrupted:
+        video_env = CooperativeCarryEnv(num_envs=1, seed=cfg.seed + 7, **env_kwargs)
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            video = record_rollout(video_env, run_dir / "eval.mp4", alg.policy)
+        video_env.close()
+        logger.log_video(video, step=counters["frames"])
+    logger.close()
+    eval_env.close()
+    summary = {
+        "run_dir": str(run_dir), "checkpoint": str(ckpt_path), "episodes": counters["episodes"],
+        "frames": counters["frames"], "updates": counters["updates"],
+        "final_success": last_eval["success_ratio"], "interrupted": interrupted,
+        "video": str(video) if video else None,
+        "wall_clock_s": prior_wall + time.perf_counter() - start,
+    }
+    if not interrupted:
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
