@@ -121,9 +121,13 @@ class BatchedPhysics:
         """Current arm joint angles ``[B, N*J]``."""
         return np.stack([data.qpos[self._qadr] for data in self.datas])
 
-    def reset_instances(self, env_ids, q: np.ndarray, free_qpos: np.ndarray | None = None) -> None:
-        """Reset instances ``env_ids`` to rest at joints ``q [len(env_ids), N*J]`` (servo targets
-        too); ``free_qpos [len(env_ids), 7]`` places the free object where the scene has one."""
+    def reset_instances(
+        self, env_ids, q: np.ndarray, free_qpos: np.ndarray | None = None, settle_steps: int = 0
+    ) -> None:
+        """Reset instances ``env_ids`` to joints ``q [len(env_ids), N*J]`` (servo targets too);
+        ``free_qpos [len(env_ids), 7]`` places the free object where the scene has one. Then
+        ``settle_steps`` of ``mj_step`` while the servos hold ``q`` bring the instance to rest in its
+        welds (which keep a small pre-load where noisy joints ``q`` do not fit the home grasp)."""
         for row, i in enumerate(env_ids):
             data = self.datas[i]
             mujoco.mj_resetData(self.model, data)
@@ -132,4 +136,6 @@ class BatchedPhysics:
                 data.qpos[self._obj : self._obj + 7] = free_qpos[row]
             data.ctrl[self._act] = q[row]
             mujoco.mj_forward(self.model, data)
+            for _ in range(settle_steps):  # the servos hold `q` against gravity meanwhile
+                mujoco.mj_step(self.model, data)
             self.end_effectors[i] = data.site_xpos[self._sites]

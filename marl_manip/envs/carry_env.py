@@ -14,11 +14,12 @@ key                                shape, dtype                  meaning
 ``("agents", "reward")``           ``[B, N, 1]`` f32             ``r^k`` (RS-1 or RS-2)
 ``"system_reward"``                ``[B, 1]`` f32                ``sum_k r^k`` (Figure 2's y-axis)
 ``"success"``                      ``[B, 1]`` bool               target position and posture reached
-``"physics_failure"``              ``[B, 1]`` bool               MuJoCo diverged (dynamic mode; ends it)
+``"physics_failure"``              ``[B, 1]`` bool               MuJoCo diverged (dynamic mode; truncates)
 ``"done"/"terminated"/"truncated"`` ``[B, 1]`` bool              root; the same ``[B, N, 1]`` in ``"agents"``
 =================================  ============================  =========================================
 
-Success or a physics failure terminates an episode; the horizon truncates it. Partial resets follow
+Success terminates an episode; the horizon truncates it, and so does a physics failure (the instance
+keeps its last valid state, so the failure earns nothing and losses bootstrap from a finite state). Partial resets follow
 TorchRL's ``"_reset"`` masks (root or group level).
 """
 
@@ -59,6 +60,7 @@ class CarryKeys:
 
 
 KEYS = CarryKeys()
+_SETTLE_TIME = 0.2  # s of simulated time after a dynamic reset (servos hold the initial joints)
 
 
 class CooperativeCarryEnv(EnvBase):
@@ -96,7 +98,7 @@ class CooperativeCarryEnv(EnvBase):
         seed: int | None = None,
         **config_kwargs,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.config = _make_config(config, config_kwargs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
@@ -115,17 +117,22 @@ class CooperativeCarryEnv(EnvBase):
         n, j = self.task.n_agents, self.task.num_joints
         self.n_agents, self.num_actions = n, self.task.num_actions
         self._generator = torch.Generator()
-        self._generator.manual_seed(0 if seed is None else seed)
+        # No seed: draw one from torch's global RNG, so distinct envs differ and torch.manual_seed
+        # still makes a program reproducible.
+        self._generator.manual_seed(int(torch.randint(2**62, ())) if seed is None else seed)
         # Episode state, [B, ...]; float64 on the CPU, next to the physics.
         self._q = self.task.home_qpos.expand(num_envs, n, j).clone()
         self._command = self._q.clone()  # dynamic mode: the servos' reference joints
         self._ee = torch.from_numpy(self.physics.end_effectors)  # shares the physics buffer
-        self._targets = self.task.sample_targets(num_envs, self._generator)
+        # Placeholder targets until the first reset (drawn elsewhere: set_seed(s) must match seed=s).
+        self._targets = self.task.sample_targets(num_envs, torch.Generator().manual_seed(0))
         self._steps = torch.zeros(num_envs, dtype=torch.int64)
         self._failed = torch.zeros(num_envs, dtype=torch.bool)
         self._agent_onehot = torch.eye(n, dtype=torch.float32).expand(num_envs, n, n)
         self._make_specs()
         self._renderer: mujoco.Renderer | None = None
+        # Dynamic resets let the arms settle into the welds for this long before the episode starts.
+        self._settle_steps = round(_SETTLE_TIME / self._mj_physics.model.opt.timestep)
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -177,8 +184,10 @@ class CooperativeCarryEnv(EnvBase):
                 self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy(), ids_np)
             else:
                 self.physics.reset_instances(
-                    ids_np, q0.reshape(len(ids), -1).numpy(), self._free_object_poses(q0)
+                    ids_np, q0.reshape(len(ids), -1).numpy(), self._free_object_poses(q0),
+                    settle_steps=self._settle_steps,
                 )
+                self._q[ids] = torch.from_numpy(self.physics.joints()[ids_np]).view_as(q0)
         no = torch.zeros_like(mask)
         return self._output(None, no, no, no)
 
@@ -205,11 +214,12 @@ class CooperativeCarryEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        actions = self._check_actions(tensordict.get(KEYS.action))
+        actions = self._check_actions(tensordict.get(KEYS.action, None))
         if self.config.dynamics == "kinematic":
             self._q = self.task.next_joints(self._q, actions, self._generator)
             self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy())
         else:
+            ee_before, q_before = self._ee.clone(), self._q.clone()
             # The servo reference integrates the increments (as a joint position controller does);
             # the state is the measured joints.
             self._command = self.task.next_joints(self._command, actions, self._generator)
@@ -219,17 +229,22 @@ class CooperativeCarryEnv(EnvBase):
             )
             self._failed |= torch.from_numpy(failed)
             self._q = torch.from_numpy(self.physics.joints()).view_as(self._q)
+            if self._failed.any():
+                # A diverged instance keeps its last valid state and its episode is cut there
+                # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
+                # from a finite state.
+                self._ee[self._failed] = ee_before[self._failed]
+                self._q[self._failed] = q_before[self._failed]
         self._steps += 1
         rewards, success = self.task.evaluate(self._ee, self._targets)
-        failed = self._failed
-        if failed.any():
-            # A diverged instance ends its episode with zero reward and no success, never NaN.
-            rewards = torch.where(failed.unsqueeze(-1), torch.zeros_like(rewards), rewards)
-            success = success & ~failed
-        truncated = self._steps >= self.config.horizon
-        return self._output(rewards, success, success | failed, truncated)
+        success = success & ~self._failed
+        truncated = (self._steps >= self.config.horizon) | self._failed
+        return self._output(rewards, success, success, truncated)
 
-    def _check_actions(self, actions: torch.Tensor) -> torch.Tensor:
+    def _check_actions(self, actions: torch.Tensor | None) -> torch.Tensor:
+        if actions is None:
+            raise KeyError(f"the input tensordict has no action at {KEYS.action}; expected int64 "
+                           f"[{self.batch_size[0]}, {self.n_agents}]")
         expected = (*self.batch_size, self.n_agents)
         if tuple(actions.shape) != expected:
             raise ValueError(
@@ -258,7 +273,7 @@ class CooperativeCarryEnv(EnvBase):
         done = terminated | truncated
 
         def per_agent(flag: torch.Tensor) -> torch.Tensor:
-            return flag.unsqueeze(1).expand(b, n, 1)
+            return flag.unsqueeze(1).expand(b, n, 1).clone()  # its own memory: writable per agent
 
         group = {
             "observation": obs,

@@ -31,7 +31,7 @@ TARGETS = ("fixed", "random")
 # a rigid motion of the home grasp points about the object's centre. Rigid motions keep the object's
 # shape, so a target that is reachable by the arms is one the object can actually take.
 _FIXED_TARGET = {"translation": (0.05, 0.05, 0.12), "yaw": 0.3, "pitch": 0.0}
-_FIXED_TARGET_PLANAR = {"translation": (0.06, 0.0, 0.10), "yaw": 0.0, "pitch": 0.25}
+_FIXED_TARGET_PLANAR = {"translation": (0.03, 0.0, 0.06), "yaw": 0.0, "pitch": 0.1}
 _RANDOM_TRANSLATION = (0.08, 0.08, 0.08)  # +- m per axis
 _RANDOM_YAW = 0.3  # +- rad about z
 _RANDOM_PITCH = 0.2  # +- rad about y
@@ -91,7 +91,7 @@ class CarryConfig:
         for key, (value, valid) in choices.items():
             if value not in valid:
                 raise ValueError(f"unknown {key} {value!r}; expected one of {valid}")
-        if not isinstance(self.n_agents, int) or self.n_agents < 2:
+        if not isinstance(self.n_agents, int) or isinstance(self.n_agents, bool) or self.n_agents < 2:
             raise ValueError(f"n_agents must be an int >= 2, got {self.n_agents!r}")
         positive = {"delta": self.delta, "dt": self.dt, "kappa": self.kappa,
                     "pos_tol": self.pos_tol, "ang_tol": self.ang_tol}
@@ -102,10 +102,17 @@ class CarryConfig:
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
         for key, value in {"horizon": self.horizon, "substeps": self.substeps}.items():
-            if not isinstance(value, int) or value < 1:
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{key} must be an int >= 1, got {value!r}")
-        if self.kappas is not None and len(self.kappas) != self.n_agents:
-            raise ValueError(f"kappas needs {self.n_agents} values (one per robot), got {self.kappas}")
+        if self.kappas is not None:
+            if len(self.kappas) != self.n_agents:
+                raise ValueError(f"kappas needs {self.n_agents} values (one per robot), got {self.kappas}")
+            if not all(isinstance(k, int | float) and k > 0 for k in self.kappas):
+                raise ValueError(f"every kappa must be > 0, got {list(self.kappas)}")
+            if not math.isclose(sum(self.kappas), self.kappa, rel_tol=1e-9, abs_tol=1e-12):
+                raise ValueError(
+                    f"kappas {self.kappas} must sum to kappa={self.kappa} (paper: kappa_1 + kappa_2 = kappa)"
+                )
         if self.action_joints is not None and self.actions != "factored":
             raise ValueError("action_joints only applies to actions='factored'")
 
@@ -154,6 +161,17 @@ class CooperativeCarry(composer.Task):
         self._command = self.home_qpos.unsqueeze(0).clone()
         self._indices: dict[str, np.ndarray] | None = None
         self._add_target_markers(n)
+        self._observables = {
+            "joint_positions": observable.Generic(
+                lambda physics: physics.data.qpos[self._indices["qpos_adr"]].copy()
+            ),
+            "end_effectors": observable.Generic(
+                lambda physics: self._end_effectors(physics)[0].numpy().reshape(-1)
+            ),
+            "targets": observable.Generic(lambda physics: self._targets[0].numpy().reshape(-1)),
+        }
+        for obs in self._observables.values():
+            obs.enabled = True
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -263,9 +281,11 @@ class CooperativeCarry(composer.Task):
         out_pos[:] = centre
 
     # ------------------------------------------------------------------ composer hooks (B = 1)
+    def after_compile(self, physics, random_state) -> None:
+        self._indices = self.scene.indices(physics)
+
     def initialize_episode(self, physics, random_state: np.random.RandomState) -> None:
         self._generator.manual_seed(int(random_state.randint(2**31 - 1)))
-        self._indices = self._indices or self.scene.indices(physics)
         q0 = self.sample_initial_joints(1, self._generator)
         self._targets = self.sample_targets(1, self._generator)
         self._command = q0
@@ -310,17 +330,13 @@ class CooperativeCarry(composer.Task):
     def should_terminate_episode(self, physics) -> bool:
         return bool(self.evaluate(self._end_effectors(physics), self._targets)[1][0])
 
+    def get_discount(self, physics) -> float:
+        # Success is a true terminal state (0); the time limit is a truncation (composer keeps 1).
+        return 0.0 if self.should_terminate_episode(physics) else 1.0
+
     @property
     def task_observables(self):
-        return {
-            "joint_positions": observable.Generic(
-                lambda physics: physics.data.qpos[self._indices["qpos_adr"]].copy()
-            ),
-            "end_effectors": observable.Generic(
-                lambda physics: self._end_effectors(physics)[0].numpy().reshape(-1)
-            ),
-            "targets": observable.Generic(lambda physics: self._targets[0].numpy().reshape(-1)),
-        }
+        return self._observables
 
     # ------------------------------------------------------------------ helpers
     def _fixed_target_params(self) -> dict:
