@@ -1,0 +1,371 @@
+"""Nash-Q loss on a joint-action Q network: GT-RL, section 2.2 and eq. (7) of the paper."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential, dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
+from torchrl.objectives.value import ValueEstimatorBase
+
+from marl_manip.losses._utils import check_action_range, refresh_sequence_keys
+from marl_manip.losses.independent_q import (
+    _categorical_action,
+    _check_options,
+    _td_output,
+    prepare_group_flags,
+)
+from marl_manip.modules.joint_q import MAX_JOINT_ACTIONS, joint_action_count
+from marl_manip.modules.stage_game import expected_payoffs, solve_stage_games
+from marl_manip.nash import NashValueOperator
+
+
+class NashStateValue(TensorDictModuleBase):
+    """Writes the stage-game Nash value of a joint Q: ``V^k(s) = pi(s)ᵀ Q^k(s) pi(s)``.
+
+    Reads ``tensor_keys.joint_action_value`` ``[*B, N, A_1..A_N]`` and writes
+    ``tensor_keys.value`` ``[*B, N, 1]``, without gradients. The last solution and the seconds
+    spent solving are kept on the module (``last_solution``, ``solve_time``) for the loss's
+    diagnostics. Keys are read from the owning loss's ``tensor_keys`` at call time. Without an
+    ``operator``, a ``NashValueOperator(n_agents=N)`` is built on the first call.
+    """
+
+    def __init__(self, operator: NashValueOperator | None, tensor_keys) -> None:
+        super().__init__()
+        self.operator = operator
+        self._keys = tensor_keys
+        self.last_solution = None
+        self.solve_time = 0.0
+
+    @property
+    def in_keys(self):
+        return [self._keys.joint_action_value]
+
+    @property
+    def out_keys(self):
+        return [self._keys.value]
+
+    def solve(self, joint_q: torch.Tensor, n_agents: int):
+        """Timed :func:`solve_stage_games`; keeps the solution for diagnostics."""
+        if self.operator is None:  # built on first use, once n_agents is known
+            self.operator = NashValueOperator(n_agents=n_agents, diagnostics=False)
+        start = time.perf_counter()
+        strategies, solution = solve_stage_games(self.operator, joint_q, n_agents)
+        self.solve_time += time.perf_counter() - start
+        self.last_solution = solution
+        return strategies, solution
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        joint_q = tensordict.get(self._keys.joint_action_value)
+        with torch.no_grad():
+            # joint_q is [*B, N, A_1..A_N] with [*B] the batch of the tensordict
+            strategies, _ = self.solve(joint_q, joint_q.ndim - tensordict.batch_dims - 1)
+            value = expected_payoffs(joint_q, strategies)
+        tensordict.set(self._keys.value, value.unsqueeze(-1))
+        return tensordict
+
+
+class NashQLoss(LossModule):
+    r"""Nash-Q learning on joint-action Q values (GT-RL, eq. 7 of the paper).
+
+    Each agent ``k`` has a joint-action Q ``Q^k(s, a^1, a^2)`` (network output
+    ``[*B, n_agents, A1, A2]``, e.g. :class:`~marl_manip.modules.JointActionQNet`). The prediction
+    is ``Q^k`` at the joint action taken; the TD(0) target is
+
+    .. math:: r^k + \gamma (1 - \text{terminated})\, \pi^1(s')^\top Q^k_{target}(s')\, \pi^2(s')
+
+    where :math:`(\pi^1, \pi^2)` is the equilibrium that
+    :class:`~marl_manip.nash.NashValueOperator` selects in the stage game of
+    :math:`Q_{target}(s')` (or, with ``double_nash=True``, of the online :math:`Q(s')`, the values
+    still from the target network, as double DQN does). The equilibrium is computed without
+    gradients; gradients reach only the predicted Q.
+
+    The estimator's value network is ``TensorDictSequential(value_network, NashStateValue)``:
+    TD(0) (default), TD(1) and TD(λ) work through :meth:`make_value_estimator`; n-step returns
+    come from TorchRL's :class:`~torchrl.data.postprocs.MultiStep` (``"steps_to_next_obs"``, see
+    :class:`~marl_manip.losses.IndependentQLoss`).
+
+    For ``N >= 3`` agents the stage game is solved by :func:`~marl_manip.nash.solve_normal_form`.
+    Cost: the joint-Q head has ``|A|^N`` outputs per agent and each solve scales with it (a
+    fictitious-play fallback for mixed equilibria); heads with more than ``max_joint_actions``
+    joint actions (default :data:`~marl_manip.modules.joint_q.MAX_JOINT_ACTIONS` = 4096) are
+    refused with a ValueError.
+
+    Args:
+        value_network (TensorDictModule): reads observations, writes
+            ``tensor_keys.joint_action_value`` ``[*B, n_agents, A1, A2]``.
+
+    Keyword Args:
+        operator (NashValueOperator, optional): stage-game solver (its method, selection rule
+            and tolerances apply). Defaults to ``NashValueOperator()``.
+        loss_function (str): ``"l2"`` (default), ``"l1"`` or ``"smooth_l1"``.
+        delay_value (bool): keep target parameters (``target_value_network_params``). Defaults
+            to ``True``.
+        double_nash (bool): equilibrium from the online network, values from the target.
+            Requires ``delay_value=True``. Defaults to ``False``.
+        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``, over the batch per agent;
+            ``"loss"`` sums the agents' terms.
+        use_prioritized_weights (bool or "auto"): defaults to ``"auto"``.
+        max_joint_actions (int): largest accepted joint-action count per agent.
+
+    Output: ``"loss"``, ``("agents", "loss")`` and ``("agents", "td_error")`` ``[n_agents]``,
+    ``"q_values"``, and the solver's diagnostics on the next states: ``("nash", "pure_frac")``,
+    ``("nash", "converged_frac")``, ``("nash", "gap_mean")``, ``("nash", "gap_max")`` and
+    ``("nash", "solve_time")`` (seconds spent solving in this call). The priority
+    ``tensor_keys.priority`` ``[*B]`` is written into the input.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from marl_manip.losses import NashQLoss
+        >>> from marl_manip.modules import JointActionQNet
+        >>> B, n_agents, obs_dim, A = 8, 2, 5, 3
+        >>> qnet = TensorDictModule(
+        ...     JointActionQNet(obs_dim, A, n_agents, num_cells=16),
+        ...     in_keys=[("agents", "observation")], out_keys=[("agents", "joint_action_value")])
+        >>> loss = NashQLoss(qnet)
+        >>> loss.make_value_estimator(gamma=0.9)  # doctest: +ELLIPSIS
+        NashQLoss(...)
+        >>> data = TensorDict({
+        ...     "agents": TensorDict({
+        ...         "observation": torch.randn(B, n_agents, obs_dim),
+        ...         "action": torch.randint(A, (B, n_agents))}, [B, n_agents]),
+        ...     "next": TensorDict({
+        ...         "agents": TensorDict({
+        ...             "observation": torch.randn(B, n_agents, obs_dim),
+        ...             "reward": torch.randn(B, n_agents, 1)}, [B, n_agents]),
+        ...         "done": torch.zeros(B, 1, dtype=torch.bool),
+        ...         "terminated": torch.zeros(B, 1, dtype=torch.bool)}, [B]),
+        ... }, [B])
+        >>> out = loss(data)
+        >>> out["loss"].shape, out["agents", "loss"].shape, data["td_error"].shape
+        (torch.Size([]), torch.Size([2]), torch.Size([8]))
+        >>> 0.0 <= out["nash", "pure_frac"].item() <= 1.0
+        True
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            advantage (NestedKey): where the value estimator writes the advantage.
+                Defaults to ``"advantage"``.
+            value_target (NestedKey): where the value estimator writes the target.
+                Defaults to ``"value_target"``.
+            value (NestedKey): stage-game Nash value ``[*B, n_agents, 1]`` written by the
+                :class:`NashStateValue` stage and read by the value estimator.
+                Defaults to ``("agents", "nash_value")``.
+            joint_action_value (NestedKey): joint Q ``[*B, n_agents, A1, A2]`` written by the
+                value network. Defaults to ``("agents", "joint_action_value")``.
+            action (NestedKey): actions taken ``[*B, n_agents]`` (integer).
+                Defaults to ``("agents", "action")``.
+            priority (NestedKey): where the per-sample priority ``[*B]`` is written.
+                Defaults to ``"td_error"``.
+            reward (NestedKey): per-agent reward ``[*B, n_agents, 1]`` under ``"next"``.
+                Defaults to ``("agents", "reward")``.
+            done (NestedKey): done flag under ``"next"`` (group, else root).
+                Defaults to ``("agents", "done")``.
+            terminated (NestedKey): terminated flag under ``"next"`` (group, else root, else
+                done). Defaults to ``("agents", "terminated")``.
+            steps_to_next_obs (NestedKey): n-step count of
+                :class:`~torchrl.data.postprocs.MultiStep` (root or group).
+                Defaults to ``("agents", "steps_to_next_obs")``.
+            priority_weight (NestedKey): importance weights of a prioritized replay buffer.
+                Defaults to ``"priority_weight"``.
+        """
+
+        advantage: NestedKey = "advantage"
+        value_target: NestedKey = "value_target"
+        value: NestedKey = ("agents", "nash_value")
+        joint_action_value: NestedKey = ("agents", "joint_action_value")
+        action: NestedKey = ("agents", "action")
+        priority: NestedKey = "td_error"
+        reward: NestedKey = ("agents", "reward")
+        done: NestedKey = ("agents", "done")
+        terminated: NestedKey = ("agents", "terminated")
+        steps_to_next_obs: NestedKey = ("agents", "steps_to_next_obs")
+        priority_weight: NestedKey = "priority_weight"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    out_keys = ["loss"]
+    SUPPORTED_VALUE_ESTIMATORS = (
+        ValueEstimators.TD0,
+        ValueEstimators.TD1,
+        ValueEstimators.TDLambda,
+    )
+
+    value_network: TensorDictModule
+    value_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        value_network: TensorDictModule,
+        *,
+        operator: NashValueOperator | None = None,
+        loss_function: str = "l2",
+        delay_value: bool = True,
+        double_nash: bool = False,
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+        max_joint_actions: int = MAX_JOINT_ACTIONS,
+    ) -> None:
+        super().__init__()
+        _check_options(loss_function, reduction, delay_value, double_nash)
+        self.loss_function = loss_function
+        self.reduction = reduction
+        self.delay_value = delay_value
+        self.double_nash = double_nash
+        self.use_prioritized_weights = use_prioritized_weights
+        self.max_joint_actions = max_joint_actions
+        self._in_keys = None
+        stage = NashStateValue(operator, self.tensor_keys)
+        # Kept out of the registered submodules: the operator holds no parameters.
+        self.__dict__["nash_stage"] = stage
+        self.convert_to_functional(
+            TensorDictSequential(value_network, stage),
+            "value_network",
+            create_target_params=self.delay_value,
+        )
+
+    # ----------------------------------------------------------------- keys
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        refresh_sequence_keys(self.value_network)  # the value stage reads tensor_keys
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(**self._estimator_keys())
+        self._set_in_keys()
+
+    def _estimator_keys(self) -> dict:
+        keys = self.tensor_keys
+        return {
+            "advantage": keys.advantage,
+            "value_target": keys.value_target,
+            "value": keys.value,
+            "reward": keys.reward,
+            "done": keys.done,
+            "terminated": keys.terminated,
+            "steps_to_next_obs": keys.steps_to_next_obs,
+        }
+
+    def _set_in_keys(self):
+        net_in_keys = self.value_network.module[0].in_keys
+        keys = [
+            self.tensor_keys.action,
+            ("next", self.tensor_keys.reward),
+            ("next", self.tensor_keys.done),
+            ("next", self.tensor_keys.terminated),
+            *net_in_keys,
+            *[("next", key) for key in net_in_keys],
+        ]
+        self._in_keys = list(dict.fromkeys(keys))
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
+        if value_type is None:
+            value_type = self.default_value_estimator
+        if isinstance(value_type, ValueEstimatorBase) or (
+            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
+        ):
+            return LossModule.make_value_estimator(self, value_type, **hyperparams)
+        dispatch_value_estimator(
+            self,
+            value_type,
+            supported=self.SUPPORTED_VALUE_ESTIMATORS,
+            tensor_keys=self._estimator_keys(),
+            value_network=self.value_network,
+            **hyperparams,
+        )
+        return self
+
+    # -------------------------------------------------------------- forward
+    def _joint_q(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
+        with params.to_module(self.value_network, preserve_module_state=False):
+            self.value_network.module[0](tensordict)
+        return tensordict.get(self.tensor_keys.joint_action_value)
+
+    def _check_joint_q(self, q: torch.Tensor, group_shape: torch.Size) -> None:
+        n_lead = len(group_shape)  # [*B, n_agents]
+        n_agents = group_shape[-1]
+        key = self.tensor_keys.joint_action_value
+        if q.ndim != n_lead + n_agents or tuple(q.shape[:n_lead]) != tuple(group_shape):
+            raise ValueError(
+                f"The joint Q {key!r} has shape {tuple(q.shape)}; expected "
+                f"[*B, n_agents, A_1, ..., A_N] = [{', '.join(map(str, group_shape))}, "
+                f"{', '.join(f'A_{i + 1}' for i in range(n_agents))}] (one action dim per agent)."
+            )
+        joint_action_count(q.shape[n_lead:], self.max_joint_actions)
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Computes the per-agent Nash-Q TD loss on ``tensordict`` (see the class docstring)."""
+        stage = self.nash_stage
+        stage.solve_time, stage.last_solution = 0.0, None
+        td = tensordict.clone(False)
+        reward = td.get(("next", self.tensor_keys.reward))
+        group_shape = reward.shape[:-1]  # [*B, n_agents]
+        prepare_group_flags(td, self.tensor_keys, reward)
+        q = self._joint_q(td, self.value_network_params)  # [*B, N, A_1..A_N]
+        self._check_joint_q(q, group_shape)
+        action = _categorical_action(tensordict.get(self.tensor_keys.action), group_shape,
+                                     self.tensor_keys.action)
+        n_actions = q.shape[len(group_shape):]
+        check_action_range(action, n_actions, self.tensor_keys.action)
+        # flat joint-action index sum_i a_i * prod_{j>i} A_j, the same for every agent k
+        strides = torch.tensor(
+            [math.prod(n_actions[i + 1 :]) for i in range(len(n_actions))], device=action.device
+        )
+        joint_index = (action * strides).sum(-1)  # [*B]
+        flat_q = q.flatten(len(group_shape))  # [*B, N, prod A]
+        index = joint_index[..., None, None].expand(*group_shape, 1)
+        pred = flat_q.gather(-1, index)  # [*B, N, 1]
+
+        next_value = None
+        if self.double_nash:
+            next_td = td.get("next").clone(False)
+            with torch.no_grad():
+                online_q = self._joint_q(next_td, self.value_network_params.data)
+                strategies, _ = stage.solve(online_q, group_shape[-1])
+                target_q = self._joint_q(next_td, self.target_value_network_params)
+                next_value = expected_payoffs(target_q, strategies).unsqueeze(-1)
+        target = self.value_estimator.value_estimate(
+            td, target_params=self.target_value_network_params, next_value=next_value
+        )
+        out = _td_output(self, tensordict, pred, target)
+        out.set("nash", self._diagnostics(stage))
+        return out
+
+    @staticmethod
+    def _diagnostics(stage: NashStateValue) -> TensorDict:
+        solution = stage.last_solution
+        gap = solution.nash_gap.float()
+        return TensorDict(
+            {
+                "pure_frac": solution.pure.float().mean(),
+                "converged_frac": solution.converged.float().mean(),
+                "gap_mean": gap.mean(),
+                "gap_max": gap.max() if gap.numel() else gap.new_zeros(()),
+                "solve_time": torch.tensor(stage.solve_time),
+            },
+            [],
+        )
+
+
+__all__ = ["NashQLoss", "NashStateValue"]

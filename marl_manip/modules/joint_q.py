@@ -1,0 +1,110 @@
+"""Joint-action Q network: one ``Q^k(s, a^1, ..., a^N)`` table per agent (GT-RL, eq. 7)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from torchrl.modules import MultiAgentMLP
+
+# Largest joint-action count |A_1| x ... x |A_N| a joint-Q head may have by default. The head's
+# last layer holds num_cells x (joint actions) weights per agent and the N-player stage game
+# grows as |A|^N: 2 agents x 15 actions = 225 joint actions, 3 x 15 = 3,375, 4 x 15 = 50,625.
+MAX_JOINT_ACTIONS: int = 4096
+
+
+def joint_action_count(n_actions: Sequence[int], max_joint_actions: int = MAX_JOINT_ACTIONS) -> int:
+    """Returns ``prod(n_actions)``; raises a ValueError if it exceeds ``max_joint_actions``."""
+    count = math.prod(n_actions)
+    if count > max_joint_actions:
+        raise ValueError(
+            f"A joint-action Q over n_actions={tuple(n_actions)} has {count} joint actions per "
+            f"agent, more than max_joint_actions={max_joint_actions}. Joint actions grow as "
+            "|A|^N with the number of agents N; use fewer agents or actions, or raise "
+            "max_joint_actions knowingly."
+        )
+    return count
+
+
+class JointActionQNet(nn.Module):
+    r"""Per-agent joint-action Q values from per-agent observations.
+
+    Maps ``obs [*B, n_agents, obs_dim]`` to ``Q [*B, n_agents, A_1, ..., A_N]`` where
+    ``Q[..., k, a_1, ..., a_N]`` is :math:`Q^k(s, a^1, \ldots, a^N)`, through TorchRL's
+    :class:`~torchrl.modules.MultiAgentMLP` with ``prod(A_i)`` outputs per agent.
+
+    Args:
+        obs_dim: per-agent observation size.
+        n_actions: actions per agent, an int (same for all) or one int per agent.
+        n_agents: number of agents ``N``.
+
+    Keyword Args:
+        share_params: one MLP shared by all agents (``True``, default; the observation should then
+            carry the agent index) or independent parameters per agent (``False``).
+        centralized: each agent's MLP reads all agents' observations. Defaults to ``False``.
+        depth: hidden layers. Defaults to 2.
+        num_cells: hidden width. Defaults to 256.
+        activation_class: defaults to :class:`torch.nn.ReLU`.
+        max_joint_actions: refuse heads with more joint actions than this
+            (default :data:`MAX_JOINT_ACTIONS` = 4096).
+        device: parameter device.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> from marl_manip.modules import JointActionQNet
+        >>> net = JointActionQNet(obs_dim=22, n_actions=15, n_agents=2, num_cells=64)
+        >>> net(torch.randn(8, 2, 22)).shape  # [*B, n_agents, A1, A2]
+        torch.Size([8, 2, 15, 15])
+        >>> module = TensorDictModule(net, in_keys=[("agents", "observation")],
+        ...                           out_keys=[("agents", "joint_action_value")])
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int | Sequence[int],
+        n_agents: int,
+        *,
+        share_params: bool = True,
+        centralized: bool = False,
+        depth: int = 2,
+        num_cells: int = 256,
+        activation_class: type[nn.Module] = nn.ReLU,
+        max_joint_actions: int = MAX_JOINT_ACTIONS,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        if n_agents < 2:
+            raise ValueError(f"n_agents={n_agents}; a joint-action Q needs at least 2 agents.")
+        if isinstance(n_actions, int):
+            n_actions = (n_actions,) * n_agents
+        n_actions = tuple(int(a) for a in n_actions)
+        if len(n_actions) != n_agents or min(n_actions) < 1:
+            raise ValueError(
+                f"n_actions={n_actions} must hold one positive action count per agent "
+                f"(n_agents={n_agents})."
+            )
+        self.n_agents, self.n_actions = n_agents, n_actions
+        self.mlp = MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=joint_action_count(n_actions, max_joint_actions),
+            n_agents=n_agents,
+            centralized=centralized,
+            share_params=share_params,
+            depth=depth,
+            num_cells=num_cells,
+            activation_class=activation_class,
+            device=device,
+        )
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """``observation [*B, n_agents, obs_dim]`` -> ``Q [*B, n_agents, A_1, ..., A_N]``."""
+        if observation.ndim < 2 or observation.shape[-2] != self.n_agents:
+            raise ValueError(
+                f"observation has shape {tuple(observation.shape)}; expected "
+                f"[*B, n_agents={self.n_agents}, obs_dim]."
+            )
+        return self.mlp(observation).unflatten(-1, self.n_actions)
