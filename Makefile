@@ -22,9 +22,9 @@ $(STAMP): $(PY) pyproject.toml constraints.txt
 
 install: $(STAMP)
 
-# Until the trainer lands: a random-policy rollout of the default task and a rendered frame.
+# The default job: DA-RL, RS-1, two Sawyers, kinematic (see configs/config.yaml).
 train: $(STAMP)
-	$(VENV)/bin/marl-manip demo
+	$(VENV)/bin/marl-manip train
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check marl_manip tests benchmarks

@@ -82,6 +82,18 @@ class EpisodeTracker:
         return rows
 
 
+class _StopRequest:
+    """Signal handler: the first signal asks for a clean stop, a second one interrupts at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def handler(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+
 def _seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
@@ -115,6 +127,8 @@ def train(cfg: TrainConfig) -> dict:
     counters = ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
     _seed_everything(cfg.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in run_dir.glob(f".{CHECKPOINT_NAME}.*.tmp"):  # a write killed before its rename
+        stale.unlink()
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
 
     # ---------------------------------------------------------------- envs, algorithm, optimiser
@@ -173,8 +187,11 @@ def train(cfg: TrainConfig) -> dict:
     next_ckpt = (counters["episodes"] // cfg.checkpoint_every_episodes + 1) * cfg.checkpoint_every_episodes
     bar = tqdm(total=cfg.episodes, initial=min(counters["episodes"], cfg.episodes), unit="ep",
                disable=not cfg.progress, dynamic_ncols=True)
+    # Ctrl-C / SIGTERM ask the loop to stop at the end of the current batch (never mid-checkpoint);
+    # a second Ctrl-C interrupts at once.
+    stop = _StopRequest()
+    previous = {sig: signal.signal(sig, stop.handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     interrupted = False
-    previous_sigterm = signal.signal(signal.SIGTERM, signal.default_int_handler)
     start, start_frames = time.perf_counter(), counters["frames"]
     prior_wall = ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0
     try:
@@ -237,14 +254,17 @@ def train(cfg: TrainConfig) -> dict:
             bar.update(min(counters["episodes"], cfg.episodes) - bar.n)
             bar.set_postfix(success=f"{np.mean(recent_success) if recent_success else 0:.2f}",
                             eval=f"{last_eval['success_ratio']:.2f}", fps=f"{fps:.0f}")
-            if counters["episodes"] >= cfg.episodes:
+            if counters["episodes"] >= cfg.episodes or stop.requested:
                 break
     except KeyboardInterrupt:
-        interrupted = True
+        pass
     finally:
-        signal.signal(signal.SIGTERM, previous_sigterm)
+        interrupted = stop.requested
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         bar.close()
         collector.shutdown()
+        torch.set_num_threads(cfg.torch_threads)  # collectors may change it on shutdown
 
     # ---------------------------------------------------------------- wrap-up
     if not interrupted and last_eval.get("episode") != counters["episodes"]:

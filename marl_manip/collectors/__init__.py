@@ -1,0 +1,39 @@
+"""Data collection and replay: factories for TorchRL's collectors and replay buffers.
+
+- :func:`make_collector`: ``"sync"`` (:class:`~torchrl.collectors.Collector`), ``"multiprocess"``
+  (:class:`~torchrl.collectors.MultiSyncCollector`) or ``"ray"``
+  (:class:`~torchrl.collectors.distributed.RayCollector`), policy weights kept in sync through
+  ``collector.update_policy_weights_()``.
+- :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap storage,
+  uniform or (where TorchRL's C++ extension loads) prioritized sampling.
+"""
+
+from marl_manip.collectors.factory import (
+    COLLECTOR_KINDS,
+    DEFAULT_RAY_INIT_KWARGS,
+    DEFAULT_RAY_REMOTE_CONFIG,
+    SeededEnvFactory,
+    make_collector,
+    worker_seeds,
+)
+from marl_manip.collectors.replay import (
+    REPLAY_SAMPLERS,
+    REPLAY_STORAGES,
+    make_replay_buffer,
+    prioritized_replay_available,
+    prioritized_replay_unavailable_reason,
+)
+
+__all__ = [
+    "COLLECTOR_KINDS",
+    "DEFAULT_RAY_INIT_KWARGS",
+    "DEFAULT_RAY_REMOTE_CONFIG",
+    "REPLAY_SAMPLERS",
+    "REPLAY_STORAGES",
+    "SeededEnvFactory",
+    "make_collector",
+    "make_replay_buffer",
+    "prioritized_replay_available",
+    "prioritized_replay_unavailable_reason",
+    "worker_seeds",
+]

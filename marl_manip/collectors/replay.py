@@ -1,0 +1,206 @@
+"""``make_replay_buffer``: TorchRL's ``TensorDictReplayBuffer`` on a lazy storage, seeded.
+
+Storages: ``"lazy_tensor"`` (:class:`~torchrl.data.LazyTensorStorage`, RAM) or ``"lazy_memmap"``
+(:class:`~torchrl.data.LazyMemmapStorage`, memory-mapped files under ``scratch_dir``, for buffers
+larger than RAM). Both allocate on the first ``extend``, from its TensorDict layout.
+
+Samplers: ``"uniform"`` (:class:`~torchrl.data.RandomSampler`, with replacement) draws from the
+buffer's own ``torch.Generator``, seeded with ``seed``: the same seed and the same writes give the
+same sampled indices, independent of the global torch RNG. ``"prioritized"``
+(:class:`~torchrl.data.PrioritizedSampler`) needs TorchRL's C++ extension ``torchrl._torchrl``;
+where it does not load (a torchrl wheel built for another torch), :func:`make_replay_buffer`
+raises a ``RuntimeError`` that says so; :func:`prioritized_replay_available` tells in advance.
+
+Checkpoints: ``buffer.state_dict()`` holds the contents (plain tensors, also for the memmap
+storage), the write cursor, the sampler's state and the generator's state;
+``load_state_dict`` into a buffer built with the same arguments restores all four, so sampling
+continues exactly where it stopped. ``buffer.dumps(dir)`` / ``buffer.loads(dir)`` do the same
+through files (cheaper for large memmap buffers). Both are tested for both storages. With
+``prefetch > 1`` batches are drawn by concurrent threads, so the seeded order is not guaranteed.
+"""
+
+from __future__ import annotations
+
+import functools
+import tempfile
+
+import torch
+from torchrl.data import (
+    LazyMemmapStorage,
+    LazyTensorStorage,
+    PrioritizedSampler,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
+
+__all__ = [
+    "REPLAY_SAMPLERS",
+    "REPLAY_STORAGES",
+    "make_replay_buffer",
+    "prioritized_replay_available",
+    "prioritized_replay_unavailable_reason",
+]
+
+REPLAY_STORAGES = ("lazy_tensor", "lazy_memmap")
+REPLAY_SAMPLERS = ("uniform", "prioritized")
+
+_NO_EXTENSION = (
+    "sampler='prioritized' needs TorchRL's C++ extension torchrl._torchrl (its segment trees), "
+    "which is unavailable for this torch build (torch {torch}; {reason}). Use sampler='uniform', "
+    "or install a torchrl wheel built against this torch version."
+)
+
+
+@functools.cache
+def prioritized_replay_unavailable_reason() -> str | None:
+    """Why TorchRL's prioritized sampler cannot be built here, or ``None`` if it can.
+
+    Imports ``torchrl._torchrl`` and builds one tiny segment tree of each kind the sampler uses.
+
+    Example:
+        >>> reason = prioritized_replay_unavailable_reason()
+        >>> reason is None or isinstance(reason, str)
+        True
+    """
+    try:
+        from torchrl._torchrl import (
+            MinSegmentTreeFp32,
+            MinSegmentTreeFp64,
+            SumSegmentTreeFp32,
+            SumSegmentTreeFp64,
+        )
+
+        for tree in (SumSegmentTreeFp32, MinSegmentTreeFp32, SumSegmentTreeFp64, MinSegmentTreeFp64):
+            tree(2)
+    except (ImportError, OSError, RuntimeError) as err:  # missing .so, or undefined symbols
+        first_line = str(err).splitlines()[0] if str(err) else ""
+        return f"{type(err).__name__}: {first_line[:200]}"
+    return None
+
+
+def prioritized_replay_available() -> bool:
+    """Whether ``make_replay_buffer(..., sampler="prioritized")`` can work here.
+
+    Example:
+        >>> isinstance(prioritized_replay_available(), bool)
+        True
+    """
+    return prioritized_replay_unavailable_reason() is None
+
+
+def make_replay_buffer(
+    capacity: int,
+    batch_size: int,
+    *,
+    storage: str = "lazy_tensor",
+    sampler: str = "uniform",
+    scratch_dir: str | None = None,
+    prefetch: int | None = None,
+    seed: int | None = None,
+    alpha: float = 0.6,
+    beta: float = 0.4,
+    priority_key: str = "td_error",
+    device: str | torch.device = "cpu",
+) -> TensorDictReplayBuffer:
+    """Build a ``TensorDictReplayBuffer`` of ``capacity`` transitions that samples ``batch_size``.
+
+    ``extend`` it with flat batches ``[N]`` (a collector's ``[..., T]`` batch ``.reshape(-1)``);
+    ``sample()`` returns ``[batch_size]`` with the stored keys plus ``"index"`` (and, prioritized,
+    ``priority_weight``).
+
+    Args:
+        capacity: transitions kept (first in, first out once full).
+        batch_size: transitions per ``sample()``.
+
+    Keyword Args:
+        storage: ``"lazy_tensor"`` (default) or ``"lazy_memmap"``.
+        sampler: ``"uniform"`` (default) or ``"prioritized"``.
+        scratch_dir: directory of the memmap files (``"lazy_memmap"``; a fresh temporary directory
+            if ``None``). Its previous files are overwritten: restore contents through
+            ``load_state_dict``/``loads``. Ignored by ``"lazy_tensor"``.
+        prefetch: batches sampled ahead in a background thread (``None``: none).
+        seed: seeds the buffer's sampling generator (``None``: a nondeterministic generator).
+        alpha, beta: prioritization exponent and importance-sampling exponent (``"prioritized"``).
+        priority_key: key read by ``update_tensordict_priority`` (``"prioritized"``).
+        device: where sampled batches are put.
+
+    Raises:
+        ValueError: ``capacity < 1``, ``batch_size < 1`` or above ``capacity``, ``prefetch < 1``,
+            an unknown ``storage``/``sampler``, ``alpha``/``beta`` negative.
+        TypeError: a non-integer count or seed.
+        RuntimeError: ``sampler="prioritized"`` without TorchRL's C++ extension (see module doc).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> rb = make_replay_buffer(100, 4, seed=0)
+        >>> _ = rb.extend(TensorDict({"obs": torch.arange(10.0).unsqueeze(-1)}, batch_size=[10]))
+        >>> sample = rb.sample()
+        >>> sample.batch_size, sample["obs"].shape, len(rb)
+        (torch.Size([4]), torch.Size([4, 1]), 10)
+        >>> rb2 = make_replay_buffer(100, 4, seed=0)
+        >>> rb2.load_state_dict(rb.state_dict())
+        >>> bool((rb2.sample()["index"] == rb.sample()["index"]).all())
+        True
+    """
+    _check_int("capacity", capacity, minimum=1)
+    _check_int("batch_size", batch_size, minimum=1)
+    if batch_size > capacity:
+        raise ValueError(f"batch_size={batch_size} must be <= capacity={capacity}")
+    if prefetch is not None:
+        _check_int("prefetch", prefetch, minimum=1)
+    if seed is not None:
+        _check_int("seed", seed, minimum=0)
+    if storage not in REPLAY_STORAGES:
+        raise ValueError(f"storage must be one of {REPLAY_STORAGES}, got {storage!r}")
+    if sampler not in REPLAY_SAMPLERS:
+        raise ValueError(f"sampler must be one of {REPLAY_SAMPLERS}, got {sampler!r}")
+
+    if storage == "lazy_tensor":
+        store = LazyTensorStorage(capacity, device=device)
+    else:
+        if scratch_dir is None:
+            scratch_dir = tempfile.mkdtemp(prefix="marl_manip_replay_")
+        # existsok: a resumed run reuses its scratch_dir; the contents come from the checkpoint.
+        store = LazyMemmapStorage(capacity, scratch_dir=scratch_dir, device=device, existsok=True)
+
+    if sampler == "uniform":
+        sample_from = RandomSampler()
+    else:
+        for name, value in (("alpha", alpha), ("beta", beta)):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"{name} must be a float >= 0, got {value!r}")
+        sample_from = _prioritized_sampler(capacity, float(alpha), float(beta))
+
+    generator = None
+    if seed is not None:
+        generator = torch.Generator()
+        generator.manual_seed(seed)
+    return TensorDictReplayBuffer(
+        storage=store,
+        sampler=sample_from,
+        batch_size=batch_size,
+        prefetch=prefetch,
+        generator=generator,
+        priority_key=priority_key,
+    )
+
+
+def _prioritized_sampler(capacity: int, alpha: float, beta: float) -> PrioritizedSampler:
+    reason = prioritized_replay_unavailable_reason()
+    if reason is not None:
+        raise RuntimeError(_NO_EXTENSION.format(torch=torch.__version__, reason=reason))
+    try:
+        return PrioritizedSampler(capacity, alpha=alpha, beta=beta)
+    except RuntimeError as err:  # TorchRL's bare "SumSegmentTreeFp32 is not available"
+        if "is not available" not in str(err):
+            raise
+        raise RuntimeError(
+            _NO_EXTENSION.format(torch=torch.__version__, reason=str(err))
+        ) from err
+
+
+def _check_int(name: str, value, *, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")

@@ -1,0 +1,69 @@
+"""End-to-end training runs of every algorithm with the sync and multiprocess collectors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from marl_manip.trainers.checkpoint import load_checkpoint
+from marl_manip.trainers.config import ALGOS, load_config
+from marl_manip.trainers.plotting import plot_runs
+from marl_manip.trainers.run_logger import read_csv
+from marl_manip.trainers.train import train
+
+
+def _check_run(summary: dict, cfg) -> None:
+    run = summary["run_dir"]
+    episodes = read_csv(f"{run}/episodes.csv")
+    assert summary["episodes"] >= cfg.episodes and not summary["interrupted"]
+    assert [r["episode"] for r in episodes] == list(range(1, summary["episodes"] + 1))
+    assert all(1 <= r["length"] <= cfg.env.horizon for r in episodes)
+    assert summary["updates"] > 0, "no gradient update happened"
+    evals = read_csv(f"{run}/eval.csv")
+    assert evals[0]["episode"] == 0 and evals[-1]["episode"] == summary["episodes"]
+    assert all(0.0 <= r["success_ratio"] <= 1.0 for r in evals)
+    state = load_checkpoint(summary["checkpoint"])
+    assert state["counters"]["episodes"] == summary["episodes"]
+    assert state["counters"]["frames"] == summary["frames"]
+    assert "replay" in state
+    assert json.loads(open(f"{run}/summary.json").read())["episodes"] == summary["episodes"]
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algo_trains_with_the_sync_collector(algo, tiny_overrides):
+    cfg = load_config(tiny_overrides(f"algo={algo}"))
+    summary = train(cfg)
+    _check_run(summary, cfg)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algo_trains_with_the_multiprocess_collector(algo, tiny_overrides):
+    cfg = load_config(tiny_overrides(f"algo={algo}", "collector=multiprocess", "collector.num_workers=2"))
+    summary = train(cfg)
+    _check_run(summary, cfg)
+
+
+def test_training_changes_the_weights_and_the_target_follows(tiny_overrides):
+    cfg = load_config(tiny_overrides("algo.target_update=hard", "algo.target_update_interval=1"))
+    summary = train(cfg)
+    state = load_checkpoint(summary["checkpoint"])["loss"]
+    online = {k: v for k, v in state.items() if k.startswith("value_network_params")}
+    target = {k.replace("target_", "", 1): v for k, v in state.items() if k.startswith("target_value_network_params")}
+    assert online and set(online) == set(target)
+    # With a hard copy after every update, the target equals the online network at the end.
+    assert all(torch.equal(online[k], target[k]) for k in online)
+
+
+def test_plot_writes_images_from_a_real_run(tiny_overrides, tmp_path):
+    summary = train(load_config(tiny_overrides()))
+    paths = plot_runs(summary["run_dir"], tmp_path / "plots")
+    for path in paths.values():
+        assert path.stat().st_size > 5_000, f"{path} is (nearly) empty"
+
+
+def test_da_rl_trains_with_the_ray_collector(tiny_overrides):
+    cfg = load_config(tiny_overrides("collector=ray", "collector.num_workers=2"))
+    summary = train(cfg)
+    _check_run(summary, cfg)
