@@ -1,0 +1,45 @@
+"""Batched, verified Nash equilibria of stage games, in torch.
+
+Public names:
+
+- :func:`solve_bimatrix` — equilibria of ``[*B, A1, A2]`` bimatrix games (pure enumeration,
+  batched Lemke–Howson, support enumeration), every pair verified.
+- :func:`solve_normal_form` — N-player games ``[*B, N, A1, ..., AN]``: pure equilibria, else a
+  fictitious-play ε-equilibrium with its gap.
+- :class:`NashValueOperator` — a no-grad TensorDict module mapping joint Q-values to Nash
+  strategies and values (GT-RL, eq. 7 of the paper).
+- :class:`BimatrixSolution`, :class:`NormalFormSolution` — frozen results.
+- Tolerance constants: :data:`NASH_TOL`, :data:`TIE_TOL`, :data:`PIVOT_TOL`, :data:`RATIO_TOL`,
+  :data:`MAX_PIVOTS`.
+"""
+
+from .normal_form import solve_normal_form
+from .operator import NashValueOperator
+from .pure import pure_equilibria
+from .result import BimatrixSolution, NormalFormSolution
+from .solve import solve_bimatrix
+from .tolerances import (
+    FICTITIOUS_PLAY_ITERS,
+    MAX_PIVOTS,
+    NASH_TOL,
+    PIVOT_TOL,
+    RATIO_TOL,
+    SUPPORT_ENUMERATION_MAX_PAIRS,
+    TIE_TOL,
+)
+
+__all__ = [
+    "solve_bimatrix",
+    "solve_normal_form",
+    "NashValueOperator",
+    "BimatrixSolution",
+    "NormalFormSolution",
+    "pure_equilibria",
+    "NASH_TOL",
+    "TIE_TOL",
+    "PIVOT_TOL",
+    "RATIO_TOL",
+    "MAX_PIVOTS",
+    "SUPPORT_ENUMERATION_MAX_PAIRS",
+    "FICTITIOUS_PLAY_ITERS",
+]

@@ -1,0 +1,99 @@
+"""Frozen result containers returned by the Nash solvers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class BimatrixSolution:
+    """A verified strategy pair for each game of a batch ``[*B]``.
+
+    Attributes:
+        pi1: player 1's mixed strategy ``[*B, A1]`` (non-negative, sums to 1).
+        pi2: player 2's mixed strategy ``[*B, A2]``.
+        values: ``[*B, 2]``, ``values[..., k] = pi1ᵀ M^k pi2``.
+        nash_gap: ``[*B]``, the larger regret of the two players,
+            ``max(max_i (M¹ pi2)_i - pi1ᵀM¹pi2, max_j (pi1ᵀM²)_j - pi1ᵀM²pi2)``, in payoff units.
+        converged: ``bool[*B]``, ``nash_gap <= tol * payoff range`` of that game. A ``False``
+            entry is *not* an equilibrium: it is the best pair found, returned with its gap.
+        pure: ``bool[*B]``, both strategies are one-hot.
+        num_iter: ``int64[*B]``, Lemke–Howson pivots spent on the game (summed over the labels
+            tried; 0 when a pure equilibrium or support enumeration settled it).
+        method: the ``method`` argument that produced the batch.
+        tol: the relative Nash-gap tolerance used for ``converged``.
+        tie_tol: the relative tie tolerance of the best-response masks.
+        pivot_tol: the Lemke–Howson pivot tolerance.
+        max_pivots: the Lemke–Howson pivot cap per path.
+    """
+
+    pi1: torch.Tensor
+    pi2: torch.Tensor
+    values: torch.Tensor
+    nash_gap: torch.Tensor
+    converged: torch.Tensor
+    pure: torch.Tensor
+    num_iter: torch.Tensor
+    method: str
+    tol: float
+    tie_tol: float
+    pivot_tol: float
+    max_pivots: int
+
+    @property
+    def residual(self) -> torch.Tensor:
+        """Alias of :attr:`nash_gap` (the QuantEcon-style name)."""
+        return self.nash_gap
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        """The batch shape ``[*B]``."""
+        return self.nash_gap.shape
+
+    def converged_frac(self) -> float:
+        """Fraction of games whose pair was verified (log it as ``nash/converged_frac``)."""
+        if self.converged.numel() == 0:
+            return 1.0
+        return float(self.converged.double().mean())
+
+
+@dataclass(frozen=True)
+class NormalFormSolution:
+    """A strategy profile for each N-player game of a batch ``[*B]``.
+
+    Attributes:
+        strategies: ``[*B, N, A_max]`` with ``A_max = max_i A_i``; row ``i`` holds player ``i``'s
+            mixed strategy over its ``A_i`` actions followed by zeros.
+        values: ``[*B, N]`` expected payoff of each player.
+        nash_gap: ``[*B]`` the largest regret over players, in payoff units.
+        converged: ``bool[*B]``, ``nash_gap <= tol * payoff range``.
+        pure: ``bool[*B]``, the profile is a pure equilibrium.
+        num_iter: ``int64[*B]`` fictitious-play iteration of the returned profile (0 for pure
+            equilibria).
+        num_actions: ``(A_1, ..., A_N)``.
+        tol: relative Nash-gap tolerance used for ``converged``.
+        tie_tol: relative tie tolerance of the best-response masks.
+    """
+
+    strategies: torch.Tensor
+    values: torch.Tensor
+    nash_gap: torch.Tensor
+    converged: torch.Tensor
+    pure: torch.Tensor
+    num_iter: torch.Tensor
+    num_actions: tuple[int, ...]
+    tol: float
+    tie_tol: float
+
+    @property
+    def residual(self) -> torch.Tensor:
+        """Alias of :attr:`nash_gap`."""
+        return self.nash_gap
+
+    def converged_frac(self) -> float:
+        """Fraction of games whose profile was verified."""
+        if self.converged.numel() == 0:
+            return 1.0
+        return float(self.converged.double().mean())

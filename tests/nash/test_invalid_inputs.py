@@ -1,0 +1,89 @@
+"""Bad input raises clear errors; nothing silently becomes NaN."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from marl_manip.nash import solve_bimatrix
+
+
+def _games(*shape):
+    return torch.rand(*shape, dtype=torch.float64), torch.rand(*shape, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_non_finite_payoff_names_first_bad_batch_index(bad):
+    m1, m2 = _games(3, 4, 5, 5)
+    m2[2, 1, 3, 0] = bad
+    m2[2, 3, 0, 0] = bad
+    with pytest.raises(ValueError, match=r"m2 .*first bad batch index is \(2, 1\)"):
+        solve_bimatrix(m1, m2)
+
+
+def test_non_finite_in_unbatched_game():
+    m1, m2 = _games(2, 2)
+    m1[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        solve_bimatrix(m1, m2)
+
+
+def test_shape_mismatch_quotes_both_shapes():
+    with pytest.raises(ValueError, match=r"\(4, 3, 3\).*\(4, 3, 2\)"):
+        solve_bimatrix(torch.rand(4, 3, 3), torch.rand(4, 3, 2))
+
+
+def test_one_dimensional_payoffs_rejected():
+    with pytest.raises(ValueError, match=r"\[\*B, A1, A2\]"):
+        solve_bimatrix(torch.rand(3), torch.rand(3))
+
+
+def test_empty_action_set_rejected():
+    with pytest.raises(ValueError, match="at least one action"):
+        solve_bimatrix(torch.rand(2, 0, 3), torch.rand(2, 0, 3))
+
+
+def test_non_tensor_rejected():
+    with pytest.raises(TypeError, match="torch.Tensor"):
+        solve_bimatrix([[1.0]], torch.ones(1, 1))
+
+
+def test_integer_dtype_rejected():
+    with pytest.raises(TypeError, match="float32 or float64"):
+        solve_bimatrix(torch.ones(2, 2, dtype=torch.long), torch.ones(2, 2, dtype=torch.long))
+
+
+def test_mixed_dtypes_rejected():
+    with pytest.raises(TypeError, match="same dtype"):
+        solve_bimatrix(torch.ones(2, 2), torch.ones(2, 2, dtype=torch.float64))
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"method": "simplex"}, "method must be one of"),
+        ({"selection": "best"}, "selection must be one of"),
+        ({"labels": 4}, r"labels must be .* \[0, 4\)"),
+        ({"labels": "some"}, "labels must be"),
+        ({"tol": 0.0}, r"tol must lie in \(0, inf\)"),
+        ({"tol": float("nan")}, "tol must lie"),
+        ({"max_pivots": 0}, "max_pivots must be >= 1"),
+        ({"backend": "cuda"}, "backend must be one of"),
+    ],
+)
+def test_bad_options_rejected(kwargs, match):
+    m1, m2 = _games(2, 2)
+    with pytest.raises(ValueError, match=match):
+        solve_bimatrix(m1, m2, **kwargs)
+
+
+def test_support_enumeration_refuses_large_games():
+    m1, m2 = _games(1, 9, 9)
+    with pytest.raises(ValueError, match="SUPPORT_ENUMERATION_MAX_PAIRS"):
+        solve_bimatrix(m1, m2, method="support_enumeration")
+
+
+def test_overflowing_range_rejected():
+    m1 = torch.tensor([[-1e308, 1e308], [0.0, 0.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match="overflows"):
+        solve_bimatrix(m1, m1.clone())
