@@ -5,12 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential, dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
-from torchrl.objectives.value import ValueEstimatorBase
+from torchrl.objectives.utils import distance_loss
 
 from marl_manip.losses._utils import (
     GreedyStateValue,
@@ -18,14 +16,14 @@ from marl_manip.losses._utils import (
     check_shape,
     expand_group_flag,
     reduce_per_agent,
-    refresh_sequence_keys,
 )
+from marl_manip.losses.group_q import GroupQLoss
 
 LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 REDUCTIONS = ("none", "mean", "sum")
 
 
-class IndependentQLoss(LossModule):
+class IndependentQLoss(GroupQLoss):
     r"""Independent Q-learning for a group of agents, each on its own reward (DA-RL).
 
     Each agent ``k`` has a Q head ``Q^k(s, a^k)`` (one output per agent: ``[*B, n_agents, A]``)
@@ -142,17 +140,6 @@ class IndependentQLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
-    out_keys = ["loss"]
-    SUPPORTED_VALUE_ESTIMATORS = (
-        ValueEstimators.TD0,
-        ValueEstimators.TD1,
-        ValueEstimators.TDLambda,
-    )
-
-    value_network: TensorDictModule
-    value_network_params: TensorDictParams
-    target_value_network_params: TensorDictParams
 
     def __init__(
         self,
@@ -179,65 +166,9 @@ class IndependentQLoss(LossModule):
             create_target_params=self.delay_value,
         )
 
-    # ----------------------------------------------------------------- keys
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        refresh_sequence_keys(self.value_network)  # the value stage reads tensor_keys
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(**self._estimator_keys())
-        self._set_in_keys()
-
-    def _estimator_keys(self) -> dict:
-        keys = self.tensor_keys
-        return {
-            "advantage": keys.advantage,
-            "value_target": keys.value_target,
-            "value": keys.value,
-            "reward": keys.reward,
-            "done": keys.done,
-            "terminated": keys.terminated,
-            "steps_to_next_obs": keys.steps_to_next_obs,
-        }
-
-    def _set_in_keys(self):
-        net_in_keys = self.value_network.module[0].in_keys
-        keys = [
-            self.tensor_keys.action,
-            ("next", self.tensor_keys.reward),
-            ("next", self.tensor_keys.done),
-            ("next", self.tensor_keys.terminated),
-            *net_in_keys,
-            *[("next", key) for key in net_in_keys],
-        ]
-        self._in_keys = list(dict.fromkeys(keys))
-
-    @property
-    def in_keys(self):
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        if value_type is None:
-            value_type = self.default_value_estimator
-        if isinstance(value_type, ValueEstimatorBase) or (
-            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
-        ):
-            return LossModule.make_value_estimator(self, value_type, **hyperparams)
-        dispatch_value_estimator(
-            self,
-            value_type,
-            supported=self.SUPPORTED_VALUE_ESTIMATORS,
-            tensor_keys=self._estimator_keys(),
-            value_network=self.value_network,
-            **hyperparams,
-        )
-        return self
-
     # -------------------------------------------------------------- forward
     def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
-        with params.to_module(self.value_network, preserve_module_state=False):
-            self.value_network.module[0](tensordict)
-        return tensordict.get(self.tensor_keys.action_value)
+        return self._network_output(tensordict, params, self.tensor_keys.action_value)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:

@@ -7,14 +7,12 @@ import time
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential, dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
-from torchrl.objectives.value import ValueEstimatorBase
 
-from marl_manip.losses._utils import check_action_range, refresh_sequence_keys
+from marl_manip.losses._utils import check_action_range
+from marl_manip.losses.group_q import GroupQLoss
 from marl_manip.losses.independent_q import (
     _categorical_action,
     _check_options,
@@ -71,7 +69,7 @@ class NashStateValue(TensorDictModuleBase):
         return tensordict
 
 
-class NashQLoss(LossModule):
+class NashQLoss(GroupQLoss):
     r"""Nash-Q learning on joint-action Q values (GT-RL, eq. 7 of the paper).
 
     Each agent ``k`` has a joint-action Q ``Q^k(s, a^1, a^2)`` (network output
@@ -199,17 +197,6 @@ class NashQLoss(LossModule):
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
-    out_keys = ["loss"]
-    SUPPORTED_VALUE_ESTIMATORS = (
-        ValueEstimators.TD0,
-        ValueEstimators.TD1,
-        ValueEstimators.TDLambda,
-    )
-
-    value_network: TensorDictModule
-    value_network_params: TensorDictParams
-    target_value_network_params: TensorDictParams
 
     def __init__(
         self,
@@ -241,65 +228,9 @@ class NashQLoss(LossModule):
             create_target_params=self.delay_value,
         )
 
-    # ----------------------------------------------------------------- keys
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        refresh_sequence_keys(self.value_network)  # the value stage reads tensor_keys
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(**self._estimator_keys())
-        self._set_in_keys()
-
-    def _estimator_keys(self) -> dict:
-        keys = self.tensor_keys
-        return {
-            "advantage": keys.advantage,
-            "value_target": keys.value_target,
-            "value": keys.value,
-            "reward": keys.reward,
-            "done": keys.done,
-            "terminated": keys.terminated,
-            "steps_to_next_obs": keys.steps_to_next_obs,
-        }
-
-    def _set_in_keys(self):
-        net_in_keys = self.value_network.module[0].in_keys
-        keys = [
-            self.tensor_keys.action,
-            ("next", self.tensor_keys.reward),
-            ("next", self.tensor_keys.done),
-            ("next", self.tensor_keys.terminated),
-            *net_in_keys,
-            *[("next", key) for key in net_in_keys],
-        ]
-        self._in_keys = list(dict.fromkeys(keys))
-
-    @property
-    def in_keys(self):
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        if value_type is None:
-            value_type = self.default_value_estimator
-        if isinstance(value_type, ValueEstimatorBase) or (
-            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
-        ):
-            return LossModule.make_value_estimator(self, value_type, **hyperparams)
-        dispatch_value_estimator(
-            self,
-            value_type,
-            supported=self.SUPPORTED_VALUE_ESTIMATORS,
-            tensor_keys=self._estimator_keys(),
-            value_network=self.value_network,
-            **hyperparams,
-        )
-        return self
-
     # -------------------------------------------------------------- forward
     def _joint_q(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
-        with params.to_module(self.value_network, preserve_module_state=False):
-            self.value_network.module[0](tensordict)
-        return tensordict.get(self.tensor_keys.joint_action_value)
+        return self._network_output(tensordict, params, self.tensor_keys.joint_action_value)
 
     def _check_joint_q(self, q: torch.Tensor, group_shape: torch.Size) -> None:
         n_lead = len(group_shape)  # [*B, n_agents]
