@@ -1,4 +1,7 @@
-"""Run every benchmark script in this folder, one after the other (``make bench``).
+"""Run the speed benchmarks, one after the other (``make bench``).
+
+The learning experiments (``paper_reproduction.py``, ``scaling.py``) are run on their own: see
+``BENCHMARKS.md``.
 
     python benchmarks/run_all.py            # full runs
     python benchmarks/run_all.py --quick    # smoke runs
@@ -11,11 +14,12 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+SPEED_BENCHMARKS = ("env_throughput.py", "nash_throughput.py", "learner_step.py")
 
 
 def main() -> int:
     extra = sys.argv[1:]
-    scripts = sorted(p for p in HERE.glob("*.py") if p.name != Path(__file__).name)
+    scripts = [HERE / name for name in SPEED_BENCHMARKS]
     failed = []
     for script in scripts:
         print(f"\n=== {script.name} {' '.join(extra)}", flush=True)

@@ -28,6 +28,19 @@ EPISODE_FIELDS = ("episode", "frames", "system_return", "mean_system_reward", "s
 EVAL_FIELDS = ("episode", "frames", "success_ratio", "system_return")
 
 
+def _flatten(tree: dict, prefix: str = "") -> dict[str, int | float | str | bool]:
+    """``{"algo": {"lr": 1e-3}} -> {"algo.lr": 1e-3}``; lists and ``None`` as strings (TensorBoard's
+    hparams take scalars only)."""
+    flat = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{name}."))
+        else:
+            flat[name] = value if isinstance(value, int | float | str | bool) else str(value)
+    return flat
+
+
 def read_csv(path: str | Path) -> list[dict[str, float]]:
     """Rows of a run CSV as floats (missing file: no rows)."""
     path = Path(path)
@@ -54,7 +67,7 @@ class RunLogger:
         self._episodes = self._open("episodes.csv", self.episode_fields, resume_episode)
         self._evals = self._open("eval.csv", EVAL_FIELDS, resume_episode)
         self.backends = [self._make_backend(name, cfg) for name in cfg.logger.backends]
-        hparams = dataclasses.asdict(cfg)
+        hparams = _flatten(dataclasses.asdict(cfg))
         for backend in self.backends:
             backend.log_hparams(hparams)
 

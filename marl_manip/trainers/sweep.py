@@ -66,11 +66,12 @@ def load_sweep(config_name: str = "default", overrides: list[str] | tuple[str, .
 
 
 def sweep_runs(cfg: SweepConfig) -> list[SweepRun]:
-    """Every run of the sweep: the grid, then the extra runs."""
+    """Every run of the sweep, seed-major (every configuration gets seed 0 before any gets seed 1), so
+    a sweep stopped early is still balanced across configurations."""
     root = Path(cfg.runs_dir)
     combos = [(a, r) for a in cfg.algos for r in cfg.rewards]
     combos += [(a, r) for a in cfg.extra.algos for r in cfg.extra.rewards if (a, r) not in combos]
-    return [SweepRun(a, r, s, root / f"{a}_{r}" / f"s{s}") for a, r in combos for s in cfg.seeds]
+    return [SweepRun(a, r, s, root / f"{a}_{r}" / f"s{s}") for s in cfg.seeds for a, r in combos]
 
 
 def run_sweep(cfg: SweepConfig) -> list[dict]:

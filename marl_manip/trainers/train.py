@@ -13,6 +13,7 @@ import functools
 import json
 import math
 import random
+import resource
 import signal
 import time
 from collections import deque
@@ -285,6 +286,7 @@ def train(cfg: TrainConfig) -> dict:
         "final_success": last_eval["success_ratio"], "interrupted": interrupted,
         "video": str(video) if video else None,
         "wall_clock_s": prior_wall + time.perf_counter() - start,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # Linux: KiB
     }
     if not interrupted:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -1,0 +1,78 @@
+"""Collect the paper sweep's runs into ``benchmarks/results/paper_reproduction.json`` and the figures.
+
+    marl-manip sweep --config-name paper                     # the runs (resumable)
+    python benchmarks/paper_reproduction.py [--runs runs/paper] [--out benchmarks/results] [--docs docs]
+
+Per run: ``algo, reward, seed, episodes, episodes_to_80`` (first greedy evaluation with success
+ratio >= 0.8, ``null`` if never), ``final_success`` and ``wall_clock_s``; per (algo, reward): the
+mean and 95% interval across seeds of Figure 2's system reward and Figure 3's success ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_runs
+from marl_manip.trainers.run_logger import read_csv
+
+COMMAND = "marl-manip sweep --config-name paper && python benchmarks/paper_reproduction.py"
+
+
+def run_entry(run: Path) -> dict | None:
+    summary_path = run / "summary.json"
+    if not summary_path.is_file():
+        return None  # unfinished
+    cfg = json.loads((run / "config.json").read_text())
+    summary = json.loads(summary_path.read_text())
+    evals = read_csv(run / "eval.csv")
+    reached = [r["episode"] for r in evals if r["success_ratio"] >= 0.8]
+    return {
+        "algo": cfg["algo"]["name"], "reward": cfg["reward"]["name"], "seed": cfg["seed"],
+        "episodes": summary["episodes"], "episodes_to_80": int(reached[0]) if reached else None,
+        "final_success": summary["final_success"], "wall_clock_s": round(summary["wall_clock_s"], 1),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", default="runs/paper")
+    parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--docs", default="docs")
+    args = parser.parse_args()
+    runs = find_runs(args.runs)
+    finished = [run for run in runs if (run / "summary.json").is_file()]
+    entries = [e for e in map(run_entry, finished) if e is not None]
+    curves = aggregate_curves(finished)
+    result = {
+        "command": COMMAND,
+        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, 2 cores, no GPU; "
+                   f"python {platform.python_version()}",
+        "runs": sorted(entries, key=lambda e: (e["algo"], e["reward"], e["seed"])),
+        "curves": curves,
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "paper_reproduction.json").write_text(json.dumps(result, indent=1))
+    figures = plot_runs(args.runs, Path(args.docs))
+    for path in figures.values():
+        shutil.move(str(path), Path(args.docs) / f"paper_{path.name}")
+    groups: dict[tuple, list[dict]] = {}
+    for e in entries:
+        groups.setdefault((e["algo"], e["reward"]), []).append(e)
+    print("| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) | wall clock s (mean) |")
+    print("|---|---|---|---|---|---|---|")
+    for (algo, reward), es in sorted(groups.items()):
+        reached = [e["episodes_to_80"] for e in es if e["episodes_to_80"] is not None]
+        med = f"{np.median(reached):.0f}" if reached else "never"
+        print(f"| {algo} | {reward} | {len(es)} | {len(reached)}/{len(es)} | {med} | "
+              f"{np.mean([e['final_success'] for e in es]):.2f} | {np.mean([e['wall_clock_s'] for e in es]):.0f} |")
+
+
+if __name__ == "__main__":
+    main()
