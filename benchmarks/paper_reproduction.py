@@ -13,14 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import shutil
 from pathlib import Path
 
 import numpy as np
 
-from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_runs
+from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_curves
 from marl_manip.trainers.run_logger import read_csv
 
+PAPER_ALGOS = ("da_rl", "gt_rl")
 COMMAND = "marl-manip sweep --config-name paper && python benchmarks/paper_reproduction.py"
 
 
@@ -59,9 +59,10 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "paper_reproduction.json").write_text(json.dumps(result, indent=1))
-    figures = plot_runs(args.runs, Path(args.docs))
-    for path in figures.values():
-        shutil.move(str(path), Path(args.docs) / f"paper_{path.name}")
+    paper = {k: v for k, v in curves.items() if k.split("/")[0] in PAPER_ALGOS}
+    baselines = {k: v for k, v in curves.items() if k.split("/")[1] == "rs1"}
+    plot_curves(paper, args.docs, prefix="paper_")
+    plot_curves(baselines, args.docs, prefix="baselines_rs1_")
     groups: dict[tuple, list[dict]] = {}
     for e in entries:
         groups.setdefault((e["algo"], e["reward"]), []).append(e)

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from marl_manip.trainers.run_logger import read_csv  # noqa: E402
 
-__all__ = ["find_runs", "aggregate_curves", "plot_runs", "mean_ci95"]
+__all__ = ["find_runs", "aggregate_curves", "plot_curves", "plot_runs", "mean_ci95"]
 
 # Two-sided 97.5% quantiles of Student's t for 1..30 degrees of freedom (normal beyond).
 _T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
@@ -95,14 +95,10 @@ def _curve(grid: np.ndarray, ys: np.ndarray) -> dict[str, list[float]]:
     return {"episode": grid.tolist(), "mean": mean.tolist(), "low": low.tolist(), "high": high.tolist()}
 
 
-def plot_runs(runs_dir: str | Path, out_dir: str | Path | None = None) -> dict[str, Path]:
-    """Write ``figure2_learning_curve.png`` and ``figure3_success_ratio.png`` into ``out_dir``
-    (default ``runs_dir``) and return their paths."""
-    runs = find_runs(runs_dir)
-    if not runs:
-        raise FileNotFoundError(f"no finished or running runs (config.json + episodes.csv) under {str(runs_dir)!r}")
-    curves = aggregate_curves(runs)
-    out = Path(out_dir or runs_dir)
+def plot_curves(curves: dict[str, dict], out_dir: str | Path, prefix: str = "") -> dict[str, Path]:
+    """Write ``{prefix}figure2_learning_curve.png`` and ``{prefix}figure3_success_ratio.png`` from
+    :func:`aggregate_curves` output; returns their paths."""
+    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
     for key, name, ylabel in (("system_reward", "figure2_learning_curve.png", "sum of agents' mean reward"),
@@ -112,8 +108,11 @@ def plot_runs(runs_dir: str | Path, out_dir: str | Path | None = None) -> dict[s
             if key not in entry:
                 continue
             c = entry[key]
+            low, high = np.array(c["low"]), np.array(c["high"])
+            if key == "success_ratio":  # a ratio's interval stays inside [0, 1]
+                low, high = low.clip(0, 1), high.clip(0, 1)
             line, = ax.plot(c["episode"], c["mean"], label=f"{label} ({entry['seeds']} seeds)")
-            ax.fill_between(c["episode"], c["low"], c["high"], color=line.get_color(), alpha=0.2)
+            ax.fill_between(c["episode"], low, high, color=line.get_color(), alpha=0.15)
         ax.set_xlabel("episode")
         ax.set_ylabel(ylabel)
         if key == "success_ratio":
@@ -121,7 +120,16 @@ def plot_runs(runs_dir: str | Path, out_dir: str | Path | None = None) -> dict[s
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
-        paths[key] = out / name
+        paths[key] = out / f"{prefix}{name}"
         fig.savefig(paths[key])
         plt.close(fig)
     return paths
+
+
+def plot_runs(runs_dir: str | Path, out_dir: str | Path | None = None) -> dict[str, Path]:
+    """Figures 2 and 3 of every run under ``runs_dir`` (finished or not), written into ``out_dir``
+    (default ``runs_dir``); returns their paths."""
+    runs = find_runs(runs_dir)
+    if not runs:
+        raise FileNotFoundError(f"no finished or running runs (config.json + episodes.csv) under {str(runs_dir)!r}")
+    return plot_curves(aggregate_curves(runs), out_dir or runs_dir)
