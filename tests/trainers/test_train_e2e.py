@@ -13,6 +13,8 @@ from marl_manip.trainers.plotting import plot_runs
 from marl_manip.trainers.run_logger import read_csv
 from marl_manip.trainers.train import train
 
+from .conftest import TINY
+
 
 def _check_run(summary: dict, cfg) -> None:
     run = summary["run_dir"]
@@ -67,3 +69,13 @@ def test_da_rl_trains_with_the_ray_collector(tiny_overrides):
     cfg = load_config(tiny_overrides("collector=ray", "collector.num_workers=2"))
     summary = train(cfg)
     _check_run(summary, cfg)
+
+
+def test_same_seed_same_numbers(tmp_path):
+    def run(name: str, seed: int) -> list[dict]:
+        summary = train(load_config([*TINY, f"run_dir={tmp_path / name}", f"seed={seed}"]))
+        return read_csv(f"{summary['run_dir']}/episodes.csv")
+
+    first = run("first", 5)
+    assert run("again", 5) == first, "same seed and config gave different episodes"
+    assert run("other", 6) != first, "the seed had no effect"
