@@ -140,6 +140,10 @@ def train(cfg: TrainConfig) -> dict:
     proto_env = make_env(seed=env_seed)
     eval_env = CooperativeCarryEnv(num_envs=cfg.eval_episodes, seed=cfg.seed + 99_991, **env_kwargs)
     alg = build_algorithm(cfg, proto_env)
+    # What the policy writes only for acting (Q values, strategies) stays out of the replay buffer:
+    # the loss recomputes it, and a joint Q is |A|^N floats per agent per frame.
+    acting_only = [k for k in alg.policy.out_keys
+                   if k not in alg.loss.in_keys and k not in proto_env.action_keys]
     optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
     buffer = make_replay_buffer(
         cfg.replay.capacity, cfg.algo.batch_size, storage=cfg.replay.storage,
@@ -206,7 +210,7 @@ def train(cfg: TrainConfig) -> dict:
             recent_success.extend(r["success"] for r in rows)
 
             # -- store, then learn: `utd` gradient steps per batch once the buffer can fill a minibatch
-            buffer.extend(batch.reshape(-1))
+            buffer.extend(batch.exclude(*acting_only).reshape(-1))
             outputs = []
             if len(buffer) >= max(cfg.algo.batch_size, cfg.collector.init_random_frames):
                 for _ in range(cfg.algo.utd):

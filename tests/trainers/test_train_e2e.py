@@ -79,3 +79,10 @@ def test_same_seed_same_numbers(tmp_path):
     first = run("first", 5)
     assert run("again", 5) == first, "same seed and config gave different episodes"
     assert run("other", 6) != first, "the seed had no effect"
+
+
+def test_replay_holds_transitions_not_the_acting_q_values(tiny_overrides):
+    summary = train(load_config(tiny_overrides("algo=gt_rl")))
+    stored = set(load_checkpoint(summary["checkpoint"])["replay"]["_storage"]["_storage"])
+    assert {"agents.action", "agents.observation", "next.agents.reward", "next.done"} <= stored
+    assert not stored & {"agents.joint_action_value", "agents.nash_strategy"}, sorted(stored)
