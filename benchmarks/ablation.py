@@ -29,6 +29,7 @@ VARIANTS = {
     "soft target updates (tau 0.01)": ["algo.target_update=soft"],
     "l2 loss (was smooth_l1)": ["algo.loss_function=l2"],
     "defaults (GT-RL)": ["algo=gt_rl"],
+    "soft target updates (GT-RL)": ["algo=gt_rl", "algo.target_update=soft"],
 }
 
 

@@ -36,7 +36,7 @@ from marl_manip.trainers.checkpoint import (
     set_rng_state,
 )
 from marl_manip.trainers.config import TrainConfig
-from marl_manip.trainers.run_logger import RunLogger
+from marl_manip.trainers.run_logger import RunLogger, read_csv
 
 __all__ = ["train", "EpisodeTracker"]
 
@@ -187,7 +187,12 @@ def train(cfg: TrainConfig) -> dict:
     # ---------------------------------------------------------------- the loop
     tracker = EpisodeTracker()
     recent_success: deque[int] = deque(maxlen=100)
-    last_eval = evaluate() if not resume else {"episode": -1, "success_ratio": float("nan")}
+    if resume:  # the last evaluation before the stop, if it was at the checkpoint's episode count
+        previous = read_csv(run_dir / "eval.csv")
+        last_eval = previous[-1] if previous and previous[-1]["episode"] == counters["episodes"] else {
+            "episode": -1, "success_ratio": float("nan")}
+    else:
+        last_eval = evaluate()
     next_eval = (counters["episodes"] // cfg.eval_every_episodes + 1) * cfg.eval_every_episodes
     next_ckpt = (counters["episodes"] // cfg.checkpoint_every_episodes + 1) * cfg.checkpoint_every_episodes
     bar = tqdm(total=cfg.episodes, initial=min(counters["episodes"], cfg.episodes), unit="ep",
@@ -200,7 +205,7 @@ def train(cfg: TrainConfig) -> dict:
     start, start_frames = time.perf_counter(), counters["frames"]
     prior_wall = ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0
     try:
-        for batch in collector:
+        for batch in collector if counters["episodes"] < cfg.episodes else ():  # a finished run resumes as is
             # -- bookkeeping: episodes that ended in this batch (Figure 2's data)
             rows = tracker.update(batch, counters["episodes"], counters["frames"])
             counters["frames"] += batch.numel()

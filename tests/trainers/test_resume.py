@@ -74,3 +74,13 @@ def test_ctrl_c_saves_and_exits_cleanly(tiny_overrides, tmp_path):
     assert state["counters"]["episodes"] >= before["counters"]["episodes"]
     assert not (run / "summary.json").exists()
     _assert_consistent(run, state["counters"]["episodes"])
+
+
+def test_resuming_a_finished_run_changes_nothing(tiny_overrides, tmp_path):
+    first = train(load_config(tiny_overrides()))
+    rows = read_csv(tmp_path / "run" / "episodes.csv")
+    evals = read_csv(tmp_path / "run" / "eval.csv")
+    again = train(load_config(tiny_overrides("resume=true")))
+    assert (again["episodes"], again["frames"], again["updates"]) == (first["episodes"], first["frames"], first["updates"])
+    assert read_csv(tmp_path / "run" / "episodes.csv") == rows
+    assert read_csv(tmp_path / "run" / "eval.csv") == evals, "a finished run was evaluated again"
