@@ -21,14 +21,17 @@ import numpy as np
 
 from marl_manip.trainers.run_logger import read_csv
 
+# The baseline is the default job as it stood before this ablation (hard target copies every 100
+# updates); "soft target updates" is what the defaults use now.
+HARD = ["algo.target_update=hard"]
 VARIANTS = {
-    "defaults (DA-RL)": [],
-    "eps annealed over 100k frames (was 40k)": ["algo.eps_anneal_frames=100000"],
-    "1 update per batch (utd 8 -> 1)": ["algo.utd=1"],
-    "no double DQN": ["algo.double_dqn=false"],
+    "hard target updates, the baseline (DA-RL)": HARD,
+    "eps annealed over 100k frames (was 40k)": [*HARD, "algo.eps_anneal_frames=100000"],
+    "1 update per batch (utd 8 -> 1)": [*HARD, "algo.utd=1"],
+    "no double DQN": [*HARD, "algo.double_dqn=false"],
     "soft target updates (tau 0.01)": ["algo.target_update=soft"],
-    "l2 loss (was smooth_l1)": ["algo.loss_function=l2"],
-    "defaults (GT-RL)": ["algo=gt_rl"],
+    "l2 loss (was smooth_l1)": [*HARD, "algo.loss_function=l2"],
+    "hard target updates (GT-RL)": ["algo=gt_rl", *HARD],
     "soft target updates (GT-RL)": ["algo=gt_rl", "algo.target_update=soft"],
 }
 

@@ -94,7 +94,7 @@ class AlgoConfig:
     double_dqn: bool = True
     value_estimator: str = "td0"  # td0 | td1 | td_lambda
     lmbda: float = 0.9
-    target_update: str = "hard"  # hard | soft
+    target_update: str = "soft"  # soft (Polyak, tau) | hard (copy every target_update_interval)
     target_update_interval: int = 100  # updates between hard copies
     tau: float = 0.01  # soft update rate
     max_grad_norm: float = 10.0
