@@ -117,7 +117,7 @@ class CollectorConfig:
     kind: str = "sync"
     frames_per_batch: int = 320
     num_workers: int = 2
-    init_random_frames: int = 1_000
+    init_random_frames: int = 1_280  # a multiple of frames_per_batch (TorchRL rounds up to one)
 
 
 @dataclass
