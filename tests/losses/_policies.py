@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
 
@@ -45,3 +46,19 @@ def gt_rl(env, n_agents: int, n_actions: int, obs_dim: int):
     loss = NashQLoss(qnet)
     loss.make_value_estimator(gamma=0.95)
     return policy, loss
+
+
+def check_one_update(env, method, n_agents: int, n_actions: int, steps: int, source: str) -> None:
+    """Roll out ``method``'s policy for ``steps`` on ``env``, take one loss step, and assert the loss,
+    gradients, per-agent terms and priority are what every TorchRL multi-agent env should give."""
+    obs_dim = env.observation_spec[OBS].shape[-1]
+    policy, loss = method(env, n_agents, n_actions, obs_dim)
+    data = env.rollout(steps, policy, break_when_any_done=False).reshape(-1)
+    out = loss(data)
+    out["loss"].backward()
+    grads = [p.grad for p in loss.parameters() if p.grad is not None]
+    assert torch.isfinite(out["loss"]), f"loss is not finite on {source} data"
+    assert grads and all(torch.isfinite(g).all() for g in grads), "gradients not finite"
+    assert any(g.abs().sum() > 0 for g in grads), "no gradient reached the Q network"
+    assert out["agents", "loss"].shape == (n_agents,), "per-agent loss terms missing"
+    assert data["td_error"].shape == (data.numel(),), "priority must be [*B]"

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from _policies import da_rl, gt_rl
+from _policies import check_one_update, da_rl, gt_rl
 from torchrl.envs.libs.vmas import VmasEnv
 
 NUM_ENVS, STEPS, N_AGENTS = 8, 4, 2
@@ -23,13 +23,4 @@ def test_one_update_on_a_vmas_navigation_rollout(method):
     )
     assert "done" in env.done_keys and ("agents", "done") not in env.done_keys
     n_actions = env.full_action_spec_unbatched["agents", "action"].space.n
-    obs_dim = env.observation_spec["agents", "observation"].shape[-1]
-    policy, loss = method(env, N_AGENTS, n_actions, obs_dim)
-    data = env.rollout(STEPS, policy, break_when_any_done=False).reshape(-1)
-    out = loss(data)
-    out["loss"].backward()
-    grads = [p.grad for p in loss.parameters() if p.grad is not None]
-    assert torch.isfinite(out["loss"]), "loss is not finite on VMAS data"
-    assert grads and all(torch.isfinite(g).all() for g in grads), "gradients not finite"
-    assert out["agents", "loss"].shape == (N_AGENTS,), "per-agent loss terms missing"
-    assert data["td_error"].shape == (NUM_ENVS * STEPS,), "priority must be [*B]"
+    check_one_update(env, method, N_AGENTS, n_actions, STEPS, "VMAS")
