@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marl_manip.trainers.run_logger import read_csv
+from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
 
 # The baseline is the default job as it stood before this ablation (hard target copies every 100
 # updates); "soft target updates" is what the defaults use now.
@@ -47,8 +47,7 @@ def run(name: str, overrides: list[str], seed: int, episodes: int, root: Path) -
         return {"variant": name, "seed": seed, "error": code}
     summary = json.loads((run_dir / "summary.json").read_text())
     evals = read_csv(run_dir / "eval.csv")
-    reached = [r["episode"] for r in evals if r["success_ratio"] >= 0.9]
-    return {"variant": name, "seed": seed, "episodes_to_90": int(reached[0]) if reached else None,
+    return {"variant": name, "seed": seed, "episodes_to_90": first_episode_reaching(evals, 0.9),
             "final_success": summary["final_success"], "wall_clock_s": round(summary["wall_clock_s"], 1)}
 
 

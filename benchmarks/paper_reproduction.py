@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_curves
-from marl_manip.trainers.run_logger import read_csv
+from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
 
 PAPER_ALGOS = ("da_rl", "gt_rl")
 COMMAND = "marl-manip sweep --config-name paper && python benchmarks/paper_reproduction.py"
@@ -31,10 +31,9 @@ def run_entry(run: Path) -> dict | None:
     cfg = json.loads((run / "config.json").read_text())
     summary = json.loads(summary_path.read_text())
     evals = read_csv(run / "eval.csv")
-    reached = [r["episode"] for r in evals if r["success_ratio"] >= 0.8]
     return {
         "algo": cfg["algo"]["name"], "reward": cfg["reward"]["name"], "seed": cfg["seed"],
-        "episodes": summary["episodes"], "episodes_to_80": int(reached[0]) if reached else None,
+        "episodes": summary["episodes"], "episodes_to_80": first_episode_reaching(evals, 0.8),
         "final_success": summary["final_success"], "wall_clock_s": round(summary["wall_clock_s"], 1),
     }
 

@@ -25,7 +25,7 @@ import torch
 from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.trainers.algorithms import build_algorithm
 from marl_manip.trainers.config import load_config
-from marl_manip.trainers.run_logger import read_csv
+from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
 
 
 def learner_ms(overrides: list[str], updates: int = 20) -> tuple[float, int, float | None]:
@@ -83,9 +83,8 @@ def main() -> None:
             else:
                 summary = json.loads((run_dir / "summary.json").read_text())
                 evals = read_csv(run_dir / "eval.csv")
-                reached = [r["episode"] for r in evals if r["success_ratio"] >= 0.8]
                 row.update(final_success=summary["final_success"], best_success=max(r["success_ratio"] for r in evals),
-                           episodes_to_80=int(reached[0]) if reached else None,
+                           episodes_to_80=first_episode_reaching(evals, 0.8),
                            wall_clock_s=round(summary["wall_clock_s"], 1),
                            peak_rss_mb=round(summary["peak_rss_mb"], 1))
             rows.append(row)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from marl_manip.trainers.config import TrainConfig
 
-__all__ = ["RunLogger", "EPISODE_FIELDS", "EVAL_FIELDS", "read_csv"]
+__all__ = ["RunLogger", "EPISODE_FIELDS", "EVAL_FIELDS", "first_episode_reaching", "read_csv"]
 
 EPISODE_FIELDS = ("episode", "frames", "system_return", "mean_system_reward", "success", "length")
 EVAL_FIELDS = ("episode", "frames", "success_ratio", "system_return")
@@ -48,6 +48,11 @@ def read_csv(path: str | Path) -> list[dict[str, float]]:
         return []
     with path.open(newline="") as f:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def first_episode_reaching(evals: list[dict[str, float]], threshold: float) -> int | None:
+    """The first evaluation's episode whose success ratio is ``>= threshold`` (``None`` if never)."""
+    return next((int(r["episode"]) for r in evals if r["success_ratio"] >= threshold), None)
 
 
 class RunLogger:
