@@ -133,6 +133,7 @@ class CooperativeCarryEnv(EnvBase):
         self._renderer: mujoco.Renderer | None = None
         # Dynamic resets let the arms settle into the welds for this long before the episode starts.
         self._settle_steps = round(_SETTLE_TIME / self._mj_physics.model.opt.timestep)
+        self._scratch = mujoco.MjData(self.physics.model)  # forward kinematics off the live instances
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -204,7 +205,7 @@ class CooperativeCarryEnv(EnvBase):
 
     def _free_object_poses(self, q0: torch.Tensor) -> np.ndarray:
         """Object pose ``[len, 7]`` consistent with the end effectors at joints ``q0 [len, N, J]``."""
-        data = mujoco.MjData(self.physics.model)
+        data = self._scratch
         out = np.zeros((len(q0), 7))
         for row, q in enumerate(q0.reshape(len(q0), -1).numpy()):
             data.qpos[self._idx["qpos_adr"]] = q
