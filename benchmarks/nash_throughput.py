@@ -178,13 +178,13 @@ def main() -> None:
     p.add_argument("--nashpy-games", type=int, default=100)
     p.add_argument("--nashpy-actions", type=int, nargs="+", default=[15])
     p.add_argument("--nashpy-timeout", type=float, default=1.0, help="seconds per game")
-    p.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
     p.add_argument(
-        "--numba-threads",
+        "--torch-threads",
         type=int,
         default=1,
-        help="> 1 turns on marl_manip.nash.numba_backend.PARALLEL with that many threads "
-        "(default 1: serial kernels, the library default; QE also uses one core)",
+        help="torch.set_num_threads; the numba kernels follow it for calls of at least "
+        "marl_manip.nash.numba_backend.PARALLEL_MIN_GAMES games (default 1: serial, as "
+        "QuantEcon's loop)",
     )
     p.add_argument("--torch-backend-max-batch", type=int, default=4096)
     p.add_argument("--seed", type=int, default=0)
@@ -195,14 +195,11 @@ def main() -> None:
         args.torch_backend_max_batch = 256
     torch.set_num_threads(args.torch_threads)
     try:
-        import numba
-
         from marl_manip.nash import numba_backend
 
-        numba.set_num_threads(args.numba_threads)
-        numba_backend.PARALLEL = args.numba_threads > 1
-        kernels = f"parallel on {numba.get_num_threads()} threads" if numba_backend.PARALLEL else (
-            "serial"
+        threads = numba_backend._threads(max(args.batches))
+        kernels = "serial" if threads == 1 else (
+            f"parallel on {threads} threads for batches >= {numba_backend.PARALLEL_MIN_GAMES}"
         )
     except ImportError:
         kernels = "numba missing (torch backend)"
@@ -225,6 +222,9 @@ def main() -> None:
             qe_pre, qe_build, qe_ok = time_quantecon(
                 m1, m2, min(args.qe_games, len(m1)), args.repeats
             )
+            # QuantEcon's numba code can start numba's OpenMP layer, which resets the process's
+            # OpenMP thread count (torch's, which our kernels follow): set it again.
+            torch.set_num_threads(args.torch_threads)
             for batch in args.batches:
                 b1, b2 = m1[:batch], m2[:batch]
                 reps = args.repeats if batch <= 4096 else 1

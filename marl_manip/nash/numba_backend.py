@@ -8,21 +8,24 @@
 - :func:`pure_stage_numba`: the fused pure-equilibrium stage (ranges, NaN/inf check, best-response
   masks, selection, regrets of the selected joint action) in one pass per game.
 
-Each game runs its own path (no game waits for the slowest one of the batch); with
-:data:`PARALLEL` the games are spread over numba's threads with ``numba.prange``. Serial kernels
-are compiled on first use and cached on disk. numba is optional: :data:`AVAILABLE` is False when it cannot be imported, and
-``solve_bimatrix(backend="auto")`` then uses torch.
+Each game runs its own path (no game waits for the slowest one of the batch); large calls (see
+:data:`PARALLEL_MIN_GAMES`) spread the games over numba's threads with ``numba.prange``. Kernels
+are compiled on first use and cached on disk. numba is optional: :data:`AVAILABLE` is False when
+it cannot be imported, and ``solve_bimatrix(backend="auto")`` then uses torch.
 """
 
 from __future__ import annotations
 
 import threading
+import types
 
 import numpy as np
 import torch
 
 try:  # numba ships with quantecon; it is optional for this package.
+    import llvmlite.ir
     import numba
+    import numba.extending
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
@@ -34,11 +37,59 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 # two collector threads), so every kernel launch holds this lock.
 _LAUNCH_LOCK = threading.Lock()
 
-#: Spread the games of a call over numba's threads (``numba.set_num_threads``). Off by default:
-#: measured on the project's shared 2-core machine, a parallel launch waits for a busy core (a
-#: batch-1 call took ~8 ms instead of ~0.13 ms, batch 4096 ran up to 7x slower), while one thread
-#: is predictable. Turn it on for dedicated multi-core machines; results are identical.
-PARALLEL: bool = False
+#: A call with at least this many games spreads them over threads (``numba.prange``) when torch
+#: may use more than one (``torch.get_num_threads() > 1``; numba then uses as many, up to
+#: ``NUMBA_NUM_THREADS``). ``None`` keeps every call on one thread. Smaller calls stay serial
+#: because a parallel launch costs tens of microseconds and, on a machine whose other core is
+#: busy, waits for it (measured on the project's 2-core VM: a batch-1 call took ~8 ms instead of
+#: ~0.1 ms). Results do not depend on the number of threads.
+PARALLEL_MIN_GAMES: int | None = 2048
+
+
+def _threads(num_games: int) -> int:
+    """Number of threads for a kernel launch over ``num_games`` games (see
+    :data:`PARALLEL_MIN_GAMES`)."""
+    if PARALLEL_MIN_GAMES is None or num_games < PARALLEL_MIN_GAMES:
+        return 1
+    return max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+
+
+def _launch(serial, parallel, threads: int, *args) -> None:
+    """Run ``serial(*args)``, or ``parallel(*args)`` on ``threads`` numba threads.
+
+    numba's OpenMP threading layer can reset the process's OpenMP thread count (which is torch's
+    ``torch.get_num_threads()``) when it starts; the caller's torch setting is restored.
+    """
+    with _LAUNCH_LOCK:
+        if threads == 1:
+            serial(*args)
+            return
+        torch_threads = torch.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            parallel(*args)
+        finally:
+            if torch.get_num_threads() != torch_threads:
+                torch.set_num_threads(torch_threads)
+
+
+def _chunks(num_games: int, threads: int) -> int:
+    """Chunks of games (each with its own workspaces) for a launch on ``threads`` threads."""
+    return min(num_games, 8 * threads) if threads > 1 else 1
+
+
+def _parallel_twin(py_func):
+    """A copy of ``py_func`` under another name, for its ``parallel=True`` compilation: numba's
+    disk cache is keyed by the function's name and line, not by its options, so a serial and a
+    parallel compilation of one function would load each other's code."""
+    twin = types.FunctionType(
+        py_func.__code__, py_func.__globals__, py_func.__name__ + "_parallel",
+        py_func.__defaults__, py_func.__closure__,
+    )
+    twin.__qualname__ = py_func.__qualname__ + "_parallel"
+    twin.__doc__ = py_func.__doc__
+    return twin
+
 
 def _require_numba() -> None:
     if not AVAILABLE:
@@ -214,7 +265,7 @@ def _one_game_ws(
         y[:] = 1.0 / n
     return ok, steps
 
-@njit(parallel=True)
+@njit(cache=True, parallel=True)
 def _batch(p1, p2, labels, max_pivots, pivot_tol, ratio_tol, x, y, ok, iters):
     for g in prange(p1.shape[0]):
         o, s = _one_game(p1[g], p2[g], labels[g], max_pivots, pivot_tol, ratio_tol, x[g], y[g])
@@ -237,7 +288,6 @@ def lemke_howson_numba(
     max_pivots: int,
     pivot_tol: float,
     ratio_tol: float,
-    parallel: bool | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Lemke–Howson paths of CPU float64 games with positive payoffs ``[G, A1, A2]``.
 
@@ -252,104 +302,251 @@ def lemke_howson_numba(
     y = np.empty((g, n))
     ok = np.empty(g, np.bool_)
     iters = np.empty(g, np.int64)
-    kernel = _batch if (PARALLEL if parallel is None else parallel) else _batch_serial
-    with _LAUNCH_LOCK:
-        kernel(a, b, lab, max_pivots, pivot_tol, ratio_tol, x, y, ok, iters)
+    _launch(_batch_serial, _batch, _threads(g), a, b, lab, max_pivots, pivot_tol, ratio_tol, x, y,
+            ok, iters)
     return torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(ok), torch.from_numpy(iters)
 
 
 _SELECTION_CODES = {"welfare": 0, "first": 1, "player1": 2, "player2": 3}
 
 
-def _pure_batch_impl(m1, m2, tie_tol, sel, index, bad, out):
-    """Fused pure-equilibrium stage, one pass per game (see :func:`pure_stage_numba`)."""
-    g_count, a1, a2 = m1.shape
-    for g in prange(g_count):
-        a = m1[g]
-        b = m2[g]
-        lo1 = np.inf
-        hi1 = -np.inf
-        lo2 = np.inf
-        hi2 = -np.inf
-        col = np.full(a2, -np.inf)
-        row = np.full(a1, -np.inf)
-        finite = True
+def _llvm_binary_intrinsic(name: str | None):
+    """A numba function ``f(x, y)`` on two floats of one type.
+
+    ``name`` is an LLVM min/max intrinsic (``"llvm.maxnum"``), called with the ``nnan`` and
+    ``nsz`` flags: on a NaN argument its result is undefined, so the kernels use a min/max only
+    after the payoff sum of the same pass has shown the game's payoffs finite. With ``name=None``, ``f`` adds with the ``reassoc`` flag. Both let the loop vectoriser
+    turn a reduction into SIMD code without fast-math on the rest of the loop (numba's ``max``
+    compiles to a NaN-aware branch that is not vectorised; maxnum without ``nnan`` becomes a
+    compare-and-blend per element; ~2x slower each, measured).
+    """
+
+    @numba.extending.intrinsic
+    def call(typingctx, x, y):
+        if not (isinstance(x, numba.types.Float) and x == y):
+            return None
+
+        def codegen(context, builder, signature, args):
+            if name is None:
+                return builder.fadd(*args, flags=("reassoc",))
+            ty = context.get_value_type(x)
+            fn = builder.module.declare_intrinsic(name, [ty], llvmlite.ir.FunctionType(ty, [ty, ty]))
+            return builder.call(fn, args, fastmath=("nnan", "nsz"))
+
+        return x(x, y), codegen
+
+    return call
+
+
+if AVAILABLE:
+    _maxnum = _llvm_binary_intrinsic("llvm.maxnum")
+    _minnum = _llvm_binary_intrinsic("llvm.minnum")
+    _add_reassoc = _llvm_binary_intrinsic(None)
+
+
+# The per-game helpers are inlined into the batch loop (numba calls between functions take
+# array arguments with reference counting, which costs more than a game's arithmetic).
+@njit(cache=True, inline="always")
+def _ranges_and_best_welfare(f1, f2, g):
+    """One vectorised pass over game ``g`` of flat payoffs ``f1, f2 [G, K]``:
+    ``(lo1, hi1, lo2, hi2, max(f1 + f2), sum(f1 + f2))``.
+
+    The sum (in any order, so that it vectorises) is NaN or inf when a payoff is (it can also
+    overflow on finite payoffs); the other values are then meaningless and must not be used.
+    """
+    lo1 = hi1 = f1[g, 0]
+    lo2 = hi2 = f2[g, 0]
+    w = f1[g, 0] + f2[g, 0]
+    s = w
+    for k in range(1, f1.shape[1]):
+        x = f1[g, k]
+        y = f2[g, k]
+        lo1 = _minnum(lo1, x)
+        hi1 = _maxnum(hi1, x)
+        lo2 = _minnum(lo2, y)
+        hi2 = _maxnum(hi2, y)
+        z = x + y
+        w = _maxnum(w, z)
+        s = _add_reassoc(s, z)
+    return lo1, hi1, lo2, hi2, w, s
+
+
+@njit(cache=True, inline="always")
+def _first_maximiser(f1, f2, g, sel, top):
+    """First flat index ``k`` of game ``g`` whose score (``sel``: 0 welfare ``f1 + f2``, 2
+    ``f1``, 3 ``f2``) equals ``top``: branch-free min-reductions, one loop per score, so that
+    each vectorises (a branch on ``sel`` inside the loop does not)."""
+    n = f1.shape[1]
+    k = n
+    if sel == 0:
+        for q in range(n):
+            k = min(k, q if f1[g, q] + f2[g, q] == top else n)
+    elif sel == 2:
+        for q in range(n):
+            k = min(k, q if f1[g, q] == top else n)
+    else:
+        for q in range(n):
+            k = min(k, q if f2[g, q] == top else n)
+    return min(k, n - 1)
+
+
+@njit(cache=True, inline="always")
+def _pure_one(f1, f2, g, a2, tie_tol, sel, col, row, stats):
+    """Pure-equilibrium stage of game ``g`` of flat payoffs ``f1, f2 [G, A1 * A2]``.
+
+    ``col [A2]``, ``row [A1]`` are workspaces; ``tie_tol`` has the payoffs' dtype, so ties are
+    judged in that dtype. Writes ``stats[g] = (range 1, range 2, regret 1, regret 2, v1, v2,
+    payoff sum)`` of the selected joint action and returns its flat index, -1 when the game has
+    no pure equilibrium, or -2 (and only the payoff sum) when its payoff sum is not finite: NaN or
+    inf payoffs, which the min/max reductions must not see, or an overflowing sum.
+
+    For a selection that maximises a score (welfare, player 1, player 2), the joint action of
+    largest score is checked first: when it is an equilibrium it is the selected one (no
+    equilibrium scores more, and the first maximiser in row-major order wins ties, as in the full
+    scan). On (near-)team games it almost always is, which makes the stage two vectorised passes
+    over the payoffs plus ``A1 + A2`` reads. Otherwise (and for ``"first"``) every joint action is
+    checked against the best-response payoffs.
+    """
+    a1 = f1.shape[1] // a2
+    lo1, hi1, lo2, hi2, best_welfare, stats[g, 6] = _ranges_and_best_welfare(f1, f2, g)
+    if not np.isfinite(stats[g, 6]):
+        return -2  # NaN/inf payoffs (or an overflowing sum): left to the caller
+    r1 = hi1 - lo1
+    r2 = hi2 - lo2
+    s1 = tie_tol * r1  # within tie_tol of the range counts as a best response
+    s2 = tie_tol * r2
+    stats[g, 0] = r1
+    stats[g, 1] = r2
+    k = -1
+    if sel != 1:
+        k = _first_maximiser(
+            f1, f2, g, sel, best_welfare if sel == 0 else (hi1 if sel == 2 else hi2)
+        )
+        i = k // a2
+        j = k - i * a2
+        c = f1[g, j]
+        for q in range(1, a1):
+            c = _maxnum(c, f1[g, q * a2 + j])
+        r = f2[g, i * a2]
+        for q in range(1, a2):
+            r = _maxnum(r, f2[g, i * a2 + q])
+        if not (f1[g, k] >= c - s1 and f2[g, k] >= r - s2):
+            k = -1
+    if k < 0:  # full scan: every joint action against the best responses
+        col[:] = f1[g, :a2]
         for i in range(a1):
+            r = f2[g, i * a2]
             for j in range(a2):
-                x = a[i, j]
-                y = b[i, j]
-                if not (np.isfinite(x) and np.isfinite(y)):
-                    finite = False
-                lo1 = min(lo1, x)
-                hi1 = max(hi1, x)
-                lo2 = min(lo2, y)
-                hi2 = max(hi2, y)
-                col[j] = max(col[j], x)
-                row[i] = max(row[i], y)
-        bad[g] = not finite
-        r1 = hi1 - lo1
-        r2 = hi2 - lo2
-        s1 = tie_tol * r1  # within tie_tol of the range counts as a best response
-        s2 = tie_tol * r2
+                col[j] = _maxnum(col[j], f1[g, i * a2 + j])
+                r = _maxnum(r, f2[g, i * a2 + j])
+            row[i] = r
         best = -np.inf
-        bi = -1
         for i in range(a1):
             for j in range(a2):
-                if a[i, j] >= col[j] - s1 and b[i, j] >= row[i] - s2:
+                x = f1[g, i * a2 + j]
+                y = f2[g, i * a2 + j]
+                if x >= col[j] - s1 and y >= row[i] - s2:
                     if sel == 0:
-                        score = a[i, j] + b[i, j]
+                        score = x + y
                     elif sel == 1:
                         score = 0.0
                     elif sel == 2:
-                        score = a[i, j]
+                        score = x
                     else:
-                        score = b[i, j]
-                    if bi < 0 or score > best:  # strict: the first maximiser wins ties
+                        score = y
+                    if k < 0 or score > best:  # strict: the first maximiser wins ties
                         best = score
-                        bi = i * a2 + j
-        index[g] = max(bi, 0)
-        i0 = index[g] // a2
-        j0 = index[g] % a2
-        out[g, 0] = r1
-        out[g, 1] = r2
-        out[g, 2] = col[j0] - a[i0, j0]  # player 1's regret of the selected joint action
-        out[g, 3] = row[i0] - b[i0, j0]
-        out[g, 4] = a[i0, j0]
-        out[g, 5] = b[i0, j0]
-        out[g, 6] = 1.0 if bi >= 0 else 0.0
+                        k = i * a2 + j
+        if k < 0:
+            return -1
+        i = k // a2
+        j = k - i * a2
+        c = col[j]
+        r = row[i]
+    stats[g, 2] = np.float64(c) - np.float64(f1[g, k])  # player 1's regret of the selected action
+    stats[g, 3] = np.float64(r) - np.float64(f2[g, k])
+    stats[g, 4] = f1[g, k]
+    stats[g, 5] = f2[g, k]
+    return k
 
 
-# Serial kernels are cached on disk; the parallel twins (same code) are compiled on first use.
+def _pure_batch_impl(m1, m2, tie_tol, sel, tol, n_chunks, index, found, bad, stats, pi1, pi2,
+                     converged):
+    """Pure-equilibrium stage of games ``[G, A1, A2]`` (see :func:`pure_stage_numba`); ``prange``
+    over chunks of games that share their workspaces."""
+    g_count, a1, a2 = m1.shape
+    f1 = m1.reshape(g_count, a1 * a2)
+    f2 = m2.reshape(g_count, a1 * a2)
+    for c in prange(n_chunks):
+        col = np.empty(a2, m1.dtype)
+        row = np.empty(a1, m1.dtype)
+        for g in range(c * g_count // n_chunks, (c + 1) * g_count // n_chunks):
+            k = _pure_one(f1, f2, g, a2, tie_tol, sel, col, row, stats)
+            bad[g] = k == -2 or not (np.isfinite(stats[g, 0]) and np.isfinite(stats[g, 1]))
+            found[g] = k >= 0
+            for i in range(a1):
+                pi1[g, i] = 0
+            for j in range(a2):
+                pi2[g, j] = 0
+            if k >= 0:
+                index[g] = k
+                pi1[g, k // a2] = 1
+                pi2[g, k % a2] = 1
+                converged[g] = stats[g, 2] <= tol * stats[g, 0] and stats[g, 3] <= tol * stats[g, 1]
+            else:
+                index[g] = 0
+                for q in range(0 if k == -2 else 2, 6):  # keep the ranges of solved games
+                    stats[g, q] = 0.0
+                converged[g] = False
+
+
 _pure_batch = njit(cache=True)(_pure_batch_impl)
-_pure_batch_parallel = njit(parallel=True)(_pure_batch_impl)
+_pure_batch_parallel = njit(cache=True, parallel=True)(_parallel_twin(_pure_batch_impl))
 
 
-def pure_stage_numba(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float, selection: str) -> dict:
+def pure_stage_numba(
+    m1: torch.Tensor, m2: torch.Tensor, tie_tol: float, selection: str, tol: float
+) -> dict:
     """Fused CPU pure-equilibrium stage of games ``[G, A1, A2]`` (one pass per game).
 
-    Returns the same dict as :func:`marl_manip.nash.pure.pure_stage_torch`.
+    Returns the same dict as :func:`marl_manip.nash.pure.pure_stage_torch`, except that the
+    games flagged ``bad`` (NaN/inf payoffs, or finite ones whose sum overflows) are not solved:
+    the caller redoes them with the torch stage, which checks them exactly.
     """
     _require_numba()
     a = m1.contiguous().numpy()
     b = m2.contiguous().numpy()
-    g = a.shape[0]
+    g, a1, a2 = a.shape
     index = np.empty(g, np.int64)
+    found = np.empty(g, np.bool_)
     bad = np.empty(g, np.bool_)
-    out = np.empty((g, 7), np.float64)
-    kernel = _pure_batch_parallel if PARALLEL else _pure_batch
-    with _LAUNCH_LOCK:
-        kernel(a, b, tie_tol, _SELECTION_CODES[selection], index, bad, out)
-    o = torch.from_numpy(out)
+    converged = np.empty(g, np.bool_)
+    stats = np.empty((g, 7), np.float64)
+    pi1 = np.empty((g, a1), a.dtype)
+    pi2 = np.empty((g, a2), a.dtype)
+    threads = _threads(g)
+    _launch(
+        _pure_batch, _pure_batch_parallel, threads, a, b, a.dtype.type(tie_tol),
+        _SELECTION_CODES[selection], tol, _chunks(g, threads), index, found, bad, stats, pi1, pi2,
+        converged,
+    )
+    st = torch.from_numpy(stats)
+    regret1, regret2 = st[:, 2], st[:, 3]
     return {
         "index": torch.from_numpy(index),
-        "found": o[:, 6] > 0,
+        "found": torch.from_numpy(found),
         "bad": torch.from_numpy(bad),
-        "rng1": o[:, 0],
-        "rng2": o[:, 1],
-        "regret1": o[:, 2],
-        "regret2": o[:, 3],
-        "v1": o[:, 4],
-        "v2": o[:, 5],
+        "rng1": st[:, 0],
+        "rng2": st[:, 1],
+        "regret1": regret1,
+        "regret2": regret2,
+        "v1": st[:, 4],
+        "v2": st[:, 5],
+        "values": st[:, 4:6],
+        "gap": torch.maximum(regret1, regret2),
+        "converged": torch.from_numpy(converged),
+        "pi1": torch.from_numpy(pi1),
+        "pi2": torch.from_numpy(pi2),
     }
 
 
@@ -444,7 +641,7 @@ def _solve_one(
 
 
 _solve_batch = njit(cache=True)(_solve_batch_impl)
-_solve_batch_parallel = njit(parallel=True)(_solve_batch_impl)
+_solve_batch_parallel = njit(cache=True, parallel=True)(_parallel_twin(_solve_batch_impl))
 
 
 def solve_lemke_howson_numba(
@@ -473,11 +670,11 @@ def solve_lemke_howson_numba(
     y = np.empty((g, n))
     out = np.empty((g, 5))
     iters = np.empty(g, np.int64)
-    with _LAUNCH_LOCK:
-        n_chunks = max(1, min(g, 8 * numba.get_num_threads())) if PARALLEL else 1
-        (_solve_batch_parallel if PARALLEL else _solve_batch)(
-            a, b, label, max_pivots, pivot_tol, ratio_tol, x, y, out, iters, n_chunks, round32
-        )
+    threads = _threads(g)
+    _launch(
+        _solve_batch, _solve_batch_parallel, threads, a, b, label, max_pivots, pivot_tol,
+        ratio_tol, x, y, out, iters, _chunks(g, threads), round32,
+    )
     o = torch.from_numpy(out)
     return {
         "pi1": torch.from_numpy(x),

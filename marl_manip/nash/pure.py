@@ -83,15 +83,60 @@ def pure_equilibria(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float = TIE_TOL
     return mask.reshape(*batch, a1, a2)
 
 
-def pure_stage_torch(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float, selection: str) -> dict:
+def pure_profiles(
+    index: torch.Tensor,
+    found: torch.Tensor,
+    stats: dict,
+    num_actions: tuple[int, int],
+    dtype: torch.dtype,
+    tol: float,
+) -> dict:
+    """One-hot strategies and verification of the selected joint actions of games ``[G]``.
+
+    Args:
+        index: flat ``i * A2 + j`` of each game's joint action ``int64[G]``.
+        found: ``bool[G]``; games without one get zero strategies and ``converged=False``.
+        stats: ``rng1``, ``rng2``, ``regret1``, ``regret2``, ``v1``, ``v2`` (float64 ``[G]``).
+        num_actions: ``(A1, A2)``.
+        dtype: dtype of the strategies.
+        tol: relative Nash-gap tolerance.
+
+    Returns:
+        ``pi1 [G, A1]``, ``pi2 [G, A2]``, ``values [G, 2]``, ``gap [G]`` (the larger regret) and
+        ``converged bool[G]`` (each regret at most ``tol`` times that player's range).
+    """
+    a1, a2 = num_actions
+    hit = found.to(dtype).unsqueeze(1)
+    pi1 = torch.zeros(index.shape[0], a1, dtype=dtype, device=index.device)
+    pi2 = torch.zeros(index.shape[0], a2, dtype=dtype, device=index.device)
+    pi1.scatter_(1, (index // a2).unsqueeze(1), hit)
+    pi2.scatter_(1, (index % a2).unsqueeze(1), hit)
+    zero = torch.zeros_like(stats["regret1"])
+    r1 = torch.where(found, stats["regret1"], zero)
+    r2 = torch.where(found, stats["regret2"], zero)
+    values = torch.where(found.unsqueeze(1), torch.stack([stats["v1"], stats["v2"]], -1), 0.0)
+    return {
+        "pi1": pi1,
+        "pi2": pi2,
+        "values": values,
+        "gap": torch.maximum(r1, r2),
+        "converged": found & (r1 <= tol * stats["rng1"]) & (r2 <= tol * stats["rng2"]),
+    }
+
+
+def pure_stage_torch(
+    m1: torch.Tensor, m2: torch.Tensor, tie_tol: float, selection: str, tol: float
+) -> dict:
     """Pure-equilibrium stage of games ``[G, A1, A2]`` with torch ops (any device).
 
     Returns a dict of ``[G]`` tensors: ``index`` (flat ``i * A2 + j`` of the selected pure
-    equilibrium, 0 where none), ``found``, ``bad`` (NaN/inf payoffs), ``rng1``/``rng2`` (payoff
-    ranges, float64), ``regret1``/``regret2`` (each player's regret of the selected joint action,
-    float64) and ``v1``/``v2`` (its payoffs, float64).
+    equilibrium, 0 where none), ``found``, ``bad`` (NaN/inf payoffs or an infinite range),
+    ``rng1``/``rng2`` (payoff ranges, float64), ``regret1``/``regret2`` and ``v1``/``v2`` (each
+    player's regret of the selected joint action and its payoff, float64, 0 where none), and the :func:`pure_profiles` of the
+    selected joint actions: ``pi1 [G, A1]``, ``pi2 [G, A2]``, ``values [G, 2]``, ``gap``,
+    ``converged``.
     """
-    g = m1.shape[0]
+    g, a1, a2 = m1.shape
     lo1, hi1 = m1.reshape(g, -1).aminmax(dim=-1)
     lo2, hi2 = m2.reshape(g, -1).aminmax(dim=-1)
     rng1, rng2 = hi1 - lo1, hi2 - lo2
@@ -100,17 +145,21 @@ def pure_stage_torch(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float, selecti
     mask, col_best, row_best = best_response_masks(m1, m2, rng1, rng2, tie_tol)
     index, found = select_pure(m1, m2, mask, selection)
     ar = torch.arange(g, device=m1.device)
-    r, c = index // m1.shape[2], index % m1.shape[2]
+    r, c = index // a2, index % a2
     v1 = m1[ar, r, c].double()
     v2 = m2[ar, r, c].double()
+    stats = {
+        "rng1": rng1.double(),
+        "rng2": rng2.double(),
+        "regret1": torch.where(found, col_best[ar, 0, c].double() - v1, 0.0),
+        "regret2": torch.where(found, row_best[ar, r, 0].double() - v2, 0.0),
+        "v1": torch.where(found, v1, 0.0),
+        "v2": torch.where(found, v2, 0.0),
+    }
     return {
         "index": index,
         "found": found,
         "bad": bad,
-        "rng1": rng1.double(),
-        "rng2": rng2.double(),
-        "regret1": col_best[ar, 0, c].double() - v1,
-        "regret2": row_best[ar, r, 0].double() - v2,
-        "v1": v1,
-        "v2": v2,
+        **stats,
+        **pure_profiles(index, found, stats, (a1, a2), m1.dtype, tol),
     }

@@ -14,7 +14,7 @@ from ._validation import (
 from .lemke_howson import lemke_howson_flat
 from .numba_backend import AVAILABLE as _NUMBA_AVAILABLE
 from .numba_backend import pure_stage_numba, solve_lemke_howson_numba
-from .pure import pure_stage_torch
+from .pure import pure_profiles, pure_stage_torch
 from .result import BimatrixSolution
 from .selection import BIMATRIX_SELECTIONS, select_candidates, selection_score
 from .support_enumeration import support_enumeration_flat
@@ -151,8 +151,9 @@ def solve_bimatrix(
             with ``converged=False`` and its gap.
         backend: ``"torch"`` (batched tensor ops, CPU or CUDA), ``"numba"`` (CPU only: the
             pure stage and the first Lemke–Howson path fused into compiled one-pass-per-game
-            kernels, see :mod:`marl_manip.nash.numba_backend`; one thread unless
-            ``numba_backend.PARALLEL`` is set) or ``"auto"`` (numba for CPU tensors when numba is
+            kernels, see :mod:`marl_manip.nash.numba_backend`; calls of at least
+            ``numba_backend.PARALLEL_MIN_GAMES = 2048`` games use ``torch.get_num_threads()``
+            threads, smaller ones one) or ``"auto"`` (numba for CPU tensors when numba is
             installed, torch otherwise). Both backends take the same pivots and return the same
             pairs up to float rounding.
 
@@ -206,28 +207,28 @@ def solve_bimatrix(
 
     # One pass over the payoffs: ranges, NaN/inf check and the pure-equilibrium stage.
     stage = (pure_stage_numba if backend == "numba" else pure_stage_torch)(
-        x1, x2, tie_tol, selection
+        x1, x2, tie_tol, selection, tol
     )
     if g and bool(stage["bad"].any()):
         check_finite(m1, "m1", 2)
         check_finite(m2, "m2", 2)
-    rng1, rng2 = stage["rng1"].to(device), stage["rng2"].to(device)
-    if g and not bool(torch.isfinite(rng1).all() & torch.isfinite(rng2).all()):
-        raise ValueError("payoff range overflows (max - min is infinite); rescale the payoffs")
+        # Finite payoffs that the stage flagged (an overflowing sum or range): redo them exactly.
+        redo = torch.nonzero(stage["bad"]).squeeze(1)
+        exact = pure_stage_torch(x1[redo], x2[redo], tie_tol, selection, tol)
+        if bool(exact["bad"].any()):
+            raise ValueError("payoff range overflows (max - min is infinite); rescale the payoffs")
+        for key, value in exact.items():
+            stage[key][redo] = value
+    rng1, rng2 = stage["rng1"], stage["rng2"]
 
-    pi1 = torch.zeros(g, a1, dtype=dtype, device=device)
-    pi2 = torch.zeros(g, a2, dtype=dtype, device=device)
-    values = torch.zeros(g, 2, dtype=torch.float64, device=device)
-    gap = torch.zeros(g, dtype=torch.float64, device=device)
-    converged = torch.zeros(g, dtype=torch.bool, device=device)
+    # The pure stage's strategies and verification, overwritten below for the mixed games.
+    pi1, pi2, values, gap, converged = (
+        stage[key] for key in ("pi1", "pi2", "values", "gap", "converged")
+    )
     num_iter = torch.zeros(g, dtype=torch.long, device=device)
+    found = stage["found"]
     mixed = torch.arange(g, device=device)  # games left for the mixed solvers
-
     if method in ("auto", "pure") and g:
-        index = stage["index"].to(device)
-        found = stage["found"].to(device)
-        g1, g2 = stage["regret1"].to(device), stage["regret2"].to(device)
-        v1, v2 = stage["v1"].to(device), stage["v2"].to(device)
         if method == "pure" and not bool(found.all()):
             # No pure equilibrium: the joint action of least relative regret.
             miss = torch.nonzero(~found).squeeze(1)
@@ -242,21 +243,28 @@ def solve_bimatrix(
             k = regret.reshape(miss.numel(), -1).argmin(-1)
             r, c = k // a2, k % a2
             ar = torch.arange(miss.numel(), device=device)
-            index[miss] = k
-            v1[miss], v2[miss] = y1[ar, r, c], y2[ar, r, c]
-            g1[miss], g2[miss] = cb[ar, 0, c] - v1[miss], rb[ar, r, 0] - v2[miss]
+            least = pure_profiles(
+                k,
+                torch.ones_like(miss, dtype=torch.bool),
+                {
+                    "rng1": rng1[miss],
+                    "rng2": rng2[miss],
+                    "regret1": cb[ar, 0, c] - y1[ar, r, c],
+                    "regret2": rb[ar, r, 0] - y2[ar, r, c],
+                    "v1": y1[ar, r, c],
+                    "v2": y2[ar, r, c],
+                },
+                (a1, a2),
+                dtype,
+                tol,
+            )
+            pi1[miss], pi2[miss], values[miss], gap[miss], converged[miss] = (
+                least[key] for key in ("pi1", "pi2", "values", "gap", "converged")
+            )
             found = torch.ones_like(found)
-        r, c = (index // a2).unsqueeze(1), (index % a2).unsqueeze(1)
-        hit = found.to(dtype).unsqueeze(1)
-        pi1.scatter_(1, r, hit)
-        pi2.scatter_(1, c, hit)
-        # Verification of the pure pair (i, j): regrets max_i' M¹[i', j] - M¹[i, j] and
-        # max_j' M²[i, j'] - M²[i, j], exactly.
-        values = torch.where(found.unsqueeze(1), torch.stack([v1, v2], -1), values)
-        gap = torch.where(found, torch.maximum(g1, g2), gap)
-        converged = found & (g1 <= tol * rng1) & (g2 <= tol * rng2)
         mixed = torch.nonzero(~found).squeeze(1)
 
+    by_mixed_solvers = mixed
     fast = (
         backend == "numba"
         and method in ("auto", "lemke_howson")
@@ -324,7 +332,10 @@ def solve_bimatrix(
         values[mixed], gap[mixed], converged[mixed] = v, gp, ok
         num_iter[mixed] = cands.iters
 
-    pure = (pi1 == 1).any(-1) & (pi2 == 1).any(-1)
+    pure = found.clone() if method in ("auto", "pure") else torch.zeros_like(found)
+    if by_mixed_solvers.numel():  # a mixed solver may also return a pure pair
+        q1, q2 = pi1[by_mixed_solvers], pi2[by_mixed_solvers]
+        pure[by_mixed_solvers] = (q1 == 1).any(-1) & (q2 == 1).any(-1)
     return BimatrixSolution(
         pi1=pi1.reshape(*batch, a1),
         pi2=pi2.reshape(*batch, a2),

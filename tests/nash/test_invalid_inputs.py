@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from marl_manip.nash import solve_bimatrix
+from marl_manip.nash.numba_backend import pure_stage_numba
 
 
 def _games(*shape):
@@ -83,7 +84,24 @@ def test_support_enumeration_refuses_large_games():
         solve_bimatrix(m1, m2, method="support_enumeration")
 
 
-def test_overflowing_range_rejected():
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_overflowing_range_rejected(backend):
     m1 = torch.tensor([[-1e308, 1e308], [0.0, 0.0]], dtype=torch.float64)
     with pytest.raises(ValueError, match="overflows"):
-        solve_bimatrix(m1, m1.clone())
+        solve_bimatrix(m1, m1.clone(), backend=backend)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_huge_finite_payoffs_are_solved_not_rejected(backend):
+    # The payoff sums overflow to inf (the numba stage's finiteness probe), the ranges do not.
+    m1 = torch.tensor([[1.0e308, 0.9e308], [0.8e308, 0.7e308]], dtype=torch.float64)
+    m1, m2 = torch.stack([m1, torch.eye(2, dtype=torch.float64)]), torch.stack(
+        [m1.T.contiguous(), torch.eye(2, dtype=torch.float64)]
+    )
+    if backend == "numba":
+        flagged = pure_stage_numba(m1, m2, 1e-9, "welfare", 1e-6)["bad"]
+        assert flagged.tolist() == [True, False], "the probe should flag exactly the huge game"
+    sol = solve_bimatrix(m1, m2, backend=backend)
+    assert sol.converged.all() and sol.pure.all(), f"{sol}"
+    assert torch.equal(sol.pi1[0], torch.tensor([1.0, 0.0], dtype=torch.float64))
+    assert torch.isfinite(sol.values).all() and sol.values[0, 0] == 1.0e308

@@ -205,13 +205,42 @@ def test_fused_numba_path_equals_torch_path(dtype):
     assert torch.allclose(a.nash_gap, b.nash_gap, atol=1e-6) and a.converged.all()
 
 
-@pytest.mark.slow  # compiles the parallel kernels (not cached on disk)
-def test_parallel_numba_kernels_give_identical_results(monkeypatch):
+@pytest.fixture
+def two_torch_threads():
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_large_calls_use_torch_threads(monkeypatch, two_torch_threads):
+    from marl_manip.nash import numba_backend
+
+    assert numba_backend._threads(numba_backend.PARALLEL_MIN_GAMES - 1) == 1
+    expected = min(2, numba_backend.numba.config.NUMBA_NUM_THREADS)
+    assert numba_backend._threads(numba_backend.PARALLEL_MIN_GAMES) == expected
+    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", None)
+    assert numba_backend._threads(10**9) == 1
+    torch.set_num_threads(1)
+    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)
+    assert numba_backend._threads(10**9) == 1, "one torch thread keeps the kernels serial"
+
+
+@pytest.mark.parametrize("kind", ["uniform", "near_team"])
+def test_parallel_numba_kernels_give_identical_results(monkeypatch, two_torch_threads, kind):
     from marl_manip.nash import numba_backend
 
     m1, m2 = _random_games(512, 9, 9, seed=18)
+    if kind == "near_team":
+        m2 = m1 + 0.01 * m2
     serial = solve_bimatrix(m1, m2, backend="numba")
-    monkeypatch.setattr(numba_backend, "PARALLEL", True)
+    retried = solve_bimatrix(m1, m2, backend="numba", labels="all")
+    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)  # every call in parallel
     par = solve_bimatrix(m1, m2, backend="numba")
-    assert torch.equal(serial.pi1, par.pi1) and torch.equal(serial.pi2, par.pi2)
-    assert torch.equal(serial.num_iter, par.num_iter)
+    par_retried = solve_bimatrix(m1, m2, backend="numba", labels="all")
+    for a, b in ((serial, par), (retried, par_retried)):
+        assert torch.equal(a.pi1, b.pi1) and torch.equal(a.pi2, b.pi2)
+        assert torch.equal(a.num_iter, b.num_iter) and torch.equal(a.converged, b.converged)
+    assert serial.converged.all()
+    if kind == "uniform":
+        assert (serial.num_iter > 0).any(), "no Lemke-Howson path was exercised"
