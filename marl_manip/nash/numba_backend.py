@@ -5,8 +5,10 @@
   (the torch backend, which it matches pivot for pivot; see ``tests/nash/test_lemke_howson.py``).
 - :func:`solve_lemke_howson_numba`: the fused path of ``solve_bimatrix`` on CPU: normalise the
   payoffs, run one path and verify the pair, in one pass per game.
-- :func:`pure_stage_numba`: the fused pure-equilibrium stage (ranges, NaN/inf check, best-response
-  masks, selection, regrets of the selected joint action) in one pass per game.
+- :func:`pure_stage_numba`: the fused pure-equilibrium stage (ranges, NaN/inf check, selection,
+  regrets, one-hot strategies and verification of the selected joint action). It first checks
+  the joint action of best score, which on (near-)team games is almost always the answer: one
+  vectorised pass over the payoffs per game; the full best-response scan runs only otherwise.
 
 Each game runs its own path (no game waits for the slowest one of the batch); large calls (see
 :data:`PARALLEL_MIN_GAMES`) spread the games over numba's threads with ``numba.prange``. Kernels
@@ -33,8 +35,9 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
 
 
-# numba's default "workqueue" threading layer must not run two parallel kernels at once (e.g. from
-# two collector threads), so every kernel launch holds this lock.
+# numba's "workqueue" threading layer (its fallback where OpenMP and TBB do not load) must not run
+# two parallel kernels at once (e.g. from two collector threads), and _launch sets numba's thread
+# count, so every kernel launch holds this lock.
 _LAUNCH_LOCK = threading.Lock()
 
 #: A call with at least this many games spreads them over threads (``numba.prange``) when torch

@@ -226,6 +226,17 @@ def test_large_calls_use_torch_threads(monkeypatch, two_torch_threads):
     assert numba_backend._threads(10**9) == 1, "one torch thread keeps the kernels serial"
 
 
+def test_parallel_kernels_have_their_own_disk_cache_entries():
+    # numba keys its disk cache by function name and line: a parallel compilation sharing the
+    # serial one's entry would silently load the serial code (it did, before _parallel_twin).
+    from marl_manip.nash import numba_backend as nb
+
+    pairs = [(nb._pure_batch, nb._pure_batch_parallel), (nb._solve_batch, nb._solve_batch_parallel)]
+    for serial, parallel in pairs + [(nb._batch_serial, nb._batch)]:
+        assert serial._cache._cache_file._index_name != parallel._cache._cache_file._index_name
+        assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
+
+
 @pytest.mark.parametrize("kind", ["uniform", "near_team"])
 def test_parallel_numba_kernels_give_identical_results(monkeypatch, two_torch_threads, kind):
     from marl_manip.nash import numba_backend
