@@ -12,6 +12,8 @@ whether ``ε <= tol * range``. Fictitious play need not converge in games with t
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ._validation import (
@@ -145,8 +147,9 @@ def solve_normal_form(
     regret = torch.stack(
         [norm[:, i].amax(dim=1 + i, keepdim=True) - norm[:, i] for i in range(n)], 1
     ).amax(1)  # [G, A1, ..., AN]
-    valid = regret.reshape(g, -1) <= tie_tol
-    scores = selection_score(raw.reshape(g, n, -1).transpose(1, 2), selection)
+    joint = math.prod(actions)  # explicit size: the batch may be empty
+    valid = regret.reshape(g, joint) <= tie_tol
+    scores = selection_score(raw.reshape(g, n, joint).transpose(1, 2), selection)
     index, found = select_candidates(scores, valid)
     coords = torch.unravel_index(index, actions)
     sigmas = [torch.nn.functional.one_hot(coords[i], actions[i]).double() for i in range(n)]

@@ -61,17 +61,19 @@ def _launch(serial, parallel, threads: int, *args) -> None:
     """Run ``serial(*args)``, or ``parallel(*args)`` on ``threads`` numba threads.
 
     numba's OpenMP threading layer can reset the process's OpenMP thread count (which is torch's
-    ``torch.get_num_threads()``) when it starts; the caller's torch setting is restored.
+    ``torch.get_num_threads()``) when it starts; the caller's torch and numba thread counts are
+    restored.
     """
     with _LAUNCH_LOCK:
         if threads == 1:
             serial(*args)
             return
-        torch_threads = torch.get_num_threads()
+        torch_threads, numba_threads = torch.get_num_threads(), numba.get_num_threads()
         numba.set_num_threads(threads)
         try:
             parallel(*args)
         finally:
+            numba.set_num_threads(numba_threads)
             if torch.get_num_threads() != torch_threads:
                 torch.set_num_threads(torch_threads)
 
@@ -318,8 +320,9 @@ def _llvm_binary_intrinsic(name: str | None):
 
     ``name`` is an LLVM min/max intrinsic (``"llvm.maxnum"``), called with the ``nnan`` and
     ``nsz`` flags: on a NaN argument its result is undefined, so the kernels use a min/max only
-    after the payoff sum of the same pass has shown the game's payoffs finite. With ``name=None``, ``f`` adds with the ``reassoc`` flag. Both let the loop vectoriser
-    turn a reduction into SIMD code without fast-math on the rest of the loop (numba's ``max``
+    after the payoff sum of the same pass has shown the game's payoffs finite. With
+    ``name=None``, ``f`` adds with the ``reassoc`` flag. Both let the loop vectoriser turn a
+    reduction into SIMD code without fast-math on the rest of the loop (numba's ``max``
     compiles to a NaN-aware branch that is not vectorised; maxnum without ``nnan`` becomes a
     compare-and-blend per element; ~2x slower each, measured).
     """
@@ -333,7 +336,8 @@ def _llvm_binary_intrinsic(name: str | None):
             if name is None:
                 return builder.fadd(*args, flags=("reassoc",))
             ty = context.get_value_type(x)
-            fn = builder.module.declare_intrinsic(name, [ty], llvmlite.ir.FunctionType(ty, [ty, ty]))
+            fnty = llvmlite.ir.FunctionType(ty, [ty, ty])
+            fn = builder.module.declare_intrinsic(name, [ty], fnty)
             return builder.call(fn, args, fastmath=("nnan", "nsz"))
 
         return x(x, y), codegen
@@ -527,11 +531,12 @@ def pure_stage_numba(
     stats = np.empty((g, 7), np.float64)
     pi1 = np.empty((g, a1), a.dtype)
     pi2 = np.empty((g, a2), a.dtype)
+    with np.errstate(over="ignore"):  # a float32 tie_tol beyond 3e38 is inf, as in torch
+        tie = a.dtype.type(tie_tol)
     threads = _threads(g)
     _launch(
-        _pure_batch, _pure_batch_parallel, threads, a, b, a.dtype.type(tie_tol),
-        _SELECTION_CODES[selection], tol, _chunks(g, threads), index, found, bad, stats, pi1, pi2,
-        converged,
+        _pure_batch, _pure_batch_parallel, threads, a, b, tie, _SELECTION_CODES[selection], tol,
+        _chunks(g, threads), index, found, bad, stats, pi1, pi2, converged,
     )
     st = torch.from_numpy(stats)
     regret1, regret2 = st[:, 2], st[:, 3]
@@ -545,7 +550,7 @@ def pure_stage_numba(
         "regret2": regret2,
         "v1": st[:, 4],
         "v2": st[:, 5],
-        "values": st[:, 4:6],
+        "values": st[:, 4:6].clone(),  # its own contiguous storage: it is returned to users
         "gap": torch.maximum(regret1, regret2),
         "converged": torch.from_numpy(converged),
         "pi1": torch.from_numpy(pi1),

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 
+from .selection import select_candidates
 from .tolerances import TIE_TOL
 
 
@@ -51,14 +52,14 @@ def select_pure(
     ``"first"`` is the first equilibrium in row-major order; ``"welfare"`` maximises
     ``M¹ + M²``, ``"player1"``/``"player2"`` that player's payoff (ties: first in row-major order).
     """
-    g = m1.shape[0]
-    flat = mask.reshape(g, -1)
+    g, a1, a2 = m1.shape
+    flat = mask.reshape(g, a1 * a2)
     if selection == "first":
-        index = flat.to(torch.uint8).argmax(-1)
+        score = torch.zeros_like(m1)
     else:
         score = {"welfare": m1 + m2, "player1": m1, "player2": m2}[selection]
-        index = score.reshape(g, -1).masked_fill(~flat, float("-inf")).argmax(-1)
-    return index, flat.any(-1)
+    # select_candidates keeps a valid maximiser even when its score is -inf (an overflowing sum).
+    return select_candidates(score.reshape(g, a1 * a2), flat)
 
 
 def pure_equilibria(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float = TIE_TOL) -> torch.Tensor:
@@ -77,8 +78,8 @@ def pure_equilibria(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float = TIE_TOL
     *batch, a1, a2 = m1.shape
     x1 = m1.reshape(-1, a1, a2)
     x2 = m2.reshape(-1, a1, a2)
-    lo1, hi1 = x1.reshape(x1.shape[0], -1).aminmax(dim=-1)
-    lo2, hi2 = x2.reshape(x2.shape[0], -1).aminmax(dim=-1)
+    lo1, hi1 = x1.reshape(x1.shape[0], a1 * a2).aminmax(dim=-1)
+    lo2, hi2 = x2.reshape(x2.shape[0], a1 * a2).aminmax(dim=-1)
     mask, _, _ = best_response_masks(x1, x2, hi1 - lo1, hi2 - lo2, tie_tol)
     return mask.reshape(*batch, a1, a2)
 
@@ -132,13 +133,13 @@ def pure_stage_torch(
     Returns a dict of ``[G]`` tensors: ``index`` (flat ``i * A2 + j`` of the selected pure
     equilibrium, 0 where none), ``found``, ``bad`` (NaN/inf payoffs or an infinite range),
     ``rng1``/``rng2`` (payoff ranges, float64), ``regret1``/``regret2`` and ``v1``/``v2`` (each
-    player's regret of the selected joint action and its payoff, float64, 0 where none), and the :func:`pure_profiles` of the
-    selected joint actions: ``pi1 [G, A1]``, ``pi2 [G, A2]``, ``values [G, 2]``, ``gap``,
-    ``converged``.
+    player's regret of the selected joint action and its payoff, float64, 0 where none), and the
+    :func:`pure_profiles` of the selected joint actions: ``pi1 [G, A1]``, ``pi2 [G, A2]``,
+    ``values [G, 2]``, ``gap``, ``converged``.
     """
     g, a1, a2 = m1.shape
-    lo1, hi1 = m1.reshape(g, -1).aminmax(dim=-1)
-    lo2, hi2 = m2.reshape(g, -1).aminmax(dim=-1)
+    lo1, hi1 = m1.reshape(g, a1 * a2).aminmax(dim=-1)
+    lo2, hi2 = m2.reshape(g, a1 * a2).aminmax(dim=-1)
     rng1, rng2 = hi1 - lo1, hi2 - lo2
     # A NaN or inf payoff makes the game's range non-finite.
     bad = ~(torch.isfinite(rng1) & torch.isfinite(rng2))

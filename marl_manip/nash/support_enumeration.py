@@ -115,7 +115,7 @@ def support_enumeration_flat(
             r1 = u1.amax(-1) - (u1 * pi1).sum(-1)
             r2 = u2.amax(-1) - (u2 * pi2).sum(-1)
             valid = (
-                nonneg.reshape(g, -1) & ok_sum.reshape(g, -1) & (r1 <= tol) & (r2 <= tol)
+                nonneg.reshape(g, p1 * p2) & ok_sum.reshape(g, p1 * p2) & (r1 <= tol) & (r2 <= tol)
             )  # [G, P]
             v1 = torch.einsum("gpi,gij,gpj->gp", pi1, m1, pi2)
             v2 = torch.einsum("gpi,gij,gpj->gp", pi1, m2, pi2)

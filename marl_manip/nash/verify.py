@@ -7,6 +7,8 @@ returned pair goes through :func:`bimatrix_gap`.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -21,7 +23,8 @@ def normalize_payoffs(m: torch.Tensor, n_event_dims: int) -> tuple[torch.Tensor,
         ``(normalized [*B, *event], payoff_range [*B])``; a constant game maps to all zeros and
         has range 0. Division (not reciprocal-multiply) keeps tiny ranges finite.
     """
-    flat = m.reshape(*m.shape[: m.dim() - n_event_dims], -1)
+    batch, event = m.shape[: m.dim() - n_event_dims], m.shape[m.dim() - n_event_dims :]
+    flat = m.reshape(*batch, math.prod(event))  # explicit size: the batch may be empty
     lo = flat.amin(-1)
     rng = flat.amax(-1) - lo
     view = (*rng.shape, *([1] * n_event_dims))

@@ -105,3 +105,14 @@ def test_huge_finite_payoffs_are_solved_not_rejected(backend):
     assert sol.converged.all() and sol.pure.all(), f"{sol}"
     assert torch.equal(sol.pi1[0], torch.tensor([1.0, 0.0], dtype=torch.float64))
     assert torch.isfinite(sol.values).all() and sol.values[0, 0] == 1.0e308
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_equilibria_whose_welfare_overflows_to_minus_inf_are_still_selected(backend):
+    # The only pure equilibrium, (1, 1), has welfare -1.8e308, which is -inf in float64. An
+    # argmax over scores with the non-equilibria masked to -inf used to return (0, 0).
+    m1 = torch.tensor([[-1.7e308, -1.7e308], [-0.9e308, -0.9e308]], dtype=torch.float64)
+    m2 = torch.tensor([[-1.7e308, -0.9e308], [-1.7e308, -0.9e308]], dtype=torch.float64)
+    sol = solve_bimatrix(m1, m2, backend=backend)
+    assert sol.converged and sol.pure, f"{sol}"
+    assert sol.pi1.tolist() == [0.0, 1.0] and sol.pi2.tolist() == [0.0, 1.0]

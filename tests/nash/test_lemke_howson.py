@@ -226,6 +226,19 @@ def test_large_calls_use_torch_threads(monkeypatch, two_torch_threads):
     assert numba_backend._threads(10**9) == 1, "one torch thread keeps the kernels serial"
 
 
+def test_parallel_launch_restores_thread_counts(monkeypatch, two_torch_threads):
+    from marl_manip.nash import numba_backend
+
+    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)
+    numba_backend.numba.set_num_threads(1)
+    try:
+        solve_bimatrix(*_random_games(64, 4, 4, seed=2), backend="numba")
+        assert numba_backend.numba.get_num_threads() == 1, "numba's thread count was changed"
+        assert torch.get_num_threads() == 2, "torch's thread count was changed"
+    finally:
+        numba_backend.numba.set_num_threads(numba_backend.numba.config.NUMBA_NUM_THREADS)
+
+
 def test_parallel_kernels_have_their_own_disk_cache_entries():
     # numba keys its disk cache by function name and line: a parallel compilation sharing the
     # serial one's entry would silently load the serial code (it did, before _parallel_twin).

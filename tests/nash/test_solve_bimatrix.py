@@ -144,6 +144,22 @@ def test_any_batch_shape_is_kept():
     assert torch.equal(sol.pi1.reshape(6, 4), flat.pi1), "batch shape must not change results"
 
 
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+@pytest.mark.parametrize("method", ["auto", "pure", "lemke_howson", "support_enumeration"])
+@pytest.mark.parametrize("batch", [(0,), (2, 0)])
+def test_empty_batches_give_empty_solutions(backend, method, batch):
+    m = torch.zeros(*batch, 3, 4, dtype=torch.float64)
+    sol = solve_bimatrix(m, m, method=method, backend=backend, labels="all")
+    assert sol.pi1.shape == (*batch, 3) and sol.pi2.shape == (*batch, 4)
+    assert sol.values.shape == (*batch, 2) and sol.converged.shape == batch
+
+
+def test_values_are_their_own_contiguous_tensor():
+    m1, m2 = (torch.rand(5, 3, 3, dtype=torch.float64) for _ in range(2))
+    sol = solve_bimatrix(m1 + m2, m1 + m2)  # team games: settled by the pure stage
+    assert sol.values.is_contiguous() and sol.values.untyped_storage().nbytes() == 5 * 2 * 8
+
+
 def test_unbatched_game_has_empty_batch_shape():
     m1, m2 = matching_pennies()
     sol = solve_bimatrix(m1, m2)
