@@ -270,20 +270,16 @@ def _one_game_ws(
         y[:] = 1.0 / n
     return ok, steps
 
-@njit(cache=True, parallel=True)
-def _batch(p1, p2, labels, max_pivots, pivot_tol, ratio_tol, x, y, ok, iters):
+def _lh_batch_impl(p1, p2, labels, max_pivots, pivot_tol, ratio_tol, x, y, ok, iters):
+    """One Lemke–Howson path per game (see :func:`lemke_howson_numba`); ``prange`` over games."""
     for g in prange(p1.shape[0]):
         o, s = _one_game(p1[g], p2[g], labels[g], max_pivots, pivot_tol, ratio_tol, x[g], y[g])
         ok[g] = o
         iters[g] = s
 
 
-@njit(cache=True)
-def _batch_serial(p1, p2, labels, max_pivots, pivot_tol, ratio_tol, x, y, ok, iters):
-    for g in range(p1.shape[0]):
-        o, s = _one_game(p1[g], p2[g], labels[g], max_pivots, pivot_tol, ratio_tol, x[g], y[g])
-        ok[g] = o
-        iters[g] = s
+_lh_batch = njit(cache=True)(_lh_batch_impl)
+_lh_batch_parallel = njit(cache=True, parallel=True)(_parallel_twin(_lh_batch_impl))
 
 
 def lemke_howson_numba(
@@ -307,8 +303,8 @@ def lemke_howson_numba(
     y = np.empty((g, n))
     ok = np.empty(g, np.bool_)
     iters = np.empty(g, np.int64)
-    _launch(_batch_serial, _batch, _threads(g), a, b, lab, max_pivots, pivot_tol, ratio_tol, x, y,
-            ok, iters)
+    _launch(_lh_batch, _lh_batch_parallel, _threads(g), a, b, lab, max_pivots, pivot_tol, ratio_tol,
+            x, y, ok, iters)
     return torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(ok), torch.from_numpy(iters)
 
 
@@ -354,7 +350,7 @@ if AVAILABLE:
 # The per-game helpers are inlined into the batch loop (numba calls between functions take
 # array arguments with reference counting, which costs more than a game's arithmetic).
 @njit(cache=True, inline="always")
-def _ranges_and_best_welfare(f1, f2, g):
+def _scan_payoffs(f1, f2, g):
     """One vectorised pass over game ``g`` of flat payoffs ``f1, f2 [G, K]``:
     ``(lo1, hi1, lo2, hi2, max(f1 + f2), sum(f1 + f2))``.
 
@@ -405,17 +401,18 @@ def _pure_one(f1, f2, g, a2, tie_tol, sel, col, row, stats):
     judged in that dtype. Writes ``stats[g] = (range 1, range 2, regret 1, regret 2, v1, v2,
     payoff sum)`` of the selected joint action and returns its flat index, -1 when the game has
     no pure equilibrium, or -2 (and only the payoff sum) when its payoff sum is not finite: NaN or
-    inf payoffs, which the min/max reductions must not see, or an overflowing sum.
+    inf payoffs, for which the ``nnan`` min/max results are undefined and are not used, or an
+    overflowing sum.
 
     For a selection that maximises a score (welfare, player 1, player 2), the joint action of
     largest score is checked first: when it is an equilibrium it is the selected one (no
     equilibrium scores more, and the first maximiser in row-major order wins ties, as in the full
     scan). On (near-)team games it almost always is, which makes the stage two vectorised passes
-    over the payoffs plus ``A1 + A2`` reads. Otherwise (and for ``"first"``) every joint action is
+    over the payoffs (the scan and the search for the first maximiser) plus ``A1 + A2`` reads. Otherwise (and for ``"first"``) every joint action is
     checked against the best-response payoffs.
     """
     a1 = f1.shape[1] // a2
-    lo1, hi1, lo2, hi2, best_welfare, stats[g, 6] = _ranges_and_best_welfare(f1, f2, g)
+    lo1, hi1, lo2, hi2, best_welfare, stats[g, 6] = _scan_payoffs(f1, f2, g)
     if not np.isfinite(stats[g, 6]):
         return -2  # NaN/inf payoffs (or an overflowing sum): left to the caller
     r1 = hi1 - lo1

@@ -84,6 +84,10 @@ def pure_equilibria(m1: torch.Tensor, m2: torch.Tensor, tie_tol: float = TIE_TOL
     return mask.reshape(*batch, a1, a2)
 
 
+#: The keys of :func:`pure_profiles`, in the order ``solve_bimatrix`` unpacks them.
+PROFILE_KEYS: tuple[str, ...] = ("pi1", "pi2", "values", "gap", "converged")
+
+
 def pure_profiles(
     index: torch.Tensor,
     found: torch.Tensor,
@@ -97,7 +101,8 @@ def pure_profiles(
     Args:
         index: flat ``i * A2 + j`` of each game's joint action ``int64[G]``.
         found: ``bool[G]``; games without one get zero strategies and ``converged=False``.
-        stats: ``rng1``, ``rng2``, ``regret1``, ``regret2``, ``v1``, ``v2`` (float64 ``[G]``).
+        stats: ``rng1``, ``rng2``, ``regret1``, ``regret2``, ``v1``, ``v2`` (float64 ``[G]``;
+            the regrets and payoffs are 0 where not ``found``).
         num_actions: ``(A1, A2)``.
         dtype: dtype of the strategies.
         tol: relative Nash-gap tolerance.
@@ -112,14 +117,11 @@ def pure_profiles(
     pi2 = torch.zeros(index.shape[0], a2, dtype=dtype, device=index.device)
     pi1.scatter_(1, (index // a2).unsqueeze(1), hit)
     pi2.scatter_(1, (index % a2).unsqueeze(1), hit)
-    zero = torch.zeros_like(stats["regret1"])
-    r1 = torch.where(found, stats["regret1"], zero)
-    r2 = torch.where(found, stats["regret2"], zero)
-    values = torch.where(found.unsqueeze(1), torch.stack([stats["v1"], stats["v2"]], -1), 0.0)
+    r1, r2 = stats["regret1"], stats["regret2"]
     return {
         "pi1": pi1,
         "pi2": pi2,
-        "values": values,
+        "values": torch.stack([stats["v1"], stats["v2"]], -1),
         "gap": torch.maximum(r1, r2),
         "converged": found & (r1 <= tol * stats["rng1"]) & (r2 <= tol * stats["rng2"]),
     }

@@ -14,7 +14,7 @@ from ._validation import (
 from .lemke_howson import lemke_howson_flat
 from .numba_backend import AVAILABLE as _NUMBA_AVAILABLE
 from .numba_backend import pure_stage_numba, solve_lemke_howson_numba
-from .pure import pure_profiles, pure_stage_torch
+from .pure import PROFILE_KEYS, pure_profiles, pure_stage_torch
 from .result import BimatrixSolution
 from .selection import BIMATRIX_SELECTIONS, select_candidates, selection_score
 from .support_enumeration import support_enumeration_flat
@@ -222,9 +222,7 @@ def solve_bimatrix(
     rng1, rng2 = stage["rng1"], stage["rng2"]
 
     # The pure stage's strategies and verification, overwritten below for the mixed games.
-    pi1, pi2, values, gap, converged = (
-        stage[key] for key in ("pi1", "pi2", "values", "gap", "converged")
-    )
+    pi1, pi2, values, gap, converged = (stage[key] for key in PROFILE_KEYS)
     num_iter = torch.zeros(g, dtype=torch.long, device=device)
     found = stage["found"]
     mixed = torch.arange(g, device=device)  # games left for the mixed solvers
@@ -259,7 +257,7 @@ def solve_bimatrix(
                 tol,
             )
             pi1[miss], pi2[miss], values[miss], gap[miss], converged[miss] = (
-                least[key] for key in ("pi1", "pi2", "values", "gap", "converged")
+                least[key] for key in PROFILE_KEYS
             )
             found = torch.ones_like(found)
         mixed = torch.nonzero(~found).squeeze(1)
@@ -332,8 +330,10 @@ def solve_bimatrix(
         values[mixed], gap[mixed], converged[mixed] = v, gp, ok
         num_iter[mixed] = cands.iters
 
-    pure = found.clone() if method in ("auto", "pure") else torch.zeros_like(found)
-    if by_mixed_solvers.numel():  # a mixed solver may also return a pure pair
+    # Games the mixed solvers saw (all of them for "lemke_howson"/"support_enumeration") are
+    # recomputed; a mixed solver may also return a pure pair.
+    pure = found.clone()
+    if by_mixed_solvers.numel():
         q1, q2 = pi1[by_mixed_solvers], pi2[by_mixed_solvers]
         pure[by_mixed_solvers] = (q1 == 1).any(-1) & (q2 == 1).any(-1)
     return BimatrixSolution(

@@ -244,8 +244,11 @@ def test_parallel_kernels_have_their_own_disk_cache_entries():
     # serial one's entry would silently load the serial code (it did, before _parallel_twin).
     from marl_manip.nash import numba_backend as nb
 
-    pairs = [(nb._pure_batch, nb._pure_batch_parallel), (nb._solve_batch, nb._solve_batch_parallel)]
-    for serial, parallel in pairs + [(nb._batch_serial, nb._batch)]:
+    for serial, parallel in [
+        (nb._lh_batch, nb._lh_batch_parallel),
+        (nb._pure_batch, nb._pure_batch_parallel),
+        (nb._solve_batch, nb._solve_batch_parallel),
+    ]:
         assert serial._cache._cache_file._index_name != parallel._cache._cache_file._index_name
         assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
 
