@@ -39,16 +39,33 @@ VARIANTS = {
 def run(name: str, overrides: list[str], seed: int, episodes: int, root: Path) -> dict:
     slug = "".join(c if c.isalnum() else "_" for c in name).strip("_")
     run_dir = root / slug / f"s{seed}"
-    cmd = [sys.executable, "-m", "marl_manip.cli", "train", *overrides, f"seed={seed}",
-           f"episodes={episodes}", "eval_every_episodes=100", "logger=csv", "logger.video=false",
-           "progress=false", f"run_dir={run_dir}", "resume=true"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "marl_manip.cli",
+        "train",
+        *overrides,
+        f"seed={seed}",
+        f"episodes={episodes}",
+        "eval_every_episodes=100",
+        "logger=csv",
+        "logger.video=false",
+        "progress=false",
+        f"run_dir={run_dir}",
+        "resume=true",
+    ]
     code = subprocess.run(cmd, capture_output=True, text=True).returncode
     if code != 0:
         return {"variant": name, "seed": seed, "error": code}
     summary = json.loads((run_dir / "summary.json").read_text())
     evals = read_csv(run_dir / "eval.csv")
-    return {"variant": name, "seed": seed, "episodes_to_90": first_episode_reaching(evals, 0.9),
-            "final_success": summary["final_success"], "wall_clock_s": round(summary["wall_clock_s"], 1)}
+    return {
+        "variant": name,
+        "seed": seed,
+        "episodes_to_90": first_episode_reaching(evals, 0.9),
+        "final_success": summary["final_success"],
+        "wall_clock_s": round(summary["wall_clock_s"], 1),
+    }
 
 
 def main() -> None:
@@ -63,16 +80,28 @@ def main() -> None:
     with ThreadPoolExecutor(max_workers=args.parallel) as pool:
         results = list(pool.map(lambda j: run(*j, args.episodes, Path(args.runs)), jobs))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"command": "python benchmarks/ablation.py " + " ".join(sys.argv[1:]),
-                                          "episodes": args.episodes, "results": results}, indent=1))
-    print(f"| variant | seeds reaching 0.9 within {args.episodes} | median episodes to 0.9 | final success (mean) | wall clock s (mean) |")
+    Path(args.out).write_text(
+        json.dumps(
+            {
+                "command": "python benchmarks/ablation.py " + " ".join(sys.argv[1:]),
+                "episodes": args.episodes,
+                "results": results,
+            },
+            indent=1,
+        )
+    )
+    print(
+        f"| variant | seeds reaching 0.9 within {args.episodes} | median episodes to 0.9 | final success (mean) | wall clock s (mean) |"
+    )
     print("|---|---|---|---|---|")
     for name in VARIANTS:
         rs = [r for r in results if r["variant"] == name and "error" not in r]
         hit = [r["episodes_to_90"] for r in rs if r["episodes_to_90"] is not None]
         med = f"{np.median(hit):.0f}" if hit else "never"
-        print(f"| {name} | {len(hit)}/{len(rs)} | {med} | {np.mean([r['final_success'] for r in rs]):.2f} | "
-              f"{np.mean([r['wall_clock_s'] for r in rs]):.0f} |")
+        print(
+            f"| {name} | {len(hit)}/{len(rs)} | {med} | {np.mean([r['final_success'] for r in rs]):.2f} | "
+            f"{np.mean([r['wall_clock_s'] for r in rs]):.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -47,6 +47,7 @@ def measure(dynamics: str, num_envs: int, min_time: float) -> dict:
     ee = np.zeros((num_envs, len(sites), 3))
 
     if dynamics == "kinematic":
+
         def floor():
             for d in datas:
                 mujoco.mj_kinematics(model, d)
@@ -57,6 +58,7 @@ def measure(dynamics: str, num_envs: int, min_time: float) -> dict:
                 mujoco.mj_kinematics(model, d)
                 ee[i] = d.site_xpos[sites]
     else:
+
         def floor():
             for d in datas:
                 for _ in range(substeps):
@@ -78,13 +80,18 @@ def measure(dynamics: str, num_envs: int, min_time: float) -> dict:
         rates["floor"].append(_rate(floor, num_envs, min_time))
         rates["floor_io"].append(_rate(floor_io, num_envs, min_time))
         rates["env"].append(_rate(env_step, num_envs, min_time))
-        if dynamics == "dynamic":  # keep the episodes alive: a long dynamic run ends them by horizon
+        if (
+            dynamics == "dynamic"
+        ):  # keep the episodes alive: a long dynamic run ends them by horizon
             env.reset()
     med = {k: float(np.median(v)) for k, v in rates.items()}
     env.close()
     return {
-        "dynamics": dynamics, "num_envs": num_envs, **med,
-        "ratio": med["env"] / med["floor"], "ratio_io": med["env"] / med["floor_io"],
+        "dynamics": dynamics,
+        "num_envs": num_envs,
+        **med,
+        "ratio": med["env"] / med["floor"],
+        "ratio_io": med["env"] / med["floor_io"],
     }
 
 
@@ -96,8 +103,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sizes = (1, 16) if args.quick else (1, 16, 64, 256)
     min_time = 0.05 if args.quick else 0.5
-    print(f"# env_throughput ({platform.processor() or platform.machine()}, torch threads={args.threads})")
-    print("| dynamics | num_envs | env steps/s | floor steps/s | floor+io steps/s | env/floor | env/(floor+io) |")
+    print(
+        f"# env_throughput ({platform.processor() or platform.machine()}, torch threads={args.threads})"
+    )
+    print(
+        "| dynamics | num_envs | env steps/s | floor steps/s | floor+io steps/s | env/floor | env/(floor+io) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for dynamics in ("kinematic", "dynamic"):
         for num_envs in sizes:

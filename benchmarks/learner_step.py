@@ -85,14 +85,29 @@ def carry_batch(batch: int, device, seed: int = 0) -> TensorDict:
 
 def build(method: str, device, share_params: bool):
     if method == "IndependentQLoss":
-        net = MultiAgentMLP(OBS_DIM, N_ACTIONS, N_AGENTS, centralized=False,
-                            share_params=share_params, depth=DEPTH, num_cells=NUM_CELLS,
-                            activation_class=torch.nn.ReLU, device=device)
+        net = MultiAgentMLP(
+            OBS_DIM,
+            N_ACTIONS,
+            N_AGENTS,
+            centralized=False,
+            share_params=share_params,
+            depth=DEPTH,
+            num_cells=NUM_CELLS,
+            activation_class=torch.nn.ReLU,
+            device=device,
+        )
         qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[("agents", "action_value")])
         loss = IndependentQLoss(qnet, double_dqn=True)
     else:
-        net = JointActionQNet(OBS_DIM, N_ACTIONS, N_AGENTS, depth=DEPTH, num_cells=NUM_CELLS,
-                              share_params=share_params, device=device)
+        net = JointActionQNet(
+            OBS_DIM,
+            N_ACTIONS,
+            N_AGENTS,
+            depth=DEPTH,
+            num_cells=NUM_CELLS,
+            share_params=share_params,
+            device=device,
+        )
         qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[("agents", "joint_action_value")])
         loss = NashQLoss(qnet)
     loss.make_value_estimator(gamma=0.99)
@@ -126,10 +141,13 @@ def main() -> None:
     parser.add_argument("--data", choices=("random", "carry"), default="random")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=os.cpu_count(), help="torch threads")
-    parser.add_argument("--independent-params", action="store_true",
-                        help="one MLP per agent (share_params=False): the agents' joint Q are "
-                        "then unrelated, so the stage games are general-sum with many mixed "
-                        "equilibria (the solver's hard case)")
+    parser.add_argument(
+        "--independent-params",
+        action="store_true",
+        help="one MLP per agent (share_params=False): the agents' joint Q are "
+        "then unrelated, so the stage games are general-sum with many mixed "
+        "equilibria (the solver's hard case)",
+    )
     args = parser.parse_args()
     n_updates = args.updates or (20 if args.quick else 100)
     torch.set_num_threads(args.threads)
@@ -152,13 +170,17 @@ def main() -> None:
                 if m == "NashQLoss":
                     pure.append(p)
 
-    device_name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor()
-    print(f"learner_step: batch {args.batch}, obs_dim {OBS_DIM}, {N_AGENTS} agents, {N_ACTIONS} "
-          f"actions, MLP {DEPTH}x{NUM_CELLS} ReLU "
-          f"({'independent' if args.independent_params else 'shared'} params), "
-          f"data={args.data}, device={args.device} "
-          f"({device_name or platform.machine()}), torch threads {args.threads}, "
-          f"{n_updates} timed updates after {args.warmup} warm-up, torch {torch.__version__}")
+    device_name = (
+        torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor()
+    )
+    print(
+        f"learner_step: batch {args.batch}, obs_dim {OBS_DIM}, {N_AGENTS} agents, {N_ACTIONS} "
+        f"actions, MLP {DEPTH}x{NUM_CELLS} ReLU "
+        f"({'independent' if args.independent_params else 'shared'} params), "
+        f"data={args.data}, device={args.device} "
+        f"({device_name or platform.machine()}), torch threads {args.threads}, "
+        f"{n_updates} timed updates after {args.warmup} warm-up, torch {torch.__version__}"
+    )
     print()
     print("| method | median ms/update | mean ms/update | ratio (median) | operator share | pure |")
     print("|---|---|---|---|---|---|")
@@ -168,8 +190,10 @@ def main() -> None:
         share = sum(solve[m]) / sum(times[m])
         pure_txt = f"{statistics.mean(pure):.2f}" if m == "NashQLoss" else "-"
         share_txt = f"{100 * share:.0f}%" if m == "NashQLoss" else "-"
-        print(f"| {m} | {1e3 * med:.2f} | {1e3 * mean:.2f} | {med / base:.2f} | {share_txt} | "
-              f"{pure_txt} |")
+        print(
+            f"| {m} | {1e3 * med:.2f} | {1e3 * mean:.2f} | {med / base:.2f} | {share_txt} | "
+            f"{pure_txt} |"
+        )
     ratio = statistics.median(times["NashQLoss"]) / base
     verdict = "meets" if ratio <= TARGET_RATIO else "misses"
     print(f"\nNashQLoss / IndependentQLoss = {ratio:.2f} ({verdict} the target <= {TARGET_RATIO})")

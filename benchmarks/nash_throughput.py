@@ -198,8 +198,12 @@ def main() -> None:
         from marl_manip.nash import numba_backend
 
         threads = numba_backend._threads(max(args.batches))
-        kernels = "serial" if threads == 1 else (
-            f"parallel on {threads} threads for batches >= {numba_backend.PARALLEL_MIN_GAMES}"
+        kernels = (
+            "serial"
+            if threads == 1
+            else (
+                f"parallel on {threads} threads for batches >= {numba_backend.PARALLEL_MIN_GAMES}"
+            )
         )
     except ImportError:
         kernels = "numba missing (torch backend)"

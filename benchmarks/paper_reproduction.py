@@ -32,9 +32,13 @@ def run_entry(run: Path) -> dict | None:
     summary = json.loads(summary_path.read_text())
     evals = read_csv(run / "eval.csv")
     return {
-        "algo": cfg["algo"]["name"], "reward": cfg["reward"]["name"], "seed": cfg["seed"],
-        "episodes": summary["episodes"], "episodes_to_80": first_episode_reaching(evals, 0.8),
-        "final_success": summary["final_success"], "wall_clock_s": round(summary["wall_clock_s"], 1),
+        "algo": cfg["algo"]["name"],
+        "reward": cfg["reward"]["name"],
+        "seed": cfg["seed"],
+        "episodes": summary["episodes"],
+        "episodes_to_80": first_episode_reaching(evals, 0.8),
+        "final_success": summary["final_success"],
+        "wall_clock_s": round(summary["wall_clock_s"], 1),
     }
 
 
@@ -51,7 +55,7 @@ def main() -> None:
     result = {
         "command": COMMAND,
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, 2 cores, no GPU; "
-                   f"python {platform.python_version()}",
+        f"python {platform.python_version()}",
         "runs": sorted(entries, key=lambda e: (e["algo"], e["reward"], e["seed"])),
         "curves": curves,
     }
@@ -65,13 +69,17 @@ def main() -> None:
     groups: dict[tuple, list[dict]] = {}
     for e in entries:
         groups.setdefault((e["algo"], e["reward"]), []).append(e)
-    print("| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) | wall clock s (mean) |")
+    print(
+        "| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) | wall clock s (mean) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for (algo, reward), es in sorted(groups.items()):
         reached = [e["episodes_to_80"] for e in es if e["episodes_to_80"] is not None]
         med = f"{np.median(reached):.0f}" if reached else "never"
-        print(f"| {algo} | {reward} | {len(es)} | {len(reached)}/{len(es)} | {med} | "
-              f"{np.mean([e['final_success'] for e in es]):.2f} | {np.mean([e['wall_clock_s'] for e in es]):.0f} |")
+        print(
+            f"| {algo} | {reward} | {len(es)} | {len(reached)}/{len(es)} | {med} | "
+            f"{np.mean([e['final_success'] for e in es]):.2f} | {np.mean([e['wall_clock_s'] for e in es]):.0f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -65,8 +65,17 @@ def main() -> None:
     rows = []
     for n in args.arms:
         for algo in args.algos:
-            base = [f"algo={algo}", f"env.n_agents={n}", f"env.name=sawyer{n}_kinematic", f"seed={args.seed}"]
-            row = {"algo": algo, "n_agents": n, "joint_actions_per_agent": 15**n if algo == "gt_rl" else 15}
+            base = [
+                f"algo={algo}",
+                f"env.n_agents={n}",
+                f"env.name=sawyer{n}_kinematic",
+                f"seed={args.seed}",
+            ]
+            row = {
+                "algo": algo,
+                "n_agents": n,
+                "joint_actions_per_agent": 15**n if algo == "gt_rl" else 15,
+            }
             try:
                 row["learner_ms"], row["parameters"], row["pure_frac"] = learner_ms(base)
             except ValueError as err:  # GT-RL's joint head refused
@@ -75,33 +84,64 @@ def main() -> None:
                 print(json.dumps(row), flush=True)
                 continue
             run_dir = Path(args.runs) / f"{algo}_n{n}"
-            cmd = [sys.executable, "-m", "marl_manip.cli", "train", *base, f"episodes={args.episodes}",
-                   "logger=csv", "logger.video=false", "progress=false", f"run_dir={run_dir}", "resume=true"]
+            cmd = [
+                sys.executable,
+                "-m",
+                "marl_manip.cli",
+                "train",
+                *base,
+                f"episodes={args.episodes}",
+                "logger=csv",
+                "logger.video=false",
+                "progress=false",
+                f"run_dir={run_dir}",
+                "resume=true",
+            ]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
-                row["error"] = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"
+                row["error"] = (
+                    proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"
+                )
             else:
                 summary = json.loads((run_dir / "summary.json").read_text())
                 evals = read_csv(run_dir / "eval.csv")
-                row.update(final_success=summary["final_success"], best_success=max(r["success_ratio"] for r in evals),
-                           episodes_to_80=first_episode_reaching(evals, 0.8),
-                           wall_clock_s=round(summary["wall_clock_s"], 1),
-                           peak_rss_mb=round(summary["peak_rss_mb"], 1))
+                row.update(
+                    final_success=summary["final_success"],
+                    best_success=max(r["success_ratio"] for r in evals),
+                    episodes_to_80=first_episode_reaching(evals, 0.8),
+                    wall_clock_s=round(summary["wall_clock_s"], 1),
+                    peak_rss_mb=round(summary["peak_rss_mb"], 1),
+                )
             rows.append(row)
             print(json.dumps(row), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": "python benchmarks/scaling.py " + " ".join(sys.argv[1:]),
-                               "episodes": args.episodes, "seed": args.seed, "rows": rows}, indent=1))
+    out.write_text(
+        json.dumps(
+            {
+                "command": "python benchmarks/scaling.py " + " ".join(sys.argv[1:]),
+                "episodes": args.episodes,
+                "seed": args.seed,
+                "rows": rows,
+            },
+            indent=1,
+        )
+    )
     _plot(rows, Path(args.plot))
-    print("| algo | arms | joint actions/agent | final success | episodes to 80% | learner ms/update | params | peak RSS MB |")
+    print(
+        "| algo | arms | joint actions/agent | final success | episodes to 80% | learner ms/update | params | peak RSS MB |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         if "refused" in r:
-            print(f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} | refused: {r['refused']} | | | | |")
+            print(
+                f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} | refused: {r['refused']} | | | | |"
+            )
             continue
-        print(f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} | {r.get('final_success', 'n/a')} | "
-              f"{r.get('episodes_to_80')} | {r['learner_ms']:.1f} | {r['parameters']:,} | {r.get('peak_rss_mb')} |")
+        print(
+            f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} | {r.get('final_success', 'n/a')} | "
+            f"{r.get('episodes_to_80')} | {r['learner_ms']:.1f} | {r['parameters']:,} | {r.get('peak_rss_mb')} |"
+        )
 
 
 def _plot(rows: list[dict], path: Path) -> None:

@@ -103,7 +103,9 @@ class SeededEnvFactory:
     def __call__(self) -> EnvBase:
         env = self.create_env_fn()
         if not isinstance(env, EnvBase):
-            raise TypeError(f"create_env_fn must return a torchrl EnvBase, got {type(env).__name__}")
+            raise TypeError(
+                f"create_env_fn must return a torchrl EnvBase, got {type(env).__name__}"
+            )
         env.set_seed(self.seed)
         if os.getpid() != self.driver_pid:
             torch.manual_seed(self.seed)

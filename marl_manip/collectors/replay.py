@@ -70,7 +70,12 @@ def prioritized_replay_unavailable_reason() -> str | None:
             SumSegmentTreeFp64,
         )
 
-        for tree in (SumSegmentTreeFp32, MinSegmentTreeFp32, SumSegmentTreeFp64, MinSegmentTreeFp64):
+        for tree in (
+            SumSegmentTreeFp32,
+            MinSegmentTreeFp32,
+            SumSegmentTreeFp64,
+            MinSegmentTreeFp64,
+        ):
             tree(2)
     except (ImportError, OSError, RuntimeError) as err:  # missing .so, or undefined symbols
         first_line = str(err).splitlines()[0] if str(err) else ""
@@ -194,9 +199,7 @@ def _prioritized_sampler(capacity: int, alpha: float, beta: float) -> Prioritize
     except RuntimeError as err:  # TorchRL's bare "SumSegmentTreeFp32 is not available"
         if "is not available" not in str(err):
             raise
-        raise RuntimeError(
-            _NO_EXTENSION.format(torch=torch.__version__, reason=str(err))
-        ) from err
+        raise RuntimeError(_NO_EXTENSION.format(torch=torch.__version__, reason=str(err))) from err
 
 
 def _check_int(name: str, value, *, minimum: int) -> None:

@@ -133,20 +133,34 @@ class CooperativeCarryEnv(EnvBase):
         self._renderer: mujoco.Renderer | None = None
         # Dynamic resets let the arms settle into the welds for this long before the episode starts.
         self._settle_steps = round(_SETTLE_TIME / self._mj_physics.model.opt.timestep)
-        self._scratch = mujoco.MjData(self.physics.model)  # forward kinematics off the live instances
+        self._scratch = mujoco.MjData(
+            self.physics.model
+        )  # forward kinematics off the live instances
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
-        n, obs_dim, state_dim = self.n_agents, self.task.state_dim + self.n_agents, self.task.state_dim
+        n, obs_dim, state_dim = (
+            self.n_agents,
+            self.task.state_dim + self.n_agents,
+            self.task.state_dim,
+        )
         # One Composite per agent, stacked into the group: [N] unbatched, [B, N] batched.
         agent_obs = torch.stack([Composite(observation=Unbounded((obs_dim,))) for _ in range(n)], 0)
         agent_action = torch.stack(
-            [Composite(action=Categorical(self.num_actions, shape=(), dtype=torch.int64)) for _ in range(n)], 0
+            [
+                Composite(action=Categorical(self.num_actions, shape=(), dtype=torch.int64))
+                for _ in range(n)
+            ],
+            0,
         )
         agent_reward = torch.stack([Composite(reward=Unbounded((1,))) for _ in range(n)], 0)
         flag = Categorical(2, shape=(1,), dtype=torch.bool)
         agent_flags = torch.stack(
-            [Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone()) for _ in range(n)], 0
+            [
+                Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone())
+                for _ in range(n)
+            ],
+            0,
         )
         self.observation_spec_unbatched = Composite(
             {
@@ -160,8 +174,12 @@ class CooperativeCarryEnv(EnvBase):
         self.action_spec_unbatched = Composite({KEYS.group: agent_action})
         self.reward_spec_unbatched = Composite({KEYS.group: agent_reward})
         self.done_spec_unbatched = Composite(
-            {KEYS.done: flag.clone(), KEYS.terminated: flag.clone(), KEYS.truncated: flag.clone(),
-             KEYS.group: agent_flags}
+            {
+                KEYS.done: flag.clone(),
+                KEYS.terminated: flag.clone(),
+                KEYS.truncated: flag.clone(),
+                KEYS.group: agent_flags,
+            }
         )
 
     # ------------------------------------------------------------------ seeding
@@ -185,7 +203,9 @@ class CooperativeCarryEnv(EnvBase):
                 self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy(), ids_np)
             else:
                 self.physics.reset_instances(
-                    ids_np, q0.reshape(len(ids), -1).numpy(), self._free_object_poses(q0),
+                    ids_np,
+                    q0.reshape(len(ids), -1).numpy(),
+                    self._free_object_poses(q0),
                     settle_steps=self._settle_steps,
                 )
                 self._q[ids] = torch.from_numpy(self.physics.joints()[ids_np]).view_as(q0)
@@ -210,7 +230,9 @@ class CooperativeCarryEnv(EnvBase):
         for row, q in enumerate(q0.reshape(len(q0), -1).numpy()):
             data.qpos[self._idx["qpos_adr"]] = q
             mujoco.mj_kinematics(self.physics.model, data)
-            self.task.object_pose(data.site_xpos[self._idx["ee_site_ids"]], out[row, :3], out[row, 3:])
+            self.task.object_pose(
+                data.site_xpos[self._idx["ee_site_ids"]], out[row, :3], out[row, 3:]
+            )
         return out
 
     # ------------------------------------------------------------------ step
@@ -225,7 +247,8 @@ class CooperativeCarryEnv(EnvBase):
             # the state is the measured joints.
             self._command = self.task.next_joints(self._command, actions, self._generator)
             failed = self.physics.step_servos(
-                self._command.view(self.batch_size[0], -1).numpy(), self.config.substeps,
+                self._command.view(self.batch_size[0], -1).numpy(),
+                self.config.substeps,
                 (~self._failed).numpy(),
             )
             self._failed |= torch.from_numpy(failed)
@@ -244,8 +267,10 @@ class CooperativeCarryEnv(EnvBase):
 
     def _check_actions(self, actions: torch.Tensor | None) -> torch.Tensor:
         if actions is None:
-            raise KeyError(f"the input tensordict has no action at {KEYS.action}; expected int64 "
-                           f"[{self.batch_size[0]}, {self.n_agents}]")
+            raise KeyError(
+                f"the input tensordict has no action at {KEYS.action}; expected int64 "
+                f"[{self.batch_size[0]}, {self.n_agents}]"
+            )
         expected = (*self.batch_size, self.n_agents)
         if tuple(actions.shape) != expected:
             raise ValueError(
@@ -319,8 +344,9 @@ class CooperativeCarryEnv(EnvBase):
         return self._q.clone()
 
     # ------------------------------------------------------------------ rendering
-    def render(self, env_index: int = 0, *, height: int = 240, width: int = 320,
-               camera: str = "workspace") -> np.ndarray:
+    def render(
+        self, env_index: int = 0, *, height: int = 240, width: int = 320, camera: str = "workspace"
+    ) -> np.ndarray:
         """RGB frame ``uint8 [height, width, 3]`` of instance ``env_index`` from the named camera.
 
         Headless: set ``MUJOCO_GL=egl`` (the package's default) or ``osmesa`` before importing mujoco.
@@ -328,7 +354,10 @@ class CooperativeCarryEnv(EnvBase):
         if not 0 <= env_index < self.batch_size[0]:
             raise ValueError(f"env_index must be in [0, {self.batch_size[0]}), got {env_index}")
         model, data = self.physics.model, self.physics.datas[env_index]
-        if self._renderer is None or (self._renderer.height, self._renderer.width) != (height, width):
+        if self._renderer is None or (self._renderer.height, self._renderer.width) != (
+            height,
+            width,
+        ):
             model.vis.global_.offheight = max(model.vis.global_.offheight, height)
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
             try:
@@ -340,9 +369,13 @@ class CooperativeCarryEnv(EnvBase):
                     "when it is imported first; import it before torchrl or dm_control)."
                 ) from err
         if self.config.dynamics == "kinematic":
-            self.task.object_pose(self._ee[env_index].numpy(), data.mocap_pos[0], data.mocap_quat[0])
+            self.task.object_pose(
+                self._ee[env_index].numpy(), data.mocap_pos[0], data.mocap_quat[0]
+            )
         for k, site in enumerate(self.task.target_sites):
-            model.site_pos[self._mj_physics.bind(site).element_id] = self._targets[env_index, k].numpy()
+            model.site_pos[self._mj_physics.bind(site).element_id] = self._targets[
+                env_index, k
+            ].numpy()
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         mujoco.mj_camlight(model, data)  # camera and light poses: mj_kinematics leaves them stale
@@ -360,6 +393,8 @@ def _make_config(config: CarryConfig | None, kwargs: dict) -> CarryConfig:
     fields = {f.name for f in dataclasses.fields(CarryConfig)}
     unknown = sorted(set(kwargs) - fields)
     if unknown:
-        raise ValueError(f"unknown CooperativeCarryEnv argument(s) {unknown}; valid: {sorted(fields)}")
+        raise ValueError(
+            f"unknown CooperativeCarryEnv argument(s) {unknown}; valid: {sorted(fields)}"
+        )
     base = config or CarryConfig()
     return dataclasses.replace(base, **kwargs) if kwargs else base

@@ -91,10 +91,19 @@ class CarryConfig:
         for key, (value, valid) in choices.items():
             if value not in valid:
                 raise ValueError(f"unknown {key} {value!r}; expected one of {valid}")
-        if not isinstance(self.n_agents, int) or isinstance(self.n_agents, bool) or self.n_agents < 2:
+        if (
+            not isinstance(self.n_agents, int)
+            or isinstance(self.n_agents, bool)
+            or self.n_agents < 2
+        ):
             raise ValueError(f"n_agents must be an int >= 2, got {self.n_agents!r}")
-        positive = {"delta": self.delta, "dt": self.dt, "kappa": self.kappa,
-                    "pos_tol": self.pos_tol, "ang_tol": self.ang_tol}
+        positive = {
+            "delta": self.delta,
+            "dt": self.dt,
+            "kappa": self.kappa,
+            "pos_tol": self.pos_tol,
+            "ang_tol": self.ang_tol,
+        }
         for key, value in positive.items():
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{key} must be a finite number > 0, got {value!r}")
@@ -106,7 +115,9 @@ class CarryConfig:
                 raise ValueError(f"{key} must be an int >= 1, got {value!r}")
         if self.kappas is not None:
             if len(self.kappas) != self.n_agents:
-                raise ValueError(f"kappas needs {self.n_agents} values (one per robot), got {self.kappas}")
+                raise ValueError(
+                    f"kappas needs {self.n_agents} values (one per robot), got {self.kappas}"
+                )
             if not all(isinstance(k, int | float) and k > 0 for k in self.kappas):
                 raise ValueError(f"every kappa must be > 0, got {list(self.kappas)}")
             if not math.isclose(sum(self.kappas), self.kappa, rel_tol=1e-9, abs_tol=1e-12):
@@ -140,7 +151,9 @@ class CooperativeCarry(composer.Task):
         ((2,), ['end_effectors', 'joint_positions'])
     """
 
-    def __init__(self, config: CarryConfig = CarryConfig(), scene: CarryScene | None = None) -> None:
+    def __init__(
+        self, config: CarryConfig = CarryConfig(), scene: CarryScene | None = None
+    ) -> None:
         self.config = config
         self.scene = scene or build_carry_scene(config.robot, config.n_agents, config.dynamics)
         n, j = self.scene.n_agents, self.scene.num_joints
@@ -154,7 +167,9 @@ class CooperativeCarry(composer.Task):
         if config.dynamics == "kinematic":
             self.set_timesteps(control_timestep=config.dt, physics_timestep=config.dt)
         else:
-            self.set_timesteps(control_timestep=config.dt, physics_timestep=config.dt / config.substeps)
+            self.set_timesteps(
+                control_timestep=config.dt, physics_timestep=config.dt / config.substeps
+            )
         # Per-episode state of the composer path (B = 1).
         self._generator = torch.Generator().manual_seed(0)
         self._targets = self._fixed_target.clone()
@@ -199,7 +214,9 @@ class CooperativeCarry(composer.Task):
     # ------------------------------------------------------------------ batched task logic
     def sample_initial_joints(self, batch: int, generator: torch.Generator) -> torch.Tensor:
         """``home + U(-init_noise, init_noise)``, clipped to the joint ranges: ``[batch, N, J]`` float64."""
-        u = torch.rand((batch, self.n_agents, self.num_joints), generator=generator, dtype=torch.float64)
+        u = torch.rand(
+            (batch, self.n_agents, self.num_joints), generator=generator, dtype=torch.float64
+        )
         q = self.home_qpos + self.config.init_noise * (2 * u - 1)
         return torch.minimum(torch.maximum(q, self.joint_low), self.joint_high)
 
@@ -238,7 +255,9 @@ class CooperativeCarry(composer.Task):
             q = q + cfg.noise_std * torch.randn(q.shape, generator=generator, dtype=q.dtype)
         return q.clamp_(self.joint_low, self.joint_high)
 
-    def evaluate(self, ee: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def evaluate(
+        self, ee: torch.Tensor, targets: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Rewards and success at end effectors ``ee [B, N, 3]`` for ``targets [B, N, 3]``.
 
         Returns:
@@ -298,7 +317,10 @@ class CooperativeCarry(composer.Task):
 
     def action_spec(self, physics):
         return specs.BoundedArray(
-            shape=(self.n_agents,), dtype=np.int64, minimum=0, maximum=self.num_actions - 1,
+            shape=(self.n_agents,),
+            dtype=np.int64,
+            minimum=0,
+            maximum=self.num_actions - 1,
             name="\t".join(f"arm{k}" for k in range(self.n_agents)),
         )
 
@@ -344,12 +366,20 @@ class CooperativeCarry(composer.Task):
         trans = torch.tensor([params["translation"]], dtype=torch.float64)
         if self.scene.planar and self.n_agents > 2:
             trans[:, 0] = 0.0
-            return {"trans": trans, "yaw": torch.zeros(1, dtype=torch.float64),
-                    "pitch": torch.zeros(1, dtype=torch.float64)}
-        return {"trans": trans, "yaw": torch.tensor([params["yaw"]], dtype=torch.float64),
-                "pitch": torch.tensor([params["pitch"]], dtype=torch.float64)}
+            return {
+                "trans": trans,
+                "yaw": torch.zeros(1, dtype=torch.float64),
+                "pitch": torch.zeros(1, dtype=torch.float64),
+            }
+        return {
+            "trans": trans,
+            "yaw": torch.tensor([params["yaw"]], dtype=torch.float64),
+            "pitch": torch.tensor([params["pitch"]], dtype=torch.float64),
+        }
 
-    def _rigid_motion(self, trans: torch.Tensor, yaw: torch.Tensor, pitch: torch.Tensor) -> torch.Tensor:
+    def _rigid_motion(
+        self, trans: torch.Tensor, yaw: torch.Tensor, pitch: torch.Tensor
+    ) -> torch.Tensor:
         """Rotate the home grasp points about their centre (pitch about y, then yaw about z) and
         translate: ``trans [B, 3], yaw [B], pitch [B] -> [B, N, 3]``."""
         cy, sy, cp, sp = yaw.cos(), yaw.sin(), pitch.cos(), pitch.sin()
@@ -379,8 +409,14 @@ class CooperativeCarry(composer.Task):
         # A non-zero initial pos matters: MuJoCo treats a site at its body's origin as "same frame"
         # and then ignores later edits of its position.
         self._target_sites = [
-            worldbody.add("site", name=f"target{k}", pos=self._fixed_target[0, k].numpy(), size=(0.03,),
-                          rgba=(0.1, 0.9, 0.2, 0.6), group=0)
+            worldbody.add(
+                "site",
+                name=f"target{k}",
+                pos=self._fixed_target[0, k].numpy(),
+                size=(0.03,),
+                rgba=(0.1, 0.9, 0.2, 0.6),
+                group=0,
+            )
             for k in range(n)
         ]
 
@@ -391,4 +427,3 @@ class CooperativeCarry(composer.Task):
 
     def _show_targets(self, physics) -> None:
         physics.bind(self._target_sites).pos = self._targets[0].numpy()
-

@@ -30,7 +30,10 @@ class CentralizedCarryEnv(gym.Env):
         ((12,), Discrete(49))
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": CooperativeCarryEnv.metadata["render_fps"]}
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": CooperativeCarryEnv.metadata["render_fps"],
+    }
 
     def __init__(self, render_mode: str | None = None, **config) -> None:
         if render_mode not in (None, "rgb_array"):
@@ -40,7 +43,9 @@ class CentralizedCarryEnv(gym.Env):
         n, a = self._env.n_agents, self._env.num_actions
         self._radix = a ** torch.arange(n - 1, -1, -1)
         self.action_space = gym.spaces.Discrete(a**n)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self._env.task.state_dim,), np.float32)
+        self.observation_space = gym.spaces.Box(
+            -np.inf, np.inf, (self._env.task.state_dim,), np.float32
+        )
         self._td = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

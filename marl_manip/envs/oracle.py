@@ -69,6 +69,8 @@ class JacobianOracle:
         )
         dq = q_next - q.unsqueeze(2)
         predicted = torch.einsum("bnij,bnaj->bnai", self.jacobians(), dq)  # [B, N, A, 3]
-        cost = (error.unsqueeze(2) - predicted).square().sum(-1) + self.damping * dq.square().sum(-1)
+        cost = (error.unsqueeze(2) - predicted).square().sum(-1) + self.damping * dq.square().sum(
+            -1
+        )
         tensordict.set(KEYS.action, cost.argmin(-1).to(env.device or "cpu"))
         return tensordict

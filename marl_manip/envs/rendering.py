@@ -57,10 +57,14 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 25) -
         raise ValueError(f"frames must all be [H, W, 3]; got shapes {sorted(shapes)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".gif":
-        imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], duration=1.0 / fps, loop=0)
+        imageio.mimsave(
+            path, [np.asarray(f, dtype=np.uint8) for f in frames], duration=1.0 / fps, loop=0
+        )
     else:
         # macro_block_size=1: keep odd frame sizes as they are instead of resizing them.
-        imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], fps=fps, macro_block_size=1)
+        imageio.mimsave(
+            path, [np.asarray(f, dtype=np.uint8) for f in frames], fps=fps, macro_block_size=1
+        )
     return path
 
 

@@ -20,7 +20,14 @@ from dm_control import composer, mjcf
 
 from marl_manip.envs.robots import Arm, make_arm
 
-__all__ = ["CarryArena", "CarriedObject", "CarryScene", "build_carry_scene", "minimal_rotation", "DYNAMICS"]
+__all__ = [
+    "CarryArena",
+    "CarriedObject",
+    "CarryScene",
+    "build_carry_scene",
+    "minimal_rotation",
+    "DYNAMICS",
+]
 
 DYNAMICS = ("kinematic", "dynamic")
 
@@ -42,20 +49,39 @@ class CarryArena(composer.Arena):
         root.visual.quality.offsamples = 0  # fast offscreen rendering on CPU
         root.visual.quality.shadowsize = 0
         checker = root.asset.add(
-            "texture", name="grid", type="2d", builtin="checker", width=256, height=256,
-            rgb1=(0.32, 0.36, 0.4), rgb2=(0.25, 0.28, 0.32),
+            "texture",
+            name="grid",
+            type="2d",
+            builtin="checker",
+            width=256,
+            height=256,
+            rgb1=(0.32, 0.36, 0.4),
+            rgb2=(0.25, 0.28, 0.32),
         )
         root.asset.add(
-            "texture", name="sky", type="skybox", builtin="gradient", width=64, height=64,
-            rgb1=(0.45, 0.55, 0.65), rgb2=(0.1, 0.1, 0.12),
+            "texture",
+            name="sky",
+            type="skybox",
+            builtin="gradient",
+            width=64,
+            height=64,
+            rgb1=(0.45, 0.55, 0.65),
+            rgb2=(0.1, 0.1, 0.12),
         )
         grid = root.asset.add("material", name="grid", texture=checker, texrepeat=(8, 8))
         root.worldbody.add(
-            "geom", name="floor", type="plane", size=(4, 4, 0.1), material=grid,
-            contype=1, conaffinity=1,
+            "geom",
+            name="floor",
+            type="plane",
+            size=(4, 4, 0.1),
+            material=grid,
+            contype=1,
+            conaffinity=1,
         )
         root.worldbody.add("light", name="top", pos=(0, 0, 3), dir=(0, 0, -1), castshadow=False)
-        root.worldbody.add("light", name="fill", pos=(2, -2, 2.5), dir=(-1, 1, -1), castshadow=False)
+        root.worldbody.add(
+            "light", name="fill", pos=(2, -2, 2.5), dir=(-1, 1, -1), castshadow=False
+        )
         self._camera = root.worldbody.add("camera", name="workspace", pos=(0, -2, 1.5))
 
     def frame_workspace(self, centre: np.ndarray, extent: float) -> None:
@@ -85,13 +111,22 @@ class CarriedObject(composer.Entity):
             # A capsule along the body's x axis, which the scene aligns with p^1 - p^2.
             half = span / 2
             body.add(
-                "geom", name="rod", type="capsule", fromto=(-half, 0, 0, half, 0, 0),
-                size=(_OBJECT_THICKNESS,), mass=_OBJECT_MASS, rgba=_OBJECT_RGBA,
+                "geom",
+                name="rod",
+                type="capsule",
+                fromto=(-half, 0, 0, half, 0, 0),
+                size=(_OBJECT_THICKNESS,),
+                mass=_OBJECT_MASS,
+                rgba=_OBJECT_RGBA,
             )
         else:
             body.add(
-                "geom", name="plate", type="cylinder", size=(span, _OBJECT_THICKNESS),
-                mass=_OBJECT_MASS, rgba=_OBJECT_RGBA,
+                "geom",
+                name="plate",
+                type="cylinder",
+                size=(span, _OBJECT_THICKNESS),
+                mass=_OBJECT_MASS,
+                rgba=_OBJECT_RGBA,
             )
         self._body = body
 
@@ -195,7 +230,9 @@ def _home_reach(robot: str) -> np.ndarray:
     return np.array(physics.bind(arm.end_effector_site).xpos)
 
 
-def build_carry_scene(robot: str = "sawyer", n_agents: int = 2, dynamics: str = "kinematic") -> CarryScene:
+def build_carry_scene(
+    robot: str = "sawyer", n_agents: int = 2, dynamics: str = "kinematic"
+) -> CarryScene:
     """Compose the arena, ``n_agents`` arms of kind ``robot`` and the carried object.
 
     Raises:
@@ -203,7 +240,9 @@ def build_carry_scene(robot: str = "sawyer", n_agents: int = 2, dynamics: str = 
             :func:`~marl_manip.envs.robots.make_arm`).
     """
     if n_agents < 2:
-        raise ValueError(f"n_agents must be >= 2 (a cooperative carry needs two arms), got {n_agents}")
+        raise ValueError(
+            f"n_agents must be >= 2 (a cooperative carry needs two arms), got {n_agents}"
+        )
     if dynamics not in DYNAMICS:
         raise ValueError(f"unknown dynamics {dynamics!r}; expected one of {DYNAMICS}")
     arms = [make_arm(robot, name=f"arm{k}") for k in range(n_agents)]
@@ -213,8 +252,12 @@ def build_carry_scene(robot: str = "sawyer", n_agents: int = 2, dynamics: str = 
     for k, arm in enumerate(arms):
         theta = np.pi + 2 * np.pi * k / n_agents
         site = arena.mjcf_model.worldbody.add(
-            "site", name=f"mount{k}", pos=(radius * np.cos(theta), radius * np.sin(theta), 0.0),
-            quat=_yaw_quat(theta + np.pi), size=(0.01,), group=5,
+            "site",
+            name=f"mount{k}",
+            pos=(radius * np.cos(theta), radius * np.sin(theta), 0.0),
+            quat=_yaw_quat(theta + np.pi),
+            size=(0.01,),
+            group=5,
         )
         arena.attach(arm, site)
 
@@ -223,7 +266,9 @@ def build_carry_scene(robot: str = "sawyer", n_agents: int = 2, dynamics: str = 
     for arm in arms:
         physics.bind(arm.joints).qpos = arm.home_qpos
     mujoco.mj_kinematics(physics.model.ptr, physics.data.ptr)
-    home_ee = np.array(physics.bind([arm.end_effector_site for arm in arms]).xpos).reshape(n_agents, 3)
+    home_ee = np.array(physics.bind([arm.end_effector_site for arm in arms]).xpos).reshape(
+        n_agents, 3
+    )
     centre = home_ee.mean(0)
     if n_agents == 2:
         span = float(np.linalg.norm(home_ee[0] - home_ee[1]))
@@ -242,8 +287,15 @@ def build_carry_scene(robot: str = "sawyer", n_agents: int = 2, dynamics: str = 
         _weld_to_end_effectors(arena, arms, carried, physics, centre, quat)
     arena.frame_workspace(centre, extent=2 * radius)
     return CarryScene(
-        arena=arena, arms=arms, carried=carried, object_frame=frame, dynamics=dynamics,
-        robot=robot, home_end_effectors=home_ee, object_home_pos=centre, object_home_quat=quat,
+        arena=arena,
+        arms=arms,
+        carried=carried,
+        object_frame=frame,
+        dynamics=dynamics,
+        robot=robot,
+        home_end_effectors=home_ee,
+        object_home_pos=centre,
+        object_home_quat=quat,
     )
 
 
@@ -261,7 +313,10 @@ def _weld_to_end_effectors(arena, arms, carried, physics, centre, quat) -> None:
         rel_quat = np.zeros(4)
         mujoco.mju_mat2Quat(rel_quat, (body_rot.T @ obj_rot).reshape(-1))
         arena.mjcf_model.equality.add(
-            "weld", body1=ee_body, body2=carried.body, relpose=np.concatenate([rel_pos, rel_quat]),
+            "weld",
+            body1=ee_body,
+            body2=carried.body,
+            relpose=np.concatenate([rel_pos, rel_quat]),
             solref=_WELD_SOLREF,
         )
         # The rod's end sits in the gripper: the hand's last two links must not push it off.

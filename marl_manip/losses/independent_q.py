@@ -264,10 +264,10 @@ def _td_output(loss_module, tensordict, pred, target) -> TensorDict:
         [],
     )
     if loss_module.reduction != "none":
-        agents = TensorDict(
-            {"loss": per_agent, "td_error": sq_err.mean(batch_dims)}, [n_agents]
-        )
+        agents = TensorDict({"loss": per_agent, "td_error": sq_err.mean(batch_dims)}, [n_agents])
         reward_key = loss_module.tensor_keys.reward  # the per-agent terms go in its group
-        out.set(reward_key[:-1] if isinstance(reward_key, tuple) and len(reward_key) > 1
-                else "agents", agents)
+        out.set(
+            reward_key[:-1] if isinstance(reward_key, tuple) and len(reward_key) > 1 else "agents",
+            agents,
+        )
     return out

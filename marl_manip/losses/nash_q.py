@@ -255,9 +255,10 @@ class NashQLoss(GroupQLoss):
         prepare_group_flags(td, self.tensor_keys, reward)
         q = self._joint_q(td, self.value_network_params)  # [*B, N, A_1..A_N]
         self._check_joint_q(q, group_shape)
-        action = _categorical_action(tensordict.get(self.tensor_keys.action), group_shape,
-                                     self.tensor_keys.action)
-        n_actions = q.shape[len(group_shape):]
+        action = _categorical_action(
+            tensordict.get(self.tensor_keys.action), group_shape, self.tensor_keys.action
+        )
+        n_actions = q.shape[len(group_shape) :]
         check_action_range(action, n_actions, self.tensor_keys.action)
         # flat joint-action index sum_i a_i * prod_{j>i} A_j, the same for every agent k
         strides = torch.tensor(

@@ -34,9 +34,11 @@ def check_finite(x: torch.Tensor, name: str, n_event_dims: int) -> None:
     batch_shape = x.shape[: x.dim() - n_event_dims]
     bad = ~finite.reshape(*batch_shape, -1).all(-1) if n_event_dims else ~finite
     first = torch.nonzero(bad.reshape(-1))[0, 0].item()
-    index = tuple(int(i) for i in torch.unravel_index(torch.tensor(first), batch_shape)) if len(
-        batch_shape
-    ) else ()
+    index = (
+        tuple(int(i) for i in torch.unravel_index(torch.tensor(first), batch_shape))
+        if len(batch_shape)
+        else ()
+    )
     raise ValueError(
         f"{name} contains NaN or infinite payoffs; first bad batch index is {index} "
         f"(batch shape {tuple(batch_shape)})"

@@ -127,15 +127,25 @@ def solve_normal_form(
 
     if n == 2:
         sol = solve_bimatrix(
-            payoffs[..., 0, :, :], payoffs[..., 1, :, :], selection=selection, tol=tol,
+            payoffs[..., 0, :, :],
+            payoffs[..., 1, :, :],
+            selection=selection,
+            tol=tol,
             tie_tol=tie_tol,
         )
         strategies = payoffs.new_zeros(*batch, 2, a_max)
         strategies[..., 0, : actions[0]] = sol.pi1
         strategies[..., 1, : actions[1]] = sol.pi2
         return NormalFormSolution(
-            strategies, sol.values, sol.nash_gap, sol.converged, sol.pure, sol.num_iter,
-            actions, tol, tie_tol,
+            strategies,
+            sol.values,
+            sol.nash_gap,
+            sol.converged,
+            sol.pure,
+            sol.num_iter,
+            actions,
+            tol,
+            tie_tol,
         )
 
     raw = payoffs.detach().reshape(-1, n, *actions).double()

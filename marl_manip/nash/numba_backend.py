@@ -88,8 +88,11 @@ def _parallel_twin(py_func):
     disk cache is keyed by the function's name and line, not by its options, so a serial and a
     parallel compilation of one function would load each other's code."""
     twin = types.FunctionType(
-        py_func.__code__, py_func.__globals__, py_func.__name__ + "_parallel",
-        py_func.__defaults__, py_func.__closure__,
+        py_func.__code__,
+        py_func.__globals__,
+        py_func.__name__ + "_parallel",
+        py_func.__defaults__,
+        py_func.__closure__,
     )
     twin.__qualname__ = py_func.__qualname__ + "_parallel"
     twin.__doc__ = py_func.__doc__
@@ -152,6 +155,7 @@ def _leaving_row(t, rows, piv, slack_start, pivot_tol, ratio_tol, cand, ratio):
         j += 1
     return cand[0]
 
+
 @njit(cache=True)
 def _pivot(t, rows, piv, row):
     """Pivot ``t[:rows]`` in place on ``(row, piv)``; the pivot column becomes exactly e_row."""
@@ -175,6 +179,7 @@ def _axpy(dst, src, f, c):
     """``dst[:c] -= f * src[:c]`` for two distinct rows (no aliasing, so it vectorises)."""
     for j in range(c):
         dst[j] -= f * src[j]
+
 
 @njit(cache=True)
 def _one_game(p1, p2, label, max_pivots, pivot_tol, ratio_tol, x, y):
@@ -270,6 +275,7 @@ def _one_game_ws(
         y[:] = 1.0 / n
     return ok, steps
 
+
 def _lh_batch_impl(p1, p2, labels, max_pivots, pivot_tol, ratio_tol, x, y, ok, iters):
     """One Lemke–Howson path per game (see :func:`lemke_howson_numba`); ``prange`` over games."""
     for g in prange(p1.shape[0]):
@@ -303,8 +309,21 @@ def lemke_howson_numba(
     y = np.empty((g, n))
     ok = np.empty(g, np.bool_)
     iters = np.empty(g, np.int64)
-    _launch(_lh_batch, _lh_batch_parallel, _threads(g), a, b, lab, max_pivots, pivot_tol, ratio_tol,
-            x, y, ok, iters)
+    _launch(
+        _lh_batch,
+        _lh_batch_parallel,
+        _threads(g),
+        a,
+        b,
+        lab,
+        max_pivots,
+        pivot_tol,
+        ratio_tol,
+        x,
+        y,
+        ok,
+        iters,
+    )
     return torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(ok), torch.from_numpy(iters)
 
 
@@ -474,8 +493,9 @@ def _pure_one(f1, f2, g, a2, tie_tol, sel, col, row, stats):
     return k
 
 
-def _pure_batch_impl(m1, m2, tie_tol, sel, tol, n_chunks, index, found, bad, stats, pi1, pi2,
-                     converged):
+def _pure_batch_impl(
+    m1, m2, tie_tol, sel, tol, n_chunks, index, found, bad, stats, pi1, pi2, converged
+):
     """Pure-equilibrium stage of games ``[G, A1, A2]`` (see :func:`pure_stage_numba`); ``prange``
     over chunks of games that share their workspaces."""
     g_count, a1, a2 = m1.shape
@@ -532,8 +552,22 @@ def pure_stage_numba(
         tie = a.dtype.type(tie_tol)
     threads = _threads(g)
     _launch(
-        _pure_batch, _pure_batch_parallel, threads, a, b, tie, _SELECTION_CODES[selection], tol,
-        _chunks(g, threads), index, found, bad, stats, pi1, pi2, converged,
+        _pure_batch,
+        _pure_batch_parallel,
+        threads,
+        a,
+        b,
+        tie,
+        _SELECTION_CODES[selection],
+        tol,
+        _chunks(g, threads),
+        index,
+        found,
+        bad,
+        stats,
+        pi1,
+        pi2,
+        converged,
     )
     st = torch.from_numpy(stats)
     regret1, regret2 = st[:, 2], st[:, 3]
@@ -576,14 +610,46 @@ def _solve_batch_impl(
         ratio = np.empty(max(m, n))
         for g in range(k * g_count // n_chunks, (k + 1) * g_count // n_chunks):
             iters[g] = _solve_one(
-                m1[g], m2[g], label, max_pivots, pivot_tol, ratio_tol, x[g], y[g], out[g],
-                p1, p2, t0, t1, b0, b1, cand, ratio, round32,
+                m1[g],
+                m2[g],
+                label,
+                max_pivots,
+                pivot_tol,
+                ratio_tol,
+                x[g],
+                y[g],
+                out[g],
+                p1,
+                p2,
+                t0,
+                t1,
+                b0,
+                b1,
+                cand,
+                ratio,
+                round32,
             )
 
 
 @njit(cache=True)
 def _solve_one(
-    a, b, label, max_pivots, pivot_tol, ratio_tol, x, y, out, p1, p2, t0, t1, b0, b1, cand, ratio,
+    a,
+    b,
+    label,
+    max_pivots,
+    pivot_tol,
+    ratio_tol,
+    x,
+    y,
+    out,
+    p1,
+    p2,
+    t0,
+    t1,
+    b0,
+    b1,
+    cand,
+    ratio,
     round32,
 ):
     """Normalise, solve and verify one game (see :func:`_solve_batch`).
@@ -677,8 +743,21 @@ def solve_lemke_howson_numba(
     iters = np.empty(g, np.int64)
     threads = _threads(g)
     _launch(
-        _solve_batch, _solve_batch_parallel, threads, a, b, label, max_pivots, pivot_tol,
-        ratio_tol, x, y, out, iters, _chunks(g, threads), round32,
+        _solve_batch,
+        _solve_batch_parallel,
+        threads,
+        a,
+        b,
+        label,
+        max_pivots,
+        pivot_tol,
+        ratio_tol,
+        x,
+        y,
+        out,
+        iters,
+        _chunks(g, threads),
+        round32,
     )
     o = torch.from_numpy(out)
     return {

@@ -35,7 +35,9 @@ def selection_score(values: torch.Tensor, selection: str) -> torch.Tensor:
     return values[..., k]
 
 
-def select_candidates(score: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def select_candidates(
+    score: torch.Tensor, valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Pick one valid candidate per game.
 
     Args:

@@ -290,7 +290,10 @@ def solve_bimatrix(
         else:
             pi1[mixed], pi2[mixed] = out["pi1"].to(dtype), out["pi2"].to(dtype)
             num_iter[mixed], values[mixed], gap[mixed], converged[mixed] = (
-                out["num_iter"], v, out["gap"], ok
+                out["num_iter"],
+                v,
+                out["gap"],
+                ok,
             )
         mixed = mixed[~converged[mixed]] if retry else mixed[:0]
 

@@ -45,7 +45,11 @@ ACTION = ("agents", "action")
 ACTION_VALUE = ("agents", "action_value")
 CHOSEN_VALUE = ("agents", "chosen_action_value")
 JOINT_Q = ("agents", "joint_action_value")
-_ESTIMATORS = {"td0": ValueEstimators.TD0, "td1": ValueEstimators.TD1, "td_lambda": ValueEstimators.TDLambda}
+_ESTIMATORS = {
+    "td0": ValueEstimators.TD0,
+    "td1": ValueEstimators.TD1,
+    "td_lambda": ValueEstimators.TDLambda,
+}
 
 
 @dataclasses.dataclass
@@ -70,7 +74,9 @@ class JointActionDecoder(nn.Module):
 
     def __init__(self, num_actions: int, n_agents: int) -> None:
         super().__init__()
-        self.register_buffer("radix", num_actions ** torch.arange(n_agents - 1, -1, -1), persistent=False)
+        self.register_buffer(
+            "radix", num_actions ** torch.arange(n_agents - 1, -1, -1), persistent=False
+        )
         self.num_actions = num_actions
 
     def forward(self, joint_action: torch.Tensor) -> torch.Tensor:
@@ -80,16 +86,23 @@ class JointActionDecoder(nn.Module):
 def _per_agent_q(cfg: TrainConfig, env: CooperativeCarryEnv) -> TensorDictModule:
     obs_dim = env.observation_spec[OBS].shape[-1]
     mlp = MultiAgentMLP(
-        n_agent_inputs=obs_dim, n_agent_outputs=env.num_actions, n_agents=env.n_agents,
-        centralized=False, share_params=cfg.algo.share_params, depth=len(cfg.algo.hidden),
-        num_cells=list(cfg.algo.hidden), activation_class=nn.ReLU,
+        n_agent_inputs=obs_dim,
+        n_agent_outputs=env.num_actions,
+        n_agents=env.n_agents,
+        centralized=False,
+        share_params=cfg.algo.share_params,
+        depth=len(cfg.algo.hidden),
+        num_cells=list(cfg.algo.hidden),
+        activation_class=nn.ReLU,
     )
     return TensorDictModule(mlp, in_keys=[OBS], out_keys=[ACTION_VALUE])
 
 
 def _greedy_per_agent(env: CooperativeCarryEnv) -> QValueModule:
     return QValueModule(
-        action_space=None, spec=env.full_action_spec_unbatched, action_value_key=ACTION_VALUE,
+        action_space=None,
+        spec=env.full_action_spec_unbatched,
+        action_value_key=ACTION_VALUE,
         out_keys=[ACTION, ACTION_VALUE, CHOSEN_VALUE],
     )
 
@@ -97,7 +110,10 @@ def _greedy_per_agent(env: CooperativeCarryEnv) -> QValueModule:
 def _egreedy(cfg: TrainConfig, spec, action_key) -> EGreedyModule:
     a = cfg.algo
     return EGreedyModule(
-        spec=spec, eps_init=a.eps_start, eps_end=a.eps_end, annealing_num_steps=a.eps_anneal_frames,
+        spec=spec,
+        eps_init=a.eps_start,
+        eps_end=a.eps_end,
+        annealing_num_steps=a.eps_anneal_frames,
         action_key=action_key,
     )
 
@@ -115,13 +131,24 @@ def _gt_rl(cfg, env):
     a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
     net = JointActionQNet(
-        obs_dim, env.num_actions, env.n_agents, share_params=a.share_params,
-        depth=len(a.hidden), num_cells=list(a.hidden),
+        obs_dim,
+        env.num_actions,
+        env.n_agents,
+        share_params=a.share_params,
+        depth=len(a.hidden),
+        num_cells=list(a.hidden),
     )
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
-    operator = NashValueOperator(n_agents=env.n_agents, method=a.nash_method, selection=a.nash_selection)
-    loss = NashQLoss(qnet, operator=operator, loss_function=a.loss_function, delay_value=True,
-                     double_nash=a.double_nash)
+    operator = NashValueOperator(
+        n_agents=env.n_agents, method=a.nash_method, selection=a.nash_selection
+    )
+    loss = NashQLoss(
+        qnet,
+        operator=operator,
+        loss_function=a.loss_function,
+        delay_value=True,
+        double_nash=a.double_nash,
+    )
     acting = EquilibriumPolicy(operator, mode="sample" if a.act_sample else "argmax")
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(qnet, acting, explore), explore, loss
@@ -133,19 +160,32 @@ def _central_dqn(cfg, env):
     mlp = MLP(in_features=env.task.state_dim, out_features=joint, num_cells=list(cfg.algo.hidden))
     qnet = TensorDictModule(mlp, in_keys=["state"], out_keys=["joint_action_value"])
     greedy = QValueModule(
-        spec=spec, action_value_key="joint_action_value",
+        spec=spec,
+        action_value_key="joint_action_value",
         out_keys=["joint_action", "joint_action_value", "joint_chosen_action_value"],
     )
     explore = _egreedy(cfg, spec, "joint_action")
     decode = TensorDictModule(
-        JointActionDecoder(env.num_actions, env.n_agents), in_keys=["joint_action"], out_keys=[ACTION]
+        JointActionDecoder(env.num_actions, env.n_agents),
+        in_keys=["joint_action"],
+        out_keys=[ACTION],
     )
     actor = TensorDictSequential(qnet, greedy)
-    loss = DQNLoss(actor, action_space=spec, loss_function=cfg.algo.loss_function, delay_value=True,
-                   double_dqn=cfg.algo.double_dqn)
-    loss.set_keys(action_value="joint_action_value", action="joint_action",
-                  value="joint_chosen_action_value", reward="system_reward", done="done",
-                  terminated="terminated")
+    loss = DQNLoss(
+        actor,
+        action_space=spec,
+        loss_function=cfg.algo.loss_function,
+        delay_value=True,
+        double_dqn=cfg.algo.double_dqn,
+    )
+    loss.set_keys(
+        action_value="joint_action_value",
+        action="joint_action",
+        value="joint_chosen_action_value",
+        reward="system_reward",
+        done="done",
+        terminated="terminated",
+    )
     return TensorDictSequential(actor, explore, decode), explore, loss
 
 
@@ -153,23 +193,49 @@ def _mixer(cfg, env):
     qnet = _per_agent_q(cfg, env)
     greedy = TensorDictSequential(qnet, _greedy_per_agent(env))
     if cfg.algo.name == "vdn":
-        mixer = TensorDictModule(VDNMixer(n_agents=env.n_agents, device="cpu"),
-                                 in_keys=[CHOSEN_VALUE], out_keys=["chosen_action_value"])
+        mixer = TensorDictModule(
+            VDNMixer(n_agents=env.n_agents, device="cpu"),
+            in_keys=[CHOSEN_VALUE],
+            out_keys=["chosen_action_value"],
+        )
     else:
         mixer = TensorDictModule(
-            QMixer(state_shape=(env.task.state_dim,), mixing_embed_dim=cfg.algo.mixing_embed_dim,
-                   n_agents=env.n_agents, device="cpu"),
-            in_keys=[CHOSEN_VALUE, "state"], out_keys=["chosen_action_value"],
+            QMixer(
+                state_shape=(env.task.state_dim,),
+                mixing_embed_dim=cfg.algo.mixing_embed_dim,
+                n_agents=env.n_agents,
+                device="cpu",
+            ),
+            in_keys=[CHOSEN_VALUE, "state"],
+            out_keys=["chosen_action_value"],
         )
-    loss = QMixerLoss(greedy, mixer, loss_function=cfg.algo.loss_function, delay_value=True,
-                      action_space="categorical")
-    loss.set_keys(action_value=ACTION_VALUE, local_value=CHOSEN_VALUE, global_value="chosen_action_value",
-                  action=ACTION, reward="system_reward", done="done", terminated="terminated")
+    loss = QMixerLoss(
+        greedy,
+        mixer,
+        loss_function=cfg.algo.loss_function,
+        delay_value=True,
+        action_space="categorical",
+    )
+    loss.set_keys(
+        action_value=ACTION_VALUE,
+        local_value=CHOSEN_VALUE,
+        global_value="chosen_action_value",
+        action=ACTION,
+        reward="system_reward",
+        done="done",
+        terminated="terminated",
+    )
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(greedy, explore), explore, loss
 
 
-_BUILDERS = {"da_rl": _da_rl, "gt_rl": _gt_rl, "central_dqn": _central_dqn, "vdn": _mixer, "qmix": _mixer}
+_BUILDERS = {
+    "da_rl": _da_rl,
+    "gt_rl": _gt_rl,
+    "central_dqn": _central_dqn,
+    "vdn": _mixer,
+    "qmix": _mixer,
+}
 
 
 def build_algorithm(cfg: TrainConfig, env: CooperativeCarryEnv) -> Algorithm:

@@ -44,7 +44,12 @@ def _check(condition: bool, key: str, value, expected: str) -> None:
 
 
 def _positive(key: str, value) -> None:
-    _check(isinstance(value, int | float) and math.isfinite(value) and value > 0, key, value, "a number > 0")
+    _check(
+        isinstance(value, int | float) and math.isfinite(value) and value > 0,
+        key,
+        value,
+        "a number > 0",
+    )
 
 
 @dataclass
@@ -165,35 +170,76 @@ class TrainConfig:
     def __post_init__(self) -> None:
         a, e, c, r = self.algo, self.env, self.collector, self.replay
         _check(a.name in ALGOS, "algo.name", a.name, f"one of {ALGOS}")
-        for key, value in {"algo.lr": a.lr, "algo.tau": a.tau, "algo.max_grad_norm": a.max_grad_norm,
-                           "reward.kappa": self.reward.kappa}.items():
+        for key, value in {
+            "algo.lr": a.lr,
+            "algo.tau": a.tau,
+            "algo.max_grad_norm": a.max_grad_norm,
+            "reward.kappa": self.reward.kappa,
+        }.items():
             _positive(key, value)
         _check(0 <= a.gamma < 1, "algo.gamma", a.gamma, "a discount in [0, 1)")
-        _check(0 <= a.eps_end <= a.eps_start <= 1, "algo.eps_end/eps_start", (a.eps_end, a.eps_start),
-               "0 <= eps_end <= eps_start <= 1")
-        _check(a.target_update in ("hard", "soft"), "algo.target_update", a.target_update, "'hard' or 'soft'")
-        _check(a.value_estimator in ("td0", "td1", "td_lambda"), "algo.value_estimator", a.value_estimator,
-               "one of ('td0', 'td1', 'td_lambda')")
-        _check(a.loss_function in ("l1", "l2", "smooth_l1"), "algo.loss_function", a.loss_function,
-               "one of ('l1', 'l2', 'smooth_l1')")
-        for key, value in {"algo.batch_size": a.batch_size, "algo.utd": a.utd,
-                           "algo.target_update_interval": a.target_update_interval,
-                           "algo.eps_anneal_frames": a.eps_anneal_frames,
-                           "env.num_envs": e.num_envs, "collector.frames_per_batch": c.frames_per_batch,
-                           "collector.num_workers": c.num_workers, "replay.capacity": r.capacity,
-                           "episodes": self.episodes, "eval_every_episodes": self.eval_every_episodes,
-                           "eval_episodes": self.eval_episodes,
-                           "checkpoint_every_episodes": self.checkpoint_every_episodes,
-                           "torch_threads": self.torch_threads}.items():
+        _check(
+            0 <= a.eps_end <= a.eps_start <= 1,
+            "algo.eps_end/eps_start",
+            (a.eps_end, a.eps_start),
+            "0 <= eps_end <= eps_start <= 1",
+        )
+        _check(
+            a.target_update in ("hard", "soft"),
+            "algo.target_update",
+            a.target_update,
+            "'hard' or 'soft'",
+        )
+        _check(
+            a.value_estimator in ("td0", "td1", "td_lambda"),
+            "algo.value_estimator",
+            a.value_estimator,
+            "one of ('td0', 'td1', 'td_lambda')",
+        )
+        _check(
+            a.loss_function in ("l1", "l2", "smooth_l1"),
+            "algo.loss_function",
+            a.loss_function,
+            "one of ('l1', 'l2', 'smooth_l1')",
+        )
+        for key, value in {
+            "algo.batch_size": a.batch_size,
+            "algo.utd": a.utd,
+            "algo.target_update_interval": a.target_update_interval,
+            "algo.eps_anneal_frames": a.eps_anneal_frames,
+            "env.num_envs": e.num_envs,
+            "collector.frames_per_batch": c.frames_per_batch,
+            "collector.num_workers": c.num_workers,
+            "replay.capacity": r.capacity,
+            "episodes": self.episodes,
+            "eval_every_episodes": self.eval_every_episodes,
+            "eval_episodes": self.eval_episodes,
+            "checkpoint_every_episodes": self.checkpoint_every_episodes,
+            "torch_threads": self.torch_threads,
+        }.items():
             _check(isinstance(value, int) and value >= 1, key, value, "an int >= 1")
-        _check(all(h >= 1 for h in a.hidden) and len(a.hidden) > 0, "algo.hidden", a.hidden,
-               "a non-empty list of positive widths")
-        _check(c.frames_per_batch % e.num_envs == 0, "collector.frames_per_batch", c.frames_per_batch,
-               f"a multiple of env.num_envs={e.num_envs}")
+        _check(
+            all(h >= 1 for h in a.hidden) and len(a.hidden) > 0,
+            "algo.hidden",
+            a.hidden,
+            "a non-empty list of positive widths",
+        )
+        _check(
+            c.frames_per_batch % e.num_envs == 0,
+            "collector.frames_per_batch",
+            c.frames_per_batch,
+            f"a multiple of env.num_envs={e.num_envs}",
+        )
         bad = [b for b in self.logger.backends if b not in LOGGER_BACKENDS]
-        _check(not bad, "logger.backends", self.logger.backends, f"a list drawn from {LOGGER_BACKENDS}")
-        _check(self.logger.wandb_mode in ("offline", "online", "disabled"), "logger.wandb_mode",
-               self.logger.wandb_mode, "'offline', 'online' or 'disabled'")
+        _check(
+            not bad, "logger.backends", self.logger.backends, f"a list drawn from {LOGGER_BACKENDS}"
+        )
+        _check(
+            self.logger.wandb_mode in ("offline", "online", "disabled"),
+            "logger.wandb_mode",
+            self.logger.wandb_mode,
+            "'offline', 'online' or 'disabled'",
+        )
 
     def carry_kwargs(self) -> dict:
         """Keyword arguments of :class:`~marl_manip.envs.CooperativeCarryEnv` (without ``num_envs``)."""
@@ -203,21 +249,32 @@ class TrainConfig:
         if env["action_joints"] is not None:
             env["action_joints"] = tuple(env["action_joints"])
         kappas = self.reward.kappas
-        return {**env, "reward": self.reward.name, "kappa": self.reward.kappa,
-                "kappas": tuple(kappas) if kappas is not None else None}
+        return {
+            **env,
+            "reward": self.reward.name,
+            "kappa": self.reward.kappa,
+            "kappas": tuple(kappas) if kappas is not None else None,
+        }
 
 
 def register_configs() -> ConfigStore:
     """Register the schemas: ``base_config`` and one ``base`` node per group (YAML extends them)."""
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=TrainConfig)
-    for group, node in (("algo", AlgoConfig), ("env", EnvConfig), ("reward", RewardConfig),
-                        ("collector", CollectorConfig), ("logger", LoggerConfig)):
+    for group, node in (
+        ("algo", AlgoConfig),
+        ("env", EnvConfig),
+        ("reward", RewardConfig),
+        ("collector", CollectorConfig),
+        ("logger", LoggerConfig),
+    ):
         cs.store(group=group, name="base", node=node)
     return cs
 
 
-def load_config(overrides: list[str] | tuple[str, ...] = (), config_name: str = "config") -> TrainConfig:
+def load_config(
+    overrides: list[str] | tuple[str, ...] = (), config_name: str = "config"
+) -> TrainConfig:
     """Compose ``config_name`` (from the packaged ``marl_manip/configs``) with hydra-style ``overrides``
     (``["algo=gt_rl", "reward=rs2", "seed=3"]``) and return the validated :class:`TrainConfig`.
 

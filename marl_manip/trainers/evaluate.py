@@ -29,8 +29,9 @@ def load_trained(checkpoint: str | Path) -> tuple[TrainConfig, Algorithm]:
     return cfg, alg
 
 
-def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 100, seed: int = 12_345,
-                        video: str | Path | None = None) -> dict:
+def evaluate_checkpoint(
+    checkpoint: str | Path, episodes: int = 100, seed: int = 12_345, video: str | Path | None = None
+) -> dict:
     """Greedy success ratio (and mean system return) over ``episodes`` fresh episodes."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -39,10 +40,13 @@ def evaluate_checkpoint(checkpoint: str | Path, episodes: int = 100, seed: int =
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         out = episode_outcomes(env, alg.policy)
     env.close()
-    result = {"checkpoint": str(checkpoint), "episodes": episodes,
-              "success_ratio": float(out["success"].float().mean()),
-              "system_return": float(out["system_return"].mean()),
-              "mean_length": float(out["length"].float().mean())}
+    result = {
+        "checkpoint": str(checkpoint),
+        "episodes": episodes,
+        "success_ratio": float(out["success"].float().mean()),
+        "system_return": float(out["system_return"].mean()),
+        "mean_length": float(out["length"].float().mean()),
+    }
     if video is not None:
         result["video"] = str(render_checkpoint(checkpoint, video, seed=seed))
     return result

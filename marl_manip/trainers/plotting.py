@@ -25,9 +25,38 @@ from marl_manip.trainers.run_logger import read_csv  # noqa: E402
 __all__ = ["find_runs", "aggregate_curves", "plot_curves", "plot_runs", "mean_ci95"]
 
 # Two-sided 97.5% quantiles of Student's t for 1..30 degrees of freedom (normal beyond).
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-         2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-         2.052, 2.048, 2.045, 2.042)
+_T975 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 SMOOTHING_EPISODES = 50
 
 
@@ -47,7 +76,9 @@ def find_runs(runs_dir: str | Path) -> list[Path]:
     root = Path(runs_dir)
     if not root.exists():
         raise FileNotFoundError(f"no runs directory {str(root)!r}")
-    return sorted(p.parent for p in root.rglob("config.json") if (p.parent / "episodes.csv").is_file())
+    return sorted(
+        p.parent for p in root.rglob("config.json") if (p.parent / "episodes.csv").is_file()
+    )
 
 
 def _smooth(y: np.ndarray, window: int) -> np.ndarray:
@@ -73,18 +104,31 @@ def aggregate_curves(runs: list[Path], points: int = 200) -> dict[str, dict]:
         horizon = min((rows[-1]["episode"] for rows in episodes if rows), default=0)
         if horizon > 0:
             grid = np.linspace(1, horizon, min(points, int(horizon)))
-            ys = np.stack([
-                np.interp(grid, [r["episode"] for r in rows],
-                          _smooth(np.array([r["mean_system_reward"] for r in rows]), SMOOTHING_EPISODES))
-                for rows in episodes
-            ])
+            ys = np.stack(
+                [
+                    np.interp(
+                        grid,
+                        [r["episode"] for r in rows],
+                        _smooth(
+                            np.array([r["mean_system_reward"] for r in rows]), SMOOTHING_EPISODES
+                        ),
+                    )
+                    for rows in episodes
+                ]
+            )
             entry["system_reward"] = _curve(grid, ys)
         eval_horizon = min((rows[-1]["episode"] for rows in evals if rows), default=0)
         if all(evals) and eval_horizon > 0:
             grid = np.unique(np.concatenate([[r["episode"] for r in rows] for rows in evals]))
             grid = grid[grid <= eval_horizon]
-            ys = np.stack([np.interp(grid, [r["episode"] for r in rows], [r["success_ratio"] for r in rows])
-                           for rows in evals])
+            ys = np.stack(
+                [
+                    np.interp(
+                        grid, [r["episode"] for r in rows], [r["success_ratio"] for r in rows]
+                    )
+                    for rows in evals
+                ]
+            )
             entry["success_ratio"] = _curve(grid, ys)
         curves[label] = entry
     return curves
@@ -92,7 +136,12 @@ def aggregate_curves(runs: list[Path], points: int = 200) -> dict[str, dict]:
 
 def _curve(grid: np.ndarray, ys: np.ndarray) -> dict[str, list[float]]:
     mean, low, high = mean_ci95(ys)
-    return {"episode": grid.tolist(), "mean": mean.tolist(), "low": low.tolist(), "high": high.tolist()}
+    return {
+        "episode": grid.tolist(),
+        "mean": mean.tolist(),
+        "low": low.tolist(),
+        "high": high.tolist(),
+    }
 
 
 def plot_curves(curves: dict[str, dict], out_dir: str | Path, prefix: str = "") -> dict[str, Path]:
@@ -101,8 +150,10 @@ def plot_curves(curves: dict[str, dict], out_dir: str | Path, prefix: str = "") 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for key, name, ylabel in (("system_reward", "figure2_learning_curve.png", "sum of agents' mean reward"),
-                              ("success_ratio", "figure3_success_ratio.png", "success ratio (greedy eval)")):
+    for key, name, ylabel in (
+        ("system_reward", "figure2_learning_curve.png", "sum of agents' mean reward"),
+        ("success_ratio", "figure3_success_ratio.png", "success ratio (greedy eval)"),
+    ):
         fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
         for label, entry in curves.items():
             if key not in entry:
@@ -111,7 +162,7 @@ def plot_curves(curves: dict[str, dict], out_dir: str | Path, prefix: str = "") 
             low, high = np.array(c["low"]), np.array(c["high"])
             if key == "success_ratio":  # a ratio's interval stays inside [0, 1]
                 low, high = low.clip(0, 1), high.clip(0, 1)
-            line, = ax.plot(c["episode"], c["mean"], label=f"{label} ({entry['seeds']} seeds)")
+            (line,) = ax.plot(c["episode"], c["mean"], label=f"{label} ({entry['seeds']} seeds)")
             ax.fill_between(c["episode"], low, high, color=line.get_color(), alpha=0.15)
         ax.set_xlabel("episode")
         ax.set_ylabel(ylabel)
@@ -131,5 +182,7 @@ def plot_runs(runs_dir: str | Path, out_dir: str | Path | None = None) -> dict[s
     (default ``runs_dir``); returns their paths."""
     runs = find_runs(runs_dir)
     if not runs:
-        raise FileNotFoundError(f"no finished or running runs (config.json + episodes.csv) under {str(runs_dir)!r}")
+        raise FileNotFoundError(
+            f"no finished or running runs (config.json + episodes.csv) under {str(runs_dir)!r}"
+        )
     return plot_curves(aggregate_curves(runs), out_dir or runs_dir)

@@ -65,7 +65,9 @@ class RunLogger:
         resume_episode: when resuming, the checkpoint's episode count (rows beyond it are dropped).
     """
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path, n_agents: int, resume_episode: int | None = None):
+    def __init__(
+        self, cfg: TrainConfig, run_dir: Path, n_agents: int, resume_episode: int | None = None
+    ):
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.episode_fields = (*EPISODE_FIELDS, *(f"return_agent{k}" for k in range(n_agents)))
@@ -99,8 +101,12 @@ class RunLogger:
 
             os.environ["WANDB_MODE"] = cfg.logger.wandb_mode
             os.environ.setdefault("WANDB_SILENT", "true")
-            return WandbLogger(exp_name=exp_name, offline=cfg.logger.wandb_mode != "online",
-                               save_dir=str(self.run_dir), project=cfg.logger.project)
+            return WandbLogger(
+                exp_name=exp_name,
+                offline=cfg.logger.wandb_mode != "online",
+                save_dir=str(self.run_dir),
+                project=cfg.logger.project,
+            )
         if name == "csv":
             from torchrl.record.loggers.csv import CSVLogger
 
@@ -124,9 +130,14 @@ class RunLogger:
         handle, writer = self._evals
         writer.writerow(row)
         handle.flush()
-        self.log_scalars({"eval/success_ratio": row["success_ratio"],
-                          "eval/system_return": row["system_return"],
-                          "eval/episode": row["episode"]}, step=int(row["frames"]))
+        self.log_scalars(
+            {
+                "eval/success_ratio": row["success_ratio"],
+                "eval/system_return": row["system_return"],
+                "eval/episode": row["episode"],
+            },
+            step=int(row["frames"]),
+        )
 
     def log_video(self, path: Path, step: int) -> None:
         """Attach an mp4 written by :func:`~marl_manip.envs.record_rollout` to wandb (file, no re-encode)."""
@@ -134,7 +145,9 @@ class RunLogger:
             if type(backend).__name__ == "WandbLogger":
                 import wandb
 
-                backend.experiment.log({"eval/video": wandb.Video(str(path), format="mp4")}, step=step)
+                backend.experiment.log(
+                    {"eval/video": wandb.Video(str(path), format="mp4")}, step=step
+                )
 
     def close(self) -> None:
         for handle, _ in (self._episodes, self._evals):

@@ -34,7 +34,9 @@ class SweepConfig:
     rewards: list[str] = field(default_factory=lambda: ["rs1", "rs2"])
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     extra: ExtraRuns = field(default_factory=ExtraRuns)
-    overrides: list[str] = field(default_factory=list)  # applied to every run, e.g. ["episodes=8000"]
+    overrides: list[str] = field(
+        default_factory=list
+    )  # applied to every run, e.g. ["episodes=8000"]
     runs_dir: str = "runs/sweep"
     parallel: int = 1  # runs at once (processes)
 
@@ -47,21 +49,38 @@ class SweepRun:
     run_dir: Path
 
     def command(self, overrides: list[str]) -> list[str]:
-        return [sys.executable, "-m", "marl_manip.cli", "train", f"algo={self.algo}", f"reward={self.reward}",
-                f"seed={self.seed}", f"run_dir={self.run_dir}", "resume=true", "progress=false", *overrides]
+        return [
+            sys.executable,
+            "-m",
+            "marl_manip.cli",
+            "train",
+            f"algo={self.algo}",
+            f"reward={self.reward}",
+            f"seed={self.seed}",
+            f"run_dir={self.run_dir}",
+            "resume=true",
+            "progress=false",
+            *overrides,
+        ]
 
 
-def load_sweep(config_name: str = "default", overrides: list[str] | tuple[str, ...] = ()) -> SweepConfig:
+def load_sweep(
+    config_name: str = "default", overrides: list[str] | tuple[str, ...] = ()
+) -> SweepConfig:
     """Load ``configs/sweep/<config_name>.yaml`` onto :class:`SweepConfig` with ``key=value`` overrides
     (unknown keys raise, naming the key)."""
     path = resources.files("marl_manip.configs").joinpath("sweep", f"{config_name}.yaml")
     if not path.is_file():
-        available = sorted(p.name.removesuffix(".yaml")
-                           for p in resources.files("marl_manip.configs").joinpath("sweep").iterdir()
-                           if p.name.endswith(".yaml"))
+        available = sorted(
+            p.name.removesuffix(".yaml")
+            for p in resources.files("marl_manip.configs").joinpath("sweep").iterdir()
+            if p.name.endswith(".yaml")
+        )
         raise FileNotFoundError(f"no sweep config {config_name!r}; available: {available}")
     schema = OmegaConf.structured(SweepConfig)
-    cfg = OmegaConf.merge(schema, OmegaConf.load(str(path)), OmegaConf.from_dotlist(list(overrides)))
+    cfg = OmegaConf.merge(
+        schema, OmegaConf.load(str(path)), OmegaConf.from_dotlist(list(overrides))
+    )
     return OmegaConf.to_object(cfg)
 
 
@@ -81,7 +100,9 @@ def run_sweep(cfg: SweepConfig) -> list[dict]:
     def launch(run: SweepRun) -> dict:
         run.run_dir.mkdir(parents=True, exist_ok=True)
         with (run.run_dir / "train.log").open("a") as log:
-            code = subprocess.run(run.command(cfg.overrides), stdout=log, stderr=subprocess.STDOUT).returncode
+            code = subprocess.run(
+                run.command(cfg.overrides), stdout=log, stderr=subprocess.STDOUT
+            ).returncode
         print(f"[sweep] {run.algo}/{run.reward}/s{run.seed}: exit {code}", flush=True)
         return {"run": dataclasses.asdict(run), "returncode": code}
 

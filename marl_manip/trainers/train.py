@@ -71,10 +71,12 @@ class EpisodeTracker:
                 episode += 1
                 length = int(self._len[e])
                 row = {
-                    "episode": episode, "frames": frames + (t + 1) * batch.shape[0],
+                    "episode": episode,
+                    "frames": frames + (t + 1) * batch.shape[0],
                     "system_return": float(self._ret[e]),
                     "mean_system_reward": float(self._ret[e]) / length,
-                    "success": int(success[e, t]), "length": length,
+                    "success": int(success[e, t]),
+                    "length": length,
                 }
                 row.update({f"return_agent{k}": float(v) for k, v in enumerate(self._agent[e])})
                 rows.append(row)
@@ -110,7 +112,9 @@ def _loss_metrics(outputs: list[TensorDictBase]) -> dict[str, float]:
         prefix = "nash" if key[0] == "nash" else "losses"
         name = "/".join(key[1:] if key[0] == "nash" else key)
         if values[0].numel() == 1:
-            metrics[f"{prefix}/{name}"] = float(values.max() if name.endswith("max") else values.mean())
+            metrics[f"{prefix}/{name}"] = float(
+                values.max() if name.endswith("max") else values.mean()
+            )
         else:  # per-agent entries, e.g. ("agents", "loss") [N]
             for k, v in enumerate(values.mean(0).flatten()):
                 metrics[f"{prefix}/{name}_agent{k}"] = float(v)
@@ -125,7 +129,9 @@ def train(cfg: TrainConfig) -> dict:
     ckpt_path = run_dir / CHECKPOINT_NAME
     resume = cfg.resume and ckpt_path.is_file()
     ckpt = load_checkpoint(ckpt_path) if resume else None
-    counters = ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
+    counters = (
+        ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
+    )
     _seed_everything(cfg.seed)
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.glob(f".{CHECKPOINT_NAME}.*.tmp"):  # a write killed before its rename
@@ -142,13 +148,21 @@ def train(cfg: TrainConfig) -> dict:
     alg = build_algorithm(cfg, proto_env)
     # What the policy writes only for acting (Q values, strategies) stays out of the replay buffer:
     # the loss recomputes it, and a joint Q is |A|^N floats per agent per frame.
-    acting_only = [k for k in alg.policy.out_keys
-                   if k not in alg.loss.in_keys and k not in proto_env.action_keys]
+    acting_only = [
+        k
+        for k in alg.policy.out_keys
+        if k not in alg.loss.in_keys and k not in proto_env.action_keys
+    ]
     optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
     buffer = make_replay_buffer(
-        cfg.replay.capacity, cfg.algo.batch_size, storage=cfg.replay.storage,
-        sampler=cfg.replay.sampler, alpha=cfg.replay.alpha, beta=cfg.replay.beta,
-        scratch_dir=str(run_dir / "replay"), seed=cfg.seed,
+        cfg.replay.capacity,
+        cfg.algo.batch_size,
+        storage=cfg.replay.storage,
+        sampler=cfg.replay.sampler,
+        alpha=cfg.replay.alpha,
+        beta=cfg.replay.beta,
+        scratch_dir=str(run_dir / "replay"),
+        seed=cfg.seed,
     )
     if ckpt:
         alg.loss.load_state_dict(ckpt["loss"])
@@ -157,19 +171,29 @@ def train(cfg: TrainConfig) -> dict:
         if "replay" in ckpt:
             buffer.load_state_dict(ckpt["replay"])
         set_rng_state(ckpt["rng"])
-    logger = RunLogger(cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None)
+    logger = RunLogger(
+        cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None
+    )
     collector = make_collector(
-        cfg.collector.kind, functools.partial(make_env, seed=env_seed), alg.policy,
-        frames_per_batch=cfg.collector.frames_per_batch, num_workers=cfg.collector.num_workers,
-        init_random_frames=0 if ckpt else cfg.collector.init_random_frames, seed=env_seed,
+        cfg.collector.kind,
+        functools.partial(make_env, seed=env_seed),
+        alg.policy,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        num_workers=cfg.collector.num_workers,
+        init_random_frames=0 if ckpt else cfg.collector.init_random_frames,
+        seed=env_seed,
     )
     proto_env.close()
 
     def checkpoint() -> None:
         state = {
-            "config": dataclasses.asdict(cfg), "counters": dict(counters), "rng": rng_state(),
-            "loss": alg.loss.state_dict(), "policy": alg.policy.state_dict(),
-            "optimizer": optimizer.state_dict(), "wall_clock_s": prior_wall + time.perf_counter() - start,
+            "config": dataclasses.asdict(cfg),
+            "counters": dict(counters),
+            "rng": rng_state(),
+            "loss": alg.loss.state_dict(),
+            "policy": alg.policy.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "wall_clock_s": prior_wall + time.perf_counter() - start,
         }
         if cfg.replay.in_checkpoint:
             state["replay"] = buffer.state_dict()
@@ -178,9 +202,12 @@ def train(cfg: TrainConfig) -> dict:
     def evaluate() -> dict:
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             out = episode_outcomes(eval_env, alg.policy)
-        row = {"episode": counters["episodes"], "frames": counters["frames"],
-               "success_ratio": float(out["success"].float().mean()),
-               "system_return": float(out["system_return"].mean())}
+        row = {
+            "episode": counters["episodes"],
+            "frames": counters["frames"],
+            "success_ratio": float(out["success"].float().mean()),
+            "system_return": float(out["system_return"].mean()),
+        }
         logger.log_eval(row)
         return row
 
@@ -189,14 +216,24 @@ def train(cfg: TrainConfig) -> dict:
     recent_success: deque[int] = deque(maxlen=100)
     if resume:  # the last evaluation before the stop, if it was at the checkpoint's episode count
         previous = read_csv(run_dir / "eval.csv")
-        last_eval = previous[-1] if previous and previous[-1]["episode"] == counters["episodes"] else {
-            "episode": -1, "success_ratio": float("nan")}
+        last_eval = (
+            previous[-1]
+            if previous and previous[-1]["episode"] == counters["episodes"]
+            else {"episode": -1, "success_ratio": float("nan")}
+        )
     else:
         last_eval = evaluate()
     next_eval = (counters["episodes"] // cfg.eval_every_episodes + 1) * cfg.eval_every_episodes
-    next_ckpt = (counters["episodes"] // cfg.checkpoint_every_episodes + 1) * cfg.checkpoint_every_episodes
-    bar = tqdm(total=cfg.episodes, initial=min(counters["episodes"], cfg.episodes), unit="ep",
-               disable=not cfg.progress, dynamic_ncols=True)
+    next_ckpt = (
+        counters["episodes"] // cfg.checkpoint_every_episodes + 1
+    ) * cfg.checkpoint_every_episodes
+    bar = tqdm(
+        total=cfg.episodes,
+        initial=min(counters["episodes"], cfg.episodes),
+        unit="ep",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+    )
     # Ctrl-C / SIGTERM ask the loop to stop at the end of the current batch (never mid-checkpoint);
     # a second Ctrl-C interrupts at once.
     stop = _StopRequest()
@@ -205,7 +242,9 @@ def train(cfg: TrainConfig) -> dict:
     start, start_frames = time.perf_counter(), counters["frames"]
     prior_wall = ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0
     try:
-        for batch in collector if counters["episodes"] < cfg.episodes else ():  # a finished run resumes as is
+        for batch in (
+            collector if counters["episodes"] < cfg.episodes else ()
+        ):  # a finished run resumes as is
             # -- bookkeeping: episodes that ended in this batch (Figure 2's data)
             rows = tracker.update(batch, counters["episodes"], counters["frames"])
             counters["frames"] += batch.numel()
@@ -235,15 +274,23 @@ def train(cfg: TrainConfig) -> dict:
 
             # -- logging
             fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
-            metrics = {"charts/epsilon": float(alg.exploration.eps), "charts/fps": fps,
-                       "charts/episodes": counters["episodes"], "charts/updates": counters["updates"]}
+            metrics = {
+                "charts/epsilon": float(alg.exploration.eps),
+                "charts/fps": fps,
+                "charts/episodes": counters["episodes"],
+                "charts/updates": counters["updates"],
+            }
             if rows:
-                metrics.update({
-                    "charts/episode_return": np.mean([r["system_return"] for r in rows]),
-                    "charts/episode_mean_system_reward": np.mean([r["mean_system_reward"] for r in rows]),
-                    "charts/episode_success": np.mean([r["success"] for r in rows]),
-                    "charts/episode_length": np.mean([r["length"] for r in rows]),
-                })
+                metrics.update(
+                    {
+                        "charts/episode_return": np.mean([r["system_return"] for r in rows]),
+                        "charts/episode_mean_system_reward": np.mean(
+                            [r["mean_system_reward"] for r in rows]
+                        ),
+                        "charts/episode_success": np.mean([r["success"] for r in rows]),
+                        "charts/episode_length": np.mean([r["length"] for r in rows]),
+                    }
+                )
                 for key in rows[0]:
                     if key.startswith("return_agent"):
                         metrics[f"charts/episode_{key}"] = np.mean([r[key] for r in rows])
@@ -256,14 +303,19 @@ def train(cfg: TrainConfig) -> dict:
             if counters["episodes"] >= next_eval:
                 last_eval = evaluate()
                 next_eval += cfg.eval_every_episodes * math.ceil(
-                    (counters["episodes"] - next_eval + 1) / cfg.eval_every_episodes)
+                    (counters["episodes"] - next_eval + 1) / cfg.eval_every_episodes
+                )
             if counters["episodes"] >= next_ckpt:
                 checkpoint()
                 next_ckpt += cfg.checkpoint_every_episodes * math.ceil(
-                    (counters["episodes"] - next_ckpt + 1) / cfg.checkpoint_every_episodes)
+                    (counters["episodes"] - next_ckpt + 1) / cfg.checkpoint_every_episodes
+                )
             bar.update(min(counters["episodes"], cfg.episodes) - bar.n)
-            bar.set_postfix(success=f"{np.mean(recent_success) if recent_success else 0:.2f}",
-                            eval=f"{last_eval['success_ratio']:.2f}", fps=f"{fps:.0f}")
+            bar.set_postfix(
+                success=f"{np.mean(recent_success) if recent_success else 0:.2f}",
+                eval=f"{last_eval['success_ratio']:.2f}",
+                fps=f"{fps:.0f}",
+            )
             if counters["episodes"] >= cfg.episodes or stop.requested:
                 break
     except KeyboardInterrupt:
@@ -290,9 +342,13 @@ def train(cfg: TrainConfig) -> dict:
     logger.close()
     eval_env.close()
     summary = {
-        "run_dir": str(run_dir), "checkpoint": str(ckpt_path), "episodes": counters["episodes"],
-        "frames": counters["frames"], "updates": counters["updates"],
-        "final_success": last_eval["success_ratio"], "interrupted": interrupted,
+        "run_dir": str(run_dir),
+        "checkpoint": str(ckpt_path),
+        "episodes": counters["episodes"],
+        "frames": counters["frames"],
+        "updates": counters["updates"],
+        "final_success": last_eval["success_ratio"],
+        "interrupted": interrupted,
         "video": str(video) if video else None,
         "wall_clock_s": prior_wall + time.perf_counter() - start,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # Linux: KiB

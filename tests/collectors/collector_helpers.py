@@ -30,7 +30,9 @@ class ParamPolicy:
         self.num_actions = env.num_actions
         self.head = nn.Linear(16, self.num_actions)
         mlp = nn.Sequential(nn.Linear(obs_dim, 16), nn.Tanh(), self.head)
-        q_net = TensorDictModule(mlp, in_keys=[KEYS.observation], out_keys=[("agents", "action_value")])
+        q_net = TensorDictModule(
+            mlp, in_keys=[KEYS.observation], out_keys=[("agents", "action_value")]
+        )
         q_value = QValueModule(
             action_space=None,
             spec=env.full_action_spec_unbatched,
@@ -38,7 +40,10 @@ class ParamPolicy:
             out_keys=[KEYS.action, ("agents", "action_value"), ("agents", "chosen_action_value")],
         )
         self.egreedy = EGreedyModule(
-            env.full_action_spec_unbatched, eps_init=eps, eps_end=eps, annealing_num_steps=1,
+            env.full_action_spec_unbatched,
+            eps_init=eps,
+            eps_end=eps,
+            annealing_num_steps=1,
             action_key=KEYS.action,
         )
         self.policy = TensorDictSequential(q_net, q_value, self.egreedy)
@@ -55,12 +60,15 @@ class ParamPolicy:
         self.egreedy.eps.fill_(eps)
 
 
-def check_batch_layout(batch: TensorDictBase, frames: int, lead: tuple[int, ...], n_agents: int,
-                       obs_dim: int) -> None:
+def check_batch_layout(
+    batch: TensorDictBase, frames: int, lead: tuple[int, ...], n_agents: int, obs_dim: int
+) -> None:
     """``batch`` is ``[*lead, T]`` with ``frames`` frames and the carry env's keys and trailing shapes."""
     assert batch.numel() == frames, f"batch holds {batch.numel()} frames, expected {frames}"
     time = frames // int(torch.tensor(lead).prod())
-    assert tuple(batch.batch_size) == (*lead, time), f"batch size {batch.batch_size}, expected {(*lead, time)}"
+    assert tuple(batch.batch_size) == (*lead, time), (
+        f"batch size {batch.batch_size}, expected {(*lead, time)}"
+    )
     shapes = {
         KEYS.observation: ((n_agents, obs_dim), torch.float32),
         KEYS.action: ((n_agents,), torch.int64),
@@ -70,7 +78,9 @@ def check_batch_layout(batch: TensorDictBase, frames: int, lead: tuple[int, ...]
     for key, (trailing, dtype) in shapes.items():
         assert key in batch.keys(True), f"{key} missing from the batch"
         value = batch.get(key)
-        assert tuple(value.shape) == (*batch.batch_size, *trailing), f"{key} has shape {value.shape}"
+        assert tuple(value.shape) == (*batch.batch_size, *trailing), (
+            f"{key} has shape {value.shape}"
+        )
         assert value.dtype == dtype, f"{key} has dtype {value.dtype}, expected {dtype}"
 
 

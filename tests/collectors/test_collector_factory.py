@@ -106,7 +106,9 @@ def test_total_frames_ends_the_iteration(env):
 
 
 def test_episodes_reset_inside_a_batch(env):
-    short = functools.partial(CooperativeCarryEnv, num_envs=NUM_ENVS, robot="planar3", seed=0, horizon=3)
+    short = functools.partial(
+        CooperativeCarryEnv, num_envs=NUM_ENVS, robot="planar3", seed=0, horizon=3
+    )
     pol = ParamPolicy(env)
     collector = make_collector("sync", short, pol.policy, frames_per_batch=NUM_ENVS * 7, seed=0)
     try:
@@ -178,8 +180,12 @@ def test_worker_seeds_chain_is_distinct_and_starts_at_seed():
     ],
 )
 def test_bad_arguments_raise_clear_errors(env, kwargs, error, match):
-    args = {"kind": "sync", "create_env_fn": make_env, "policy": ParamPolicy(env).policy,
-            "frames_per_batch": 8}
+    args = {
+        "kind": "sync",
+        "create_env_fn": make_env,
+        "policy": ParamPolicy(env).policy,
+        "frames_per_batch": 8,
+    }
     args.update(kwargs)
     kind, fn, policy = args.pop("kind"), args.pop("create_env_fn"), args.pop("policy")
     with pytest.raises(error, match=match):

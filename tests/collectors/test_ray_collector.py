@@ -14,7 +14,9 @@ def test_ray_collector_batches_weights_and_shutdown():
     pol = ParamPolicy(env, action=1)
     obs_dim = env.observation_spec[KEYS.observation].shape[-1]
     env.close()
-    collector = make_collector("ray", make_env, pol.policy, frames_per_batch=16, num_workers=2, seed=0)
+    collector = make_collector(
+        "ray", make_env, pol.policy, frames_per_batch=16, num_workers=2, seed=0
+    )
     seen, batches = [], []
     try:
         assert ray.is_initialized(), "make_collector('ray') should start a local Ray runtime"

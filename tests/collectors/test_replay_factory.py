@@ -56,7 +56,9 @@ def test_stores_flattened_collector_batches(storage, tmp_path):
     assert sample.batch_size == torch.Size([6]), f"sample batch size {sample.batch_size}"
     n, obs_dim = env.n_agents, rollout[KEYS.observation].shape[-1]
     assert sample[KEYS.observation].shape == (6, n, obs_dim), "observation shape lost in storage"
-    assert sample[("next", *KEYS.reward)].shape == (6, n, 1), "per-agent reward shape lost in storage"
+    assert sample[("next", *KEYS.reward)].shape == (6, n, 1), (
+        "per-agent reward shape lost in storage"
+    )
     flat = rollout.reshape(-1)
     assert torch.equal(sample[KEYS.observation], flat[sample["index"]][KEYS.observation]), (
         "the sampled rows are not the stored rows at the returned indices"
@@ -139,8 +141,12 @@ def test_prioritized_sampler_works_or_says_why():
         with pytest.raises(RuntimeError) as info:
             make_replay_buffer(16, 4, sampler="prioritized")
         message = str(info.value)
-        for part in ("torchrl._torchrl", "unavailable for this torch build", "sampler='uniform'",
-                     torch.__version__):
+        for part in (
+            "torchrl._torchrl",
+            "unavailable for this torch build",
+            "sampler='uniform'",
+            torch.__version__,
+        ):
             assert part in message, f"{part!r} missing from the error: {message}"
         assert not message.startswith("SumSegmentTreeFp32"), "TorchRL's bare error leaked out"
 

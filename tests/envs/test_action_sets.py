@@ -17,10 +17,17 @@ def test_single_joint_table(num_joints):
     assert table.dtype == torch.float64
     assert (table[0] == 0).all(), "action 0 must be the no-op"
     for j in range(num_joints):
-        plus, minus = torch.zeros(num_joints, dtype=torch.float64), torch.zeros(num_joints, dtype=torch.float64)
+        plus, minus = (
+            torch.zeros(num_joints, dtype=torch.float64),
+            torch.zeros(num_joints, dtype=torch.float64),
+        )
         plus[j], minus[j] = 1.0, -1.0
-        assert torch.equal(table[1 + 2 * j], plus), f"action {1 + 2 * j} must be +1 on joint {j} only"
-        assert torch.equal(table[2 + 2 * j], minus), f"action {2 + 2 * j} must be -1 on joint {j} only"
+        assert torch.equal(table[1 + 2 * j], plus), (
+            f"action {1 + 2 * j} must be +1 on joint {j} only"
+        )
+        assert torch.equal(table[2 + 2 * j], minus), (
+            f"action {2 + 2 * j} must be -1 on joint {j} only"
+        )
 
 
 def test_factored_table_is_every_combination_in_product_order():
@@ -55,7 +62,15 @@ def test_factored_default_uses_all_joints():
         ("factored", 3, (), r"distinct"),
         ("factored", 3, (-1,), r"\[-1\]"),
     ],
-    ids=["unknown-kind", "no-joints", "subset-on-single", "out-of-range", "repeated", "empty", "negative"],
+    ids=[
+        "unknown-kind",
+        "no-joints",
+        "subset-on-single",
+        "out-of-range",
+        "repeated",
+        "empty",
+        "negative",
+    ],
 )
 def test_increment_table_rejects_bad_input(kind, num_joints, joints, match):
     with pytest.raises(ValueError, match=match):

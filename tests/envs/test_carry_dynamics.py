@@ -62,7 +62,10 @@ def test_single_joint_action_moves_one_joint_by_delta_dt(robot, num_joints, agen
     for b in range(num_actions):
         expected = expected_single_joint(b, num_joints) * STEP
         torch.testing.assert_close(
-            dq[b, agent], expected, atol=INCREMENT_ATOL, rtol=0,
+            dq[b, agent],
+            expected,
+            atol=INCREMENT_ATOL,
+            rtol=0,
             msg=f"action {b} of agent {agent} moved {dq[b, agent].tolist()}, expected {expected.tolist()}",
         )
         others = [k for k in range(env.n_agents) if k != agent]
@@ -81,13 +84,20 @@ def test_factored_action_moves_its_joint_subset():
     for b in range(9):
         hi, lo = divmod(b, 3)
         expected = torch.tensor([direction[hi], 0.0, direction[lo]], dtype=torch.float64) * STEP
-        torch.testing.assert_close(dq[b, 1], expected, atol=INCREMENT_ATOL, rtol=0,
-                                   msg=f"factored action {b} moved {dq[b, 1].tolist()}")
+        torch.testing.assert_close(
+            dq[b, 1],
+            expected,
+            atol=INCREMENT_ATOL,
+            rtol=0,
+            msg=f"factored action {b} moved {dq[b, 1].tolist()}",
+        )
         assert (dq[b, 0] == 0).all(), "agent 0 took the no-op but moved"
 
 
 def test_joint_limits_hold_when_driven_against_them():
-    env = CooperativeCarryEnv(num_envs=2, seed=0, robot="planar3", noise_std=0.0, delta=2.0, horizon=200)
+    env = CooperativeCarryEnv(
+        num_envs=2, seed=0, robot="planar3", noise_std=0.0, delta=2.0, horizon=200
+    )
     model = env.physics.model
     high = float(model.jnt_range[0, 1])  # arm0/joint0, read from the compiled MuJoCo model
     low = float(model.jnt_range[3, 0])  # arm1/joint0
@@ -105,14 +115,18 @@ def test_joint_limits_hold_when_driven_against_them():
 
 
 def test_joint_limits_hold_under_noise():
-    env = CooperativeCarryEnv(num_envs=4, seed=1, robot="planar3", noise_std=0.05, delta=2.0, horizon=200)
+    env = CooperativeCarryEnv(
+        num_envs=4, seed=1, robot="planar3", noise_std=0.05, delta=2.0, horizon=200
+    )
     rng = torch.from_numpy(env.physics.model.jnt_range.reshape(2, 3, 2))
     td = env.reset()
     actions = torch.tensor([[1, 2]]).expand(4, 2)
     for t in range(50):
         _, td = step(env, td, actions)
         q = env.joints
-        assert ((q >= rng[..., 0]) & (q <= rng[..., 1])).all(), f"a joint left its range at step {t}"
+        assert ((q >= rng[..., 0]) & (q <= rng[..., 1])).all(), (
+            f"a joint left its range at step {t}"
+        )
 
 
 def test_noise_statistics_of_noop_steps():
@@ -127,8 +141,12 @@ def test_noise_statistics_of_noop_steps():
     inc = torch.stack(increments)  # [T, B, N, J], 8960 samples; home is > 1 rad from every limit
     mean, std = inc.mean().item(), inc.std().item()
     assert abs(mean) < NOISE_MEAN_TOL * sigma, f"no-op increments have mean {mean}, expected ~0"
-    assert abs(std / sigma - 1) < NOISE_STD_RTOL, f"no-op increments have std {std}, expected {sigma}"
-    corr = torch.corrcoef(torch.stack([inc[:, :, 0].flatten(), inc[:, :, 1].flatten()]))[0, 1].item()
+    assert abs(std / sigma - 1) < NOISE_STD_RTOL, (
+        f"no-op increments have std {std}, expected {sigma}"
+    )
+    corr = torch.corrcoef(torch.stack([inc[:, :, 0].flatten(), inc[:, :, 1].flatten()]))[
+        0, 1
+    ].item()
     assert abs(corr) < NOISE_CORR_TOL, f"the two agents' noise is correlated ({corr})"
 
 
@@ -158,17 +176,26 @@ def independent_end_effectors(env: CooperativeCarryEnv) -> torch.Tensor:
     return out
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(robot="planar3", n_agents=3)], ids=["sawyer2", "planar3x3"])
+@pytest.mark.parametrize(
+    "kw", [dict(), dict(robot="planar3", n_agents=3)], ids=["sawyer2", "planar3x3"]
+)
 def test_end_effectors_are_forward_kinematics_of_the_joints(kw):
     env = CooperativeCarryEnv(num_envs=3, seed=0, **kw)
     td = env.reset()
     for t in range(4):
-        torch.testing.assert_close(env.end_effectors, independent_end_effectors(env), atol=FK_ATOL,
-                                   rtol=0, msg=f"end effectors stale or wrong at step {t}")
+        torch.testing.assert_close(
+            env.end_effectors,
+            independent_end_effectors(env),
+            atol=FK_ATOL,
+            rtol=0,
+            msg=f"end effectors stale or wrong at step {t}",
+        )
         td = step_mdp(env.rand_step(td))
 
 
-def hand_rewards(ee: torch.Tensor, targets: torch.Tensor, reward: str, kappa: float) -> torch.Tensor:
+def hand_rewards(
+    ee: torch.Tensor, targets: torch.Tensor, reward: str, kappa: float
+) -> torch.Tensor:
     """Eqs. (1)/(2) written out: ``ee, targets [B, N, 3] -> [B, N]`` (RS-1 with kappa_k = kappa / N)."""
     n = ee.shape[1]
     d = (ee - targets).abs().sum(-1)  # [B, N]
@@ -180,11 +207,15 @@ def hand_rewards(ee: torch.Tensor, targets: torch.Tensor, reward: str, kappa: fl
         a = object_rotation_angle(ee, targets)  # tested against SciPy rotations in test_rewards.py
     if reward == "rs1":
         return -d - kappa / n * a.unsqueeze(-1)
-    return torch.cat([-d.sum(-1, keepdim=True), (-kappa / (n - 1) * a).unsqueeze(-1).expand(-1, n - 1)], -1)
+    return torch.cat(
+        [-d.sum(-1, keepdim=True), (-kappa / (n - 1) * a).unsqueeze(-1).expand(-1, n - 1)], -1
+    )
 
 
 @pytest.mark.parametrize("reward", ["rs1", "rs2"])
-@pytest.mark.parametrize("kw", [dict(), dict(n_agents=3), dict(target="random")], ids=["n2", "n3", "random"])
+@pytest.mark.parametrize(
+    "kw", [dict(), dict(n_agents=3), dict(target="random")], ids=["n2", "n3", "random"]
+)
 def test_env_rewards_match_equations(reward, kw):
     kappa = 0.7
     env = CooperativeCarryEnv(num_envs=4, seed=0, reward=reward, kappa=kappa, **kw)
@@ -193,8 +224,13 @@ def test_env_rewards_match_equations(reward, kw):
         td = env.rand_step(td)
         expected = hand_rewards(env.end_effectors, env.targets, reward, kappa)
         got = td["next", KEYS.reward].squeeze(-1).double()
-        torch.testing.assert_close(got, expected, atol=REWARD_ATOL, rtol=0,
-                                   msg=f"{reward} rewards at step {t} differ from the equations")
+        torch.testing.assert_close(
+            got,
+            expected,
+            atol=REWARD_ATOL,
+            rtol=0,
+            msg=f"{reward} rewards at step {t} differ from the equations",
+        )
         td = step_mdp(td)
 
 
@@ -213,7 +249,9 @@ def test_success_flag_matches_tolerances():
         a = torch.arccos(((u * v).sum(-1) / (u.norm(dim=-1) * v.norm(dim=-1))).clamp(-1, 1))
         expected = (d <= cfg.pos_tol).all(-1) & (a <= cfg.ang_tol)
         got = td["next", KEYS.success].squeeze(-1)
-        assert torch.equal(got, expected), f"success at step {t}: {got.tolist()} vs {expected.tolist()}"
+        assert torch.equal(got, expected), (
+            f"success at step {t}: {got.tolist()} vs {expected.tolist()}"
+        )
         assert torch.equal(td["next", KEYS.terminated].squeeze(-1), got), "success must terminate"
         seen |= torch.stack([(~got).any(), got.any()])
         if td["next", KEYS.done].all():
@@ -231,7 +269,9 @@ def test_truncation_at_horizon():
         nxt = tr["next"]
         assert bool(nxt[KEYS.truncated].all()) == (t == horizon), f"truncated wrong at step {t}"
         assert not nxt[KEYS.terminated].any(), f"no-op from home must not terminate (step {t})"
-        assert torch.equal(nxt[KEYS.done], nxt[KEYS.truncated]), "done must be terminated | truncated"
+        assert torch.equal(nxt[KEYS.done], nxt[KEYS.truncated]), (
+            "done must be terminated | truncated"
+        )
 
 
 def test_random_targets_are_rigid_motions_of_home():
@@ -249,14 +289,21 @@ def test_env_system_reward_same_for_rs1_and_rs2_when_kappas_sum_to_kappa():
     kappa, kappas = 0.6, (0.1, 0.5)
     gen = torch.Generator().manual_seed(0)
     actions = [torch.randint(15, (4, 2), generator=gen) for _ in range(5)]
-    envs = [CooperativeCarryEnv(num_envs=4, seed=2, reward="rs1", kappa=kappa, kappas=kappas),
-            CooperativeCarryEnv(num_envs=4, seed=2, reward="rs2", kappa=kappa)]
+    envs = [
+        CooperativeCarryEnv(num_envs=4, seed=2, reward="rs1", kappa=kappa, kappas=kappas),
+        CooperativeCarryEnv(num_envs=4, seed=2, reward="rs2", kappa=kappa),
+    ]
     tds = [env.reset() for env in envs]
     for t, a in enumerate(actions):
         out = [step(env, td, a) for env, td in zip(envs, tds, strict=True)]
         tds = [o[1] for o in out]
         sys1, sys2 = (o[0]["next", KEYS.system_reward] for o in out)
-        torch.testing.assert_close(sys1, sys2, atol=REWARD_ATOL, rtol=0,
-                                   msg=f"RS-1 and RS-2 system rewards differ at step {t}")
+        torch.testing.assert_close(
+            sys1,
+            sys2,
+            atol=REWARD_ATOL,
+            rtol=0,
+            msg=f"RS-1 and RS-2 system rewards differ at step {t}",
+        )
         r1 = out[0][0]["next", KEYS.reward]
         assert not torch.allclose(r1[:, 0], r1[:, 1]), "RS-1 with unequal kappas gave equal rewards"

@@ -28,8 +28,10 @@ def step_with(env, actions):
 
 @pytest.mark.parametrize(
     ("value", "match"),
-    [(-1, r"action -1 of env 0, agent 1 is out of range.*\[0, 15\)"),
-     (A, r"action 15 of env 0, agent 1 is out of range.*\[0, 15\)")],
+    [
+        (-1, r"action -1 of env 0, agent 1 is out of range.*\[0, 15\)"),
+        (A, r"action 15 of env 0, agent 1 is out of range.*\[0, 15\)"),
+    ],
     ids=["negative", "n_actions"],
 )
 def test_action_out_of_range(env, value, match):
@@ -49,7 +51,9 @@ def test_bool_action_dtype(env):
         step_with(env, torch.zeros(B, N, dtype=torch.bool))
 
 
-@pytest.mark.parametrize("shape", [(B,), (B, N, 1), (B, N + 1)], ids=["no-agent-dim", "trailing-one", "extra-agent"])
+@pytest.mark.parametrize(
+    "shape", [(B,), (B, N, 1), (B, N + 1)], ids=["no-agent-dim", "trailing-one", "extra-agent"]
+)
 def test_wrong_action_shape(env, shape):
     with pytest.raises(ValueError, match=re.escape(f"got {shape}")):
         step_with(env, torch.zeros(shape, dtype=torch.int64))
@@ -106,7 +110,9 @@ def test_carry_config_validates_on_its_own():
 
 
 def test_unknown_constructor_keyword_lists_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown CooperativeCarryEnv argument\(s\) \['n_robots'\].*n_agents"):
+    with pytest.raises(
+        ValueError, match=r"unknown CooperativeCarryEnv argument\(s\) \['n_robots'\].*n_agents"
+    ):
         CooperativeCarryEnv(num_envs=1, n_robots=2)
 
 
@@ -123,4 +129,6 @@ def test_render_index_out_of_range(env):
 
 def test_config_and_keywords_combine():
     env = CooperativeCarryEnv(num_envs=1, config=CarryConfig(robot="planar3"), n_agents=3)
-    assert (env.config.robot, env.config.n_agents) == ("planar3", 3), "keywords must override config"
+    assert (env.config.robot, env.config.n_agents) == ("planar3", 3), (
+        "keywords must override config"
+    )

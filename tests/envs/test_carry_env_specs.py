@@ -90,12 +90,16 @@ def test_reward_and_done_shapes(variant):
     n, _, _ = expected_sizes(kw)
     nxt = env.rand_step(env.reset())["next"]
     reward = nxt[KEYS.reward]
-    assert reward.shape == (B, n, 1) and reward.dtype == torch.float32, f"reward {tuple(reward.shape)}"
+    assert reward.shape == (B, n, 1) and reward.dtype == torch.float32, (
+        f"reward {tuple(reward.shape)}"
+    )
     for key in (KEYS.done, KEYS.terminated, KEYS.truncated):
         assert nxt[key].shape == (B, 1), f"root {key} shape {tuple(nxt[key].shape)}"
         group = nxt[KEYS.group, key]
         assert group.shape == (B, n, 1), f"group {key} shape {tuple(group.shape)}"
-        assert torch.equal(group, nxt[key].unsqueeze(1).expand(B, n, 1)), f"group {key} != root {key}"
+        assert torch.equal(group, nxt[key].unsqueeze(1).expand(B, n, 1)), (
+            f"group {key} != root {key}"
+        )
     assert set(env.done_keys) >= {KEYS.done, (KEYS.group, KEYS.done)}, f"done_keys {env.done_keys}"
     assert env.reward_keys == [KEYS.reward], f"reward_keys {env.reward_keys}"
 
@@ -107,7 +111,10 @@ def test_system_reward_is_sum_of_agent_rewards(variant):
         td = env.rand_step(td)
         nxt = td["next"]
         torch.testing.assert_close(
-            nxt[KEYS.system_reward], nxt[KEYS.reward].sum(1), atol=REWARD_ATOL, rtol=0,
+            nxt[KEYS.system_reward],
+            nxt[KEYS.reward].sum(1),
+            atol=REWARD_ATOL,
+            rtol=0,
             msg="system_reward must equal sum_k r^k",
         )
         td = step_mdp(td)
@@ -128,10 +135,14 @@ def test_observation_is_state_plus_agent_one_hot():
     obs, state = nxt[KEYS.observation], nxt[KEYS.state]
     for k in range(n):
         assert torch.equal(obs[:, k, : state.shape[-1]], state), f"agent {k} does not see the state"
-        assert torch.equal(obs[:, k, state.shape[-1] :], torch.eye(n)[k].expand(B, n)), f"agent {k} one-hot"
+        assert torch.equal(obs[:, k, state.shape[-1] :], torch.eye(n)[k].expand(B, n)), (
+            f"agent {k} one-hot"
+        )
     # s = (q^1..q^N, p^1..p^N, targets)
     torch.testing.assert_close(state[:, : n * j], env.joints.flatten(1).float())
-    torch.testing.assert_close(state[:, n * j : n * j + 3 * n], env.end_effectors.flatten(1).float())
+    torch.testing.assert_close(
+        state[:, n * j : n * j + 3 * n], env.end_effectors.flatten(1).float()
+    )
     torch.testing.assert_close(state[:, n * j + 3 * n :], env.targets.flatten(1).float())
 
 
@@ -142,5 +153,7 @@ def test_group_flags_are_independent_tensors():
         group = nxt[KEYS.group, key]
         assert group.is_contiguous(), f"('agents', {key!r}) is a non-contiguous (expanded) view"
         group[0, 0, 0] = True  # a per-agent mask edit, as a multi-agent loss or transform might do
-        assert not nxt[key][0].item(), f"writing ('agents', {key!r}) of agent 0 changed the root {key!r}"
+        assert not nxt[key][0].item(), (
+            f"writing ('agents', {key!r}) of agent 0 changed the root {key!r}"
+        )
         assert not group[0, 1, 0].item(), f"writing agent 0's {key!r} changed agent 1's"

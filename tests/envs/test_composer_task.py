@@ -39,8 +39,12 @@ def oracle_episode(**kw):
 
 def make_composer(**kw) -> composer.Environment:
     cfg = CarryConfig(**EXACT, **kw)
-    return composer.Environment(CooperativeCarry(cfg), time_limit=cfg.horizon * cfg.dt, random_state=0,
-                                strip_singleton_obs_buffer_dim=True)
+    return composer.Environment(
+        CooperativeCarry(cfg),
+        time_limit=cfg.horizon * cfg.dt,
+        random_state=0,
+        strip_singleton_obs_buffer_dim=True,
+    )
 
 
 def test_reset_step_and_specs():
@@ -52,22 +56,34 @@ def test_reset_step_and_specs():
     assert (spec.minimum, spec.maximum) == (0, 6), f"planar3 has 7 actions, spec {spec}"
     ts = env.step(np.zeros(2, dtype=np.int64))
     assert ts.mid()
-    assert np.shape(ts.reward) == (2,), f"reward shape {np.shape(ts.reward)}, expected one per robot"
+    assert np.shape(ts.reward) == (2,), (
+        f"reward shape {np.shape(ts.reward)}, expected one per robot"
+    )
     assert np.isfinite(ts.reward).all()
     assert env.reward_spec().shape == (2,)
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(reward="rs2"), dict(n_agents=3, robot="planar3")],
-                         ids=["rs1", "rs2", "planar3x3"])
+@pytest.mark.parametrize(
+    "kw",
+    [dict(), dict(reward="rs2"), dict(n_agents=3, robot="planar3")],
+    ids=["rs1", "rs2", "planar3x3"],
+)
 def test_rewards_and_termination_match_torchrl_env(kw):
     actions, rewards, success = oracle_episode(**kw)
-    assert success[-1] and not success[:-1].any(), "the oracle episode should end in its first success"
+    assert success[-1] and not success[:-1].any(), (
+        "the oracle episode should end in its first success"
+    )
     env = make_composer(**kw)
     env.reset()
     for t, action in enumerate(actions):
         ts = env.step(action.astype(np.int64))
-        np.testing.assert_allclose(ts.reward, rewards[t], atol=REWARD_ATOL, rtol=0,
-                                   err_msg=f"composer reward differs from the TorchRL env at step {t}")
+        np.testing.assert_allclose(
+            ts.reward,
+            rewards[t],
+            atol=REWARD_ATOL,
+            rtol=0,
+            err_msg=f"composer reward differs from the TorchRL env at step {t}",
+        )
         assert ts.last() == (t == len(actions) - 1), f"composer termination at step {t} disagrees"
 
 
@@ -75,7 +91,9 @@ def test_time_limit_ends_episode():
     env = make_composer(robot="planar3", horizon=4)
     env.reset()
     steps = [env.step(np.zeros(2, dtype=np.int64)) for _ in range(4)]
-    assert [ts.last() for ts in steps] == [False, False, False, True], "time limit not at the horizon"
+    assert [ts.last() for ts in steps] == [False, False, False, True], (
+        "time limit not at the horizon"
+    )
     assert steps[-1].discount == 1.0, "truncation by the time limit must keep discount 1"
 
 
@@ -100,7 +118,9 @@ def test_observations_are_exposed():
     env = make_composer(robot="planar3")
     ts = env.reset()
     obs = ts.observation
-    assert {"joint_positions", "end_effectors", "targets"} <= set(obs), f"observation keys {sorted(obs)}"
+    assert {"joint_positions", "end_effectors", "targets"} <= set(obs), (
+        f"observation keys {sorted(obs)}"
+    )
     assert np.shape(obs["joint_positions"]) == (6,), "2 planar arms x 3 joints"
     assert np.shape(obs["end_effectors"]) == (6,) and np.shape(obs["targets"]) == (6,)
 
@@ -110,7 +130,9 @@ def test_composer_dynamic_mode_steps():
     env.reset()
     for _ in range(3):
         ts = env.step(np.array([1, 0]))
-    assert np.isfinite(ts.reward).all() and np.shape(ts.reward) == (2,), f"dynamic reward {ts.reward}"
+    assert np.isfinite(ts.reward).all() and np.shape(ts.reward) == (2,), (
+        f"dynamic reward {ts.reward}"
+    )
 
 
 def test_composer_episodes_are_seeded():
@@ -120,5 +142,9 @@ def test_composer_episodes_are_seeded():
         env.reset()
         return np.stack([env.step(np.array([1, 2])).reward for _ in range(3)])
 
-    assert np.array_equal(first_rewards(0), first_rewards(0)), "same random_state, different episode"
-    assert not np.array_equal(first_rewards(0), first_rewards(1)), "different random_state, same episode"
+    assert np.array_equal(first_rewards(0), first_rewards(0)), (
+        "same random_state, different episode"
+    )
+    assert not np.array_equal(first_rewards(0), first_rewards(1)), (
+        "different random_state, same episode"
+    )

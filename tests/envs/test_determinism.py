@@ -15,8 +15,14 @@ from marl_manip.envs import CarryKeys, CooperativeCarryEnv
 
 KEYS = CarryKeys()
 B, T = 3, 12
-COMPARED = (KEYS.observation, KEYS.state, ("next", KEYS.observation), ("next", KEYS.reward),
-            ("next", KEYS.done), ("next", KEYS.success))
+COMPARED = (
+    KEYS.observation,
+    KEYS.state,
+    ("next", KEYS.observation),
+    ("next", KEYS.reward),
+    ("next", KEYS.done),
+    ("next", KEYS.success),
+)
 
 
 def rollout(env: CooperativeCarryEnv, action_seed: int = 0):
@@ -64,7 +70,9 @@ def test_set_seed_reproduces_constructor_seed(target):
     a = rollout(env)
     b = rollout(CooperativeCarryEnv(num_envs=B, seed=7, target=target))
     for key in COMPARED:
-        assert torch.equal(a[key], b[key]), f"{key}: env.set_seed(7) differs from seed=7 at construction"
+        assert torch.equal(a[key], b[key]), (
+            f"{key}: env.set_seed(7) differs from seed=7 at construction"
+        )
 
 
 def test_consecutive_episodes_differ():

@@ -32,8 +32,9 @@ def run(env, actions, steps=STEPS):
 @pytest.mark.parametrize(("robot", "joint"), [("sawyer", 3), ("planar3", 1)])
 def test_servos_move_the_commanded_joint_in_its_direction(robot, joint):
     # env 0: agent 0 drives `joint` up (action 1 + 2j), env 1: down (2 + 2j), env 2: no-op.
-    env = CooperativeCarryEnv(num_envs=3, seed=0, dynamics="dynamic", robot=robot,
-                              noise_std=0.0, init_noise=0.0)
+    env = CooperativeCarryEnv(
+        num_envs=3, seed=0, dynamics="dynamic", robot=robot, noise_std=0.0, init_noise=0.0
+    )
     env.reset()
     q0 = env.joints
     run(env, torch.tensor([[1 + 2 * joint, 0], [2 + 2 * joint, 0], [0, 0]]))
@@ -52,7 +53,9 @@ def test_dynamic_step_is_finite_and_not_failed():
         td = env.rand_step(td)
         nxt = td["next"]
         assert not nxt[KEYS.physics_failure].any(), "random actions made a healthy scene diverge"
-        assert torch.isfinite(nxt[KEYS.observation]).all() and torch.isfinite(nxt[KEYS.reward]).all()
+        assert (
+            torch.isfinite(nxt[KEYS.observation]).all() and torch.isfinite(nxt[KEYS.reward]).all()
+        )
         td = step_mdp(td)
 
 
@@ -71,6 +74,8 @@ def test_reset_at_home_satisfies_the_welds():
 def test_reset_with_init_noise_starts_at_rest_in_the_welds(robot):
     env = CooperativeCarryEnv(num_envs=4, seed=0, dynamics="dynamic", robot=robot)
     env.reset()
-    assert weld_residual(env) < WELD_ATOL_NOISY, f"weld residual {weld_residual(env):.4f} right after reset"
+    assert weld_residual(env) < WELD_ATOL_NOISY, (
+        f"weld residual {weld_residual(env):.4f} right after reset"
+    )
     qvel = max(float(np.abs(d.qvel).max()) for d in env.physics.datas)
     assert qvel < REST_QVEL, f"the reset state is still moving: |qvel| up to {qvel:.2f} rad/s"

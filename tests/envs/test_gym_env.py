@@ -37,20 +37,27 @@ def test_id_is_registered():
 def test_passes_gymnasium_env_checker():
     env = make(robot="planar3")
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*infinity.*")  # the state is unbounded on purpose
+        warnings.filterwarnings(
+            "ignore", message=".*infinity.*"
+        )  # the state is unbounded on purpose
         check_env(env.unwrapped, skip_render_check=True)
     env.close()
 
 
-@pytest.mark.parametrize(("kw", "actions", "state_dim"), [
-    (dict(), 15**2, 20),
-    (dict(robot="planar3"), 7**2, 12),
-    (dict(robot="planar3", n_agents=3), 7**3, 18),
-    (dict(robot="planar3", target="random"), 7**2, 18),
-])
+@pytest.mark.parametrize(
+    ("kw", "actions", "state_dim"),
+    [
+        (dict(), 15**2, 20),
+        (dict(robot="planar3"), 7**2, 12),
+        (dict(robot="planar3", n_agents=3), 7**3, 18),
+        (dict(robot="planar3", target="random"), 7**2, 18),
+    ],
+)
 def test_spaces(kw, actions, state_dim):
     env = make(**kw)
-    assert env.action_space == gymnasium.spaces.Discrete(actions), f"action space {env.action_space}"
+    assert env.action_space == gymnasium.spaces.Discrete(actions), (
+        f"action space {env.action_space}"
+    )
     assert env.observation_space.shape == (state_dim,) and env.observation_space.dtype == np.float32
     obs, info = env.reset(seed=0)
     assert obs.shape == (state_dim,) and obs.dtype == np.float32
@@ -65,10 +72,14 @@ def test_reset_and_step_api():
     out = env.step(env.action_space.sample())
     assert len(out) == 5, "step must return (obs, reward, terminated, truncated, info)"
     obs, reward, terminated, truncated, info = out
-    assert isinstance(reward, float) and isinstance(terminated, bool) and isinstance(truncated, bool)
+    assert (
+        isinstance(reward, float) and isinstance(terminated, bool) and isinstance(truncated, bool)
+    )
     assert {"success", "rewards", "physics_failure"} <= set(info), f"info keys {sorted(info)}"
     assert info["rewards"].shape == (2,)
-    assert reward == pytest.approx(float(info["rewards"].sum()), abs=REWARD_ATOL), "reward != sum_k r^k"
+    assert reward == pytest.approx(float(info["rewards"].sum()), abs=REWARD_ATOL), (
+        "reward != sum_k r^k"
+    )
     env.close()
 
 
@@ -79,10 +90,16 @@ def test_joint_action_decoding_robot_one_most_significant():
     obs1, *_ = env.step(1 * a + 0)  # robot 1: +joint0 (action 1), robot 2: no-op
     dq = obs1[:6] - obs0[:6]  # state starts with q^1 (3 joints), q^2 (3 joints)
     step = 1.0 * 0.04  # default delta * dt
-    np.testing.assert_allclose(dq, [step, 0, 0, 0, 0, 0], atol=1e-6, err_msg="index 7 should move robot 1")
+    np.testing.assert_allclose(
+        dq, [step, 0, 0, 0, 0, 0], atol=1e-6, err_msg="index 7 should move robot 1"
+    )
     obs2, *_ = env.step(0 * a + 4)  # robot 2: -joint1 (action 4)
-    np.testing.assert_allclose(obs2[:6] - obs1[:6], [0, 0, 0, 0, -step, 0], atol=1e-6,
-                               err_msg="index 4 should move robot 2's second joint down")
+    np.testing.assert_allclose(
+        obs2[:6] - obs1[:6],
+        [0, 0, 0, 0, -step, 0],
+        atol=1e-6,
+        err_msg="index 4 should move robot 2's second joint down",
+    )
     env.close()
 
 
@@ -97,9 +114,15 @@ def test_matches_torchrl_env_and_terminates_on_success():
         a1, a2 = tr[KEYS.action][0].tolist()
         obs, reward, terminated, truncated, info = genv.step(a1 * tenv.num_actions + a2)
         nxt = tr["next"]
-        np.testing.assert_array_equal(obs, nxt[KEYS.state][0].numpy(), err_msg=f"state differs at {t}")
-        assert reward == pytest.approx(nxt[KEYS.system_reward].item(), abs=REWARD_ATOL), f"reward at {t}"
-        assert terminated == bool(nxt[KEYS.terminated]) and info["success"] == bool(nxt[KEYS.success])
+        np.testing.assert_array_equal(
+            obs, nxt[KEYS.state][0].numpy(), err_msg=f"state differs at {t}"
+        )
+        assert reward == pytest.approx(nxt[KEYS.system_reward].item(), abs=REWARD_ATOL), (
+            f"reward at {t}"
+        )
+        assert terminated == bool(nxt[KEYS.terminated]) and info["success"] == bool(
+            nxt[KEYS.success]
+        )
         if terminated or truncated:
             break
         td = step_mdp(tr)
@@ -111,7 +134,9 @@ def test_truncates_at_horizon():
     env = make(robot="planar3", horizon=3, **EXACT)
     env.reset(seed=0)
     flags = [env.step(0)[2:4] for _ in range(3)]
-    assert flags == [(False, False), (False, False), (False, True)], f"(terminated, truncated) {flags}"
+    assert flags == [(False, False), (False, False), (False, True)], (
+        f"(terminated, truncated) {flags}"
+    )
     env.close()
 
 
@@ -121,7 +146,9 @@ def test_seeded_resets_are_reproducible():
     env.step(5)
     again, _ = env.reset(seed=3)
     other, _ = env.reset(seed=4)
-    np.testing.assert_array_equal(first, again, err_msg="reset(seed=3) twice gives different states")
+    np.testing.assert_array_equal(
+        first, again, err_msg="reset(seed=3) twice gives different states"
+    )
     assert not np.array_equal(first, other), "reset(seed=3) and reset(seed=4) give the same state"
     env.close()
 

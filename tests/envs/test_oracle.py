@@ -34,7 +34,9 @@ def test_random_policy_rarely_succeeds():
     ratio = out["success"].float().mean().item()
     assert ratio <= RANDOM_MAX_SUCCESS, f"random actions solved {ratio:.0%} of {EPISODES} episodes"
     failed = ~out["success"]
-    assert (out["length"][failed] == env.config.horizon).all(), "unsolved episodes must run the horizon"
+    assert (out["length"][failed] == env.config.horizon).all(), (
+        "unsolved episodes must run the horizon"
+    )
 
 
 def test_oracle_beats_random_on_system_return():
@@ -76,7 +78,9 @@ def test_planar3_fixed_target_reachable_with_welded_hands():
     # In dynamic scenes each hand is welded to the rod, so at the target the last link has turned
     # with the rod: wrist = target - L3 * (rotated last-link direction) must be within L1 + L2 of the
     # shoulder. Everything lies in the x-z plane (planar arms, y = 0).
-    env = CooperativeCarryEnv(num_envs=1, seed=0, robot="planar3", dynamics="dynamic", init_noise=0.0)
+    env = CooperativeCarryEnv(
+        num_envs=1, seed=0, robot="planar3", dynamics="dynamic", init_noise=0.0
+    )
     env.reset()
     model, data = env.physics.model, env.physics.datas[0]
     mujoco.mj_kinematics(model, data)
@@ -88,10 +92,14 @@ def test_planar3_fixed_target_reachable_with_welded_hands():
     turn = xz_angle(target[0] - target[1]) - xz_angle(home[0] - home[1])  # the rod's rotation
     l1, l2, l3 = PLANAR3_LINKS
     for k in range(2):
-        link0, link2 = (mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"arm{k}/link{i}") for i in (0, 2))
+        link0, link2 = (
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"arm{k}/link{i}") for i in (0, 2)
+        )
         shoulder = data.xpos[link0]
         last = data.xmat[link2].reshape(3, 3)[:, 0]  # last link's axis at home
         angle = xz_angle(last) + turn
         wrist = target[k] - l3 * np.array([np.cos(angle), 0.0, np.sin(angle)])
         reach = float(np.linalg.norm(wrist - shoulder))
-        assert reach <= l1 + l2, f"arm {k}: wrist {reach:.3f} m from the shoulder, links reach {l1 + l2}"
+        assert reach <= l1 + l2, (
+            f"arm {k}: wrist {reach:.3f} m from the shoulder, links reach {l1 + l2}"
+        )

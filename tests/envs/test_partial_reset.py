@@ -57,15 +57,27 @@ def test_partial_reset_only_touches_masked_envs(where, dynamics):
     q_after, targets_after = env.joints, env.targets
     keep = ~RESET
     assert torch.equal(q_after[keep], q_before[keep]), "envs outside the mask lost their joints"
-    assert torch.equal(targets_after[keep], targets_before[keep]), "envs outside the mask got new targets"
-    assert torch.equal(out[KEYS.observation][keep], obs_before[keep]), "unmasked observations changed"
-    assert (q_after[RESET] != q_before[RESET]).any(-1).any(-1).all(), "masked envs kept their joints"
-    assert (targets_after[RESET] != targets_before[RESET]).any(-1).any(-1).all(), "masked envs kept targets"
+    assert torch.equal(targets_after[keep], targets_before[keep]), (
+        "envs outside the mask got new targets"
+    )
+    assert torch.equal(out[KEYS.observation][keep], obs_before[keep]), (
+        "unmasked observations changed"
+    )
+    assert (q_after[RESET] != q_before[RESET]).any(-1).any(-1).all(), (
+        "masked envs kept their joints"
+    )
+    assert (targets_after[RESET] != targets_before[RESET]).any(-1).any(-1).all(), (
+        "masked envs kept targets"
+    )
     # Step counters: unmasked envs are at 3 and truncate 2 steps later; masked ones at 0 and need 5.
     tr, td = advance(env, out, H - 3)
-    assert torch.equal(tr["next", KEYS.truncated].squeeze(-1), keep), "step counters of unmasked envs reset"
+    assert torch.equal(tr["next", KEYS.truncated].squeeze(-1), keep), (
+        "step counters of unmasked envs reset"
+    )
     tr, _ = advance(env, reset_unmasked(env, td), 3)
-    assert torch.equal(tr["next", KEYS.truncated].squeeze(-1), RESET), "masked envs' counters not reset"
+    assert torch.equal(tr["next", KEYS.truncated].squeeze(-1), RESET), (
+        "masked envs' counters not reset"
+    )
 
 
 def test_reset_without_mask_resets_everything():
@@ -91,10 +103,15 @@ def test_rollout_auto_resets_finished_envs():
         assert not torch.equal(ro[:, t][KEYS.state], ro[:, t - 1]["next", KEYS.state]), (
             f"step {t} continues the finished episode instead of a new one"
         )
-        assert not ro[:, t][KEYS.done].any(), f"done still set at the first step of a new episode ({t})"
+        assert not ro[:, t][KEYS.done].any(), (
+            f"done still set at the first step of a new episode ({t})"
+        )
     for t in (1, 2, 4):
-        torch.testing.assert_close(ro[:, t][KEYS.state], ro[:, t - 1]["next", KEYS.state],
-                                   msg=f"state not carried over inside an episode (step {t})")
+        torch.testing.assert_close(
+            ro[:, t][KEYS.state],
+            ro[:, t - 1]["next", KEYS.state],
+            msg=f"state not carried over inside an episode (step {t})",
+        )
 
 
 def test_rollout_stops_at_first_done_by_default():

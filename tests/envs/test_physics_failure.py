@@ -30,7 +30,9 @@ def step(env, td, actions):
 def diverged(request):
     """An env whose instance ``BAD`` diverged on the last step: ``(env, transition, next_root,
     joints_before)``."""
-    env = CooperativeCarryEnv(num_envs=B, seed=0, dynamics="dynamic", robot="planar3", target="random")
+    env = CooperativeCarryEnv(
+        num_envs=B, seed=0, dynamics="dynamic", robot="planar3", target="random"
+    )
     _, td = step(env, env.reset(), noop(env))
     env.physics.datas[BAD].qvel[:] = request.param
     q_before = env.joints
@@ -43,12 +45,18 @@ def test_failure_is_flagged_for_that_instance_only(diverged):
     _, tr, _, _ = diverged
     nxt = tr["next"]
     expected = torch.tensor([False, True, False])
-    assert torch.equal(nxt[KEYS.physics_failure].squeeze(-1), expected), "physics_failure flags wrong"
+    assert torch.equal(nxt[KEYS.physics_failure].squeeze(-1), expected), (
+        "physics_failure flags wrong"
+    )
     # A divergence cuts the episode (truncation): it is not a terminal state of the task.
-    assert torch.equal(nxt[KEYS.truncated].squeeze(-1), expected), "a failure must truncate (only) it"
+    assert torch.equal(nxt[KEYS.truncated].squeeze(-1), expected), (
+        "a failure must truncate (only) it"
+    )
     assert not nxt[KEYS.terminated].any(), "a failure must not look like a terminal state"
     assert torch.equal(nxt[KEYS.done].squeeze(-1), expected)
-    assert torch.equal(nxt[KEYS.group, KEYS.truncated][:, :, 0], expected.unsqueeze(-1).expand(B, 2))
+    assert torch.equal(
+        nxt[KEYS.group, KEYS.truncated][:, :, 0], expected.unsqueeze(-1).expand(B, 2)
+    )
     assert not nxt[KEYS.success][BAD].any(), "a diverged instance cannot succeed"
 
 
@@ -100,6 +108,8 @@ def test_step_and_maybe_reset_resets_the_failed_env():
     _, td = step(env, env.reset(), noop(env))
     env.physics.datas[0].qvel[:] = np.nan
     tr, root = env.step_and_maybe_reset(td.set(KEYS.action, noop(env)))
-    assert tr["next", KEYS.physics_failure].squeeze(-1).tolist() == [True, False], "failure not seen"
+    assert tr["next", KEYS.physics_failure].squeeze(-1).tolist() == [True, False], (
+        "failure not seen"
+    )
     assert not root[KEYS.physics_failure].any(), "step_and_maybe_reset did not reset the failed env"
     assert not root[KEYS.done].any()

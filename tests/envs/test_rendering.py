@@ -89,7 +89,11 @@ def test_rollout_frames_and_record(tmp_path, env):
     [
         ([np.zeros((8, 8, 3), np.uint8)], "clip.avi", r"\.mp4.*\.gif.*clip\.avi"),
         ([], "clip.gif", "no frames"),
-        ([np.zeros((8, 8, 3), np.uint8), np.zeros((8, 9, 3), np.uint8)], "clip.gif", r"\(8, 8, 3\).*\(8, 9, 3\)"),
+        (
+            [np.zeros((8, 8, 3), np.uint8), np.zeros((8, 9, 3), np.uint8)],
+            "clip.gif",
+            r"\(8, 8, 3\).*\(8, 9, 3\)",
+        ),
         ([np.zeros((8, 8), np.uint8)], "clip.gif", r"\[H, W, 3\].*\(8, 8\)"),
     ],
     ids=["suffix", "empty", "mixed-sizes", "greyscale"],
@@ -103,7 +107,9 @@ def test_target_markers_are_drawn():
     # Same joints (home, no noise), different random targets: only the markers differ.
     env = CooperativeCarryEnv(num_envs=2, seed=0, robot="planar3", target="random", init_noise=0.0)
     env.reset()
-    assert torch.equal(env.joints[0], env.joints[1]) and not torch.equal(env.targets[0], env.targets[1])
+    assert torch.equal(env.joints[0], env.joints[1]) and not torch.equal(
+        env.targets[0], env.targets[1]
+    )
     a, b = env.render(0), env.render(1)
     changed = int((np.abs(a.astype(int) - b.astype(int)).sum(-1) > 0).sum())
     assert changed > MIN_CHANGED_PIXELS, f"moving the targets changed only {changed} pixels"

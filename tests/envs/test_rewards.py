@@ -130,14 +130,21 @@ def test_object_rotation_angle_recovers_known_rotation(points, angle):
 
 def test_object_rotation_angle_ignores_translation():
     value = object_rotation_angle(PLATE + t(0.3, -0.4, 0.2), PLATE)
-    assert value.item() == pytest.approx(0.0, abs=ANGLE_ATOL), "a pure translation is not a rotation"
+    assert value.item() == pytest.approx(0.0, abs=ANGLE_ATOL), (
+        "a pure translation is not a rotation"
+    )
 
 
 def test_object_rotation_angle_two_points_equals_posture_angle():
     gen = torch.Generator().manual_seed(0)
-    points, target = torch.rand(16, 2, 3, generator=gen, dtype=F64), torch.rand(16, 2, 3, generator=gen, dtype=F64)
+    points, target = (
+        torch.rand(16, 2, 3, generator=gen, dtype=F64),
+        torch.rand(16, 2, 3, generator=gen, dtype=F64),
+    )
     expected = posture_angle(points[:, 0], points[:, 1], target[:, 0], target[:, 1])
-    torch.testing.assert_close(object_rotation_angle(points, target), expected, atol=EXACT_ATOL, rtol=0)
+    torch.testing.assert_close(
+        object_rotation_angle(points, target), expected, atol=EXACT_ATOL, rtol=0
+    )
 
 
 def test_object_rotation_angle_batched_shape():
@@ -235,7 +242,11 @@ def test_carry_rewards_unknown_structure_raises():
 
 @pytest.mark.parametrize(
     ("kappas", "match"),
-    [((0.1,), r"expected 2 kappas"), ((0.1, 0.2, 0.3), r"expected 2 kappas"), ((0.1, -0.2), r"-0\.2")],
+    [
+        ((0.1,), r"expected 2 kappas"),
+        ((0.1, 0.2, 0.3), r"expected 2 kappas"),
+        ((0.1, -0.2), r"-0\.2"),
+    ],
     ids=["too-few", "too-many", "negative"],
 )
 def test_rs1_rejects_bad_kappas(kappas, match):

@@ -59,8 +59,15 @@ SAWYER_RANGES = (
     (-4.7124, 4.7124),
 )
 SAWYER_MASSES = {
-    "base": 2.0687, "right_l0": 5.3213, "head": 1.5795, "right_l1": 4.505, "right_l2": 1.745,
-    "right_l3": 2.5097, "right_l4": 1.1136, "right_l5": 1.5625, "right_l6": 0.3292,
+    "base": 2.0687,
+    "right_l0": 5.3213,
+    "head": 1.5795,
+    "right_l1": 4.505,
+    "right_l2": 1.745,
+    "right_l3": 2.5097,
+    "right_l4": 1.1136,
+    "right_l5": 1.5625,
+    "right_l6": 0.3292,
 }
 SAWYER_DIAGINERTIA = {
     "right_l0": (0.0651599, 0.0510954, 0.0186221),
@@ -82,11 +89,13 @@ PLANAR_SHOULDER_HEIGHT = 0.1
 
 def _quat_to_matrix(quat) -> np.ndarray:
     w, x, y, z = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _transform(pos, rot) -> np.ndarray:
@@ -113,9 +122,9 @@ def planar_fk(qpos) -> np.ndarray:
     """Tip position [3] of the planar arm: x = sum L cos(phi), z = h + sum L sin(phi)."""
     phi = np.cumsum(qpos)
     lengths = np.asarray(PLANAR_LENGTHS)
-    return np.array([
-        np.sum(lengths * np.cos(phi)), 0.0, PLANAR_SHOULDER_HEIGHT + np.sum(lengths * np.sin(phi))
-    ])
+    return np.array(
+        [np.sum(lengths * np.cos(phi)), 0.0, PLANAR_SHOULDER_HEIGHT + np.sum(lengths * np.sin(phi))]
+    )
 
 
 FK = {"sawyer": sawyer_fk, "planar3": planar_fk}
@@ -193,8 +202,9 @@ def test_planar_joint_axes_are_parallel_to_base_y():
     physics = _physics(make_arm("planar3", "a"))
     physics.forward()
     axes = np.array(physics.data.xaxis)
-    np.testing.assert_allclose(np.abs(axes), [[0, 1, 0]] * 3, atol=1e-12,
-                               err_msg="planar joint axes are not along base y")
+    np.testing.assert_allclose(
+        np.abs(axes), [[0, 1, 0]] * 3, atol=1e-12, err_msg="planar joint axes are not along base y"
+    )
 
 
 def test_sawyer_joint_ranges_equal_published():
@@ -202,8 +212,13 @@ def test_sawyer_joint_ranges_equal_published():
     np.testing.assert_array_equal(arm.joint_range, SAWYER_RANGES, err_msg="Arm.joint_range")
     assert arm.joint_range.dtype == np.float64 and arm.joint_range.shape == (7, 2)
     # The compiled ranges (radians) catch a compiler angle="degree" mix-up.
-    np.testing.assert_allclose(_physics(arm).model.jnt_range, SAWYER_RANGES, rtol=0, atol=1e-12,
-                               err_msg="compiled jnt_range differs from the published ranges")
+    np.testing.assert_allclose(
+        _physics(arm).model.jnt_range,
+        SAWYER_RANGES,
+        rtol=0,
+        atol=1e-12,
+        err_msg="compiled jnt_range differs from the published ranges",
+    )
 
 
 def test_sawyer_masses_and_inertias_equal_published():
@@ -220,10 +235,18 @@ def test_sawyer_masses_and_inertias_equal_published():
 def test_actuator_ctrlrange_equals_joint_range(kind):
     arm = make_arm(kind, "a")
     physics = _physics(arm)
-    np.testing.assert_allclose(physics.model.actuator_ctrlrange, arm.joint_range, atol=1e-12,
-                               err_msg=f"{kind}: ctrlrange != joint range")
-    np.testing.assert_allclose(physics.model.jnt_range, arm.joint_range, atol=1e-12,
-                               err_msg=f"{kind}: compiled jnt_range != Arm.joint_range")
+    np.testing.assert_allclose(
+        physics.model.actuator_ctrlrange,
+        arm.joint_range,
+        atol=1e-12,
+        err_msg=f"{kind}: ctrlrange != joint range",
+    )
+    np.testing.assert_allclose(
+        physics.model.jnt_range,
+        arm.joint_range,
+        atol=1e-12,
+        err_msg=f"{kind}: compiled jnt_range != Arm.joint_range",
+    )
     assert np.all(physics.model.jnt_limited == 1), f"{kind}: unlimited joint"
     assert np.all(physics.model.actuator_ctrllimited == 1), f"{kind}: unlimited ctrl"
     assert np.all(physics.model.actuator_gainprm[:, 0] > 0), f"{kind}: non-positive kp"
@@ -258,8 +281,13 @@ def test_forward_kinematics_matches_mujoco(kind):
     physics = _physics(arm)
     assert arm.end_effector_site.name == "end_effector"
     for qpos in _sample_configurations(arm, seed=0, n=5):
-        np.testing.assert_allclose(_ee_at(arm, physics, qpos), FK[kind](qpos), rtol=0,
-                                   atol=FK_ATOL, err_msg=f"{kind}: EE at q={qpos}")
+        np.testing.assert_allclose(
+            _ee_at(arm, physics, qpos),
+            FK[kind](qpos),
+            rtol=0,
+            atol=FK_ATOL,
+            err_msg=f"{kind}: EE at q={qpos}",
+        )
 
 
 def test_sawyer_home_pose():
@@ -279,8 +307,13 @@ def test_sawyer_home_is_not_singular():
     physics.bind(arm.joints).qpos = arm.home_qpos
     physics.forward()
     jacp, jacr = np.zeros((3, 7)), np.zeros((3, 7))
-    mujoco.mj_jacSite(physics.model.ptr, physics.data.ptr, jacp, jacr,
-                      physics.bind(arm.end_effector_site).element_id)
+    mujoco.mj_jacSite(
+        physics.model.ptr,
+        physics.data.ptr,
+        jacp,
+        jacr,
+        physics.bind(arm.end_effector_site).element_id,
+    )
     smallest = np.linalg.svd(np.vstack([jacp, jacr]), compute_uv=False)[-1]
     assert smallest > 0.1, f"6x7 Jacobian's smallest singular value {smallest:.3g}: near singular"
 
@@ -356,11 +389,15 @@ def test_observables_read_joints_and_end_effector():
     physics = _physics(arm)
     physics.bind(arm.joints).qpos = arm.home_qpos
     physics.forward()
-    np.testing.assert_allclose(arm.observables.joints_pos(physics), arm.home_qpos,
-                               err_msg="joints_pos observable")
-    np.testing.assert_allclose(arm.observables.end_effector_pos(physics),
-                               planar_fk(arm.home_qpos), atol=FK_ATOL,
-                               err_msg="end_effector_pos observable")
+    np.testing.assert_allclose(
+        arm.observables.joints_pos(physics), arm.home_qpos, err_msg="joints_pos observable"
+    )
+    np.testing.assert_allclose(
+        arm.observables.end_effector_pos(physics),
+        planar_fk(arm.home_qpos),
+        atol=FK_ATOL,
+        err_msg="end_effector_pos observable",
+    )
     assert arm.observables.joints_vel(physics).shape == (3,)
 
 

@@ -28,7 +28,9 @@ def test_parallel_env_rollout():
     assert ro[KEYS.observation].shape == (2, B, 5, N, OBS)
     assert ro["next", KEYS.done].shape == (2, B, 5, 1)
     truncated = ro["next", KEYS.truncated][..., 0]  # [workers, B, T]
-    assert truncated[:, :, 3].all() and not truncated[:, :, :3].any(), "horizon 4 must truncate step 4"
+    assert truncated[:, :, 3].all() and not truncated[:, :, :3].any(), (
+        "horizon 4 must truncate step 4"
+    )
     torch.testing.assert_close(ro["next", KEYS.system_reward], ro["next", KEYS.reward].sum(-2))
 
 
@@ -40,7 +42,9 @@ def test_serial_env_passes_check_env_specs():
 
 def test_collector_with_random_policy():
     env = make_env()
-    collector = Collector(env, RandomPolicy(env.full_action_spec), frames_per_batch=8, total_frames=16)
+    collector = Collector(
+        env, RandomPolicy(env.full_action_spec), frames_per_batch=8, total_frames=16
+    )
     batches = []
     try:
         for batch in collector:
@@ -50,9 +54,18 @@ def test_collector_with_random_policy():
     assert len(batches) == 2, f"16 frames in batches of 8 should give 2 batches, got {len(batches)}"
     for batch in batches:
         assert batch.batch_size == (B, 4), f"collector batch {tuple(batch.batch_size)}"
-        for key in (KEYS.observation, KEYS.action, ("next", KEYS.reward), ("next", KEYS.done),
-                    ("next", KEYS.terminated), ("next", KEYS.truncated), ("next", KEYS.success),
-                    ("next", KEYS.system_reward), ("next", KEYS.state), ("collector", "traj_ids")):
+        for key in (
+            KEYS.observation,
+            KEYS.action,
+            ("next", KEYS.reward),
+            ("next", KEYS.done),
+            ("next", KEYS.terminated),
+            ("next", KEYS.truncated),
+            ("next", KEYS.success),
+            ("next", KEYS.system_reward),
+            ("next", KEYS.state),
+            ("collector", "traj_ids"),
+        ):
             assert key in batch.keys(True), f"collector batch lacks {key}"
         actions = batch[KEYS.action]
         assert actions.shape == (B, 4, N) and ((actions >= 0) & (actions < 7)).all()
@@ -74,7 +87,9 @@ def test_collector_with_default_policy():
 def test_transformed_env_step_counter_and_reward_sum():
     env = TransformedEnv(
         make_env(),
-        RewardSum(in_keys=[KEYS.reward], out_keys=[(KEYS.group, "episode_reward")], reset_keys=["_reset"]),
+        RewardSum(
+            in_keys=[KEYS.reward], out_keys=[(KEYS.group, "episode_reward")], reset_keys=["_reset"]
+        ),
     )
     env.append_transform(StepCounter(max_steps=10))
     ro = env.rollout(4)

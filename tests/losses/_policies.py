@@ -18,14 +18,25 @@ NUM_CELLS = 32
 
 def da_rl(env, n_agents: int, n_actions: int, obs_dim: int):
     """Per-agent Q net, its QValueModule + EGreedyModule policy, and an IndependentQLoss."""
-    net = MultiAgentMLP(obs_dim, n_actions, n_agents, centralized=False, share_params=True,
-                        depth=2, num_cells=NUM_CELLS)
+    net = MultiAgentMLP(
+        obs_dim,
+        n_actions,
+        n_agents,
+        centralized=False,
+        share_params=True,
+        depth=2,
+        num_cells=NUM_CELLS,
+    )
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION_VALUE])
     spec = env.full_action_spec_unbatched
     policy = TensorDictSequential(
         qnet,
-        QValueModule(action_space=None, spec=spec, action_value_key=ACTION_VALUE,
-                     out_keys=[ACTION, ACTION_VALUE, CHOSEN]),
+        QValueModule(
+            action_space=None,
+            spec=spec,
+            action_value_key=ACTION_VALUE,
+            out_keys=[ACTION, ACTION_VALUE, CHOSEN],
+        ),
         EGreedyModule(spec, eps_init=EPS, eps_end=EPS, action_key=ACTION),
     )
     loss = IndependentQLoss(qnet, double_dqn=True)
@@ -40,8 +51,7 @@ def gt_rl(env, n_agents: int, n_actions: int, obs_dim: int):
     policy = TensorDictSequential(
         qnet,
         EquilibriumPolicy(n_agents=n_agents),
-        EGreedyModule(env.full_action_spec_unbatched, eps_init=EPS, eps_end=EPS,
-                      action_key=ACTION),
+        EGreedyModule(env.full_action_spec_unbatched, eps_init=EPS, eps_end=EPS, action_key=ACTION),
     )
     loss = NashQLoss(qnet)
     loss.make_value_estimator(gamma=0.95)

@@ -87,9 +87,7 @@ class TabularGameEnv(EnvBase):
         B, S, A, n = self.batch_size, self.n_states, self.n_actions, N_AGENTS
         # agents group [n] -> batched [*B, n]
         self.observation_spec = Composite(
-            agents=Composite(
-                observation=Bounded(0.0, 1.0, shape=(n, self.obs_dim)), shape=(n,)
-            ),
+            agents=Composite(observation=Bounded(0.0, 1.0, shape=(n, self.obs_dim)), shape=(n,)),
             state=Bounded(0.0, 1.0, shape=(S,)),
         ).expand(*B)
         self.action_spec = Composite(
@@ -124,7 +122,9 @@ class TabularGameEnv(EnvBase):
         if reset is None:
             self._state = self._initial_states()
         else:
-            self._state = torch.where(reset.view(self.batch_size), self._initial_states(), self._state)
+            self._state = torch.where(
+                reset.view(self.batch_size), self._initial_states(), self._state
+            )
         out = self._observe(self._state)
         flag = torch.zeros(*self.batch_size, 1, dtype=torch.bool)
         out.update({"done": flag, "terminated": flag.clone(), "truncated": flag.clone()})

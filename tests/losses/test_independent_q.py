@@ -180,9 +180,7 @@ def test_set_keys_remaps_the_network_keys():
     torch.manual_seed(0)
     table = TabularQ(N_STATES, A, N_AGENTS)
     torch.nn.init.normal_(table.table)
-    loss = IndependentQLoss(
-        TensorDictModule(table, in_keys=["state"], out_keys=[("agents", "q")])
-    )
+    loss = IndependentQLoss(TensorDictModule(table, in_keys=["state"], out_keys=[("agents", "q")]))
     loss.set_keys(action_value=("agents", "q"), value=("agents", "v"))
     loss.make_value_estimator(gamma=GAMMA)
     assert ("agents", "v") in loss.value_network.out_keys, "greedy stage not rewired"
@@ -283,9 +281,10 @@ def test_torchrl_multistep_data_bootstraps_n_steps_ahead():
     q = table.table.detach()
     steps = data["steps_to_next_obs"].float().unsqueeze(-1)  # [B, 1]
     not_term = (~data["next", "terminated"]).float()
-    y = data["next", "agents", "reward"].squeeze(-1) + GAMMA**steps * not_term * q[
-        data["next", "state"].argmax(-1)
-    ].max(-1).values
+    y = (
+        data["next", "agents", "reward"].squeeze(-1)
+        + GAMMA**steps * not_term * q[data["next", "state"].argmax(-1)].max(-1).values
+    )
     pred = q[data["state"].argmax(-1)].gather(-1, data["agents", "action"].unsqueeze(-1))
     assert torch.allclose(data["td_error"], (pred.squeeze(-1) - y).pow(2).mean(-1), atol=ATOL), (
         "MultiStep's n-step reward and steps_to_next_obs are not used as r_n + gamma^n V(s_n)"

@@ -18,8 +18,12 @@ NUM_ENVS, STEPS, N_AGENTS = 8, 4, 2
 def test_one_update_on_a_vmas_navigation_rollout(method):
     torch.manual_seed(0)
     env = VmasEnv(
-        "navigation", num_envs=NUM_ENVS, continuous_actions=False, max_steps=50,
-        n_agents=N_AGENTS, seed=0,
+        "navigation",
+        num_envs=NUM_ENVS,
+        continuous_actions=False,
+        max_steps=50,
+        n_agents=N_AGENTS,
+        seed=0,
     )
     assert "done" in env.done_keys and ("agents", "done") not in env.done_keys
     n_actions = env.full_action_spec_unbatched["agents", "action"].space.n

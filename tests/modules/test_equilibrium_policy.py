@@ -21,7 +21,9 @@ JOINT_KEY, ACTION_KEY, STRATEGY_KEY = (
 # [2, A, A] payoffs: a team coordination game whose best equilibrium is (1, 1) and a general-sum
 # game with the unique mixed equilibrium row 0 w.p. 3/4, column 0 w.p. 1/3.
 COORD = torch.tensor([[5.0, 0.0], [0.0, 10.0]]).expand(2, 2, 2)
-PENNIES = torch.stack([torch.tensor([[2.0, 0.0], [0.0, 1.0]]), torch.tensor([[0.0, 1.0], [3.0, 0.0]])])
+PENNIES = torch.stack(
+    [torch.tensor([[2.0, 0.0], [0.0, 1.0]]), torch.tensor([[0.0, 1.0], [3.0, 0.0]])]
+)
 SAMPLE_TOL = 0.03  # on frequencies from SAMPLES draws (standard error about 0.005)
 SAMPLES = 8192
 
@@ -68,7 +70,8 @@ def test_sample_mode_is_deterministic_under_deterministic_exploration():
 def test_egreedy_module_explores_per_agent(eps, expect_random):
     torch.manual_seed(0)
     policy = TensorDictSequential(
-        EquilibriumPolicy(), EGreedyModule(_spec(), eps_init=eps, eps_end=eps, action_key=ACTION_KEY)
+        EquilibriumPolicy(),
+        EGreedyModule(_spec(), eps_init=eps, eps_end=eps, action_key=ACTION_KEY),
     )
     td = policy(_td(COORD.expand(512, 2, 2, 2)))
     share_greedy = (td[ACTION_KEY] == 1).float().mean().item()

@@ -21,7 +21,9 @@ def test_heterogeneous_action_counts():
 @pytest.mark.parametrize("share_params", [True, False])
 def test_parameter_sharing_option(share_params):
     torch.manual_seed(0)
-    net = JointActionQNet(obs_dim=3, n_actions=2, n_agents=2, num_cells=8, share_params=share_params)
+    net = JointActionQNet(
+        obs_dim=3, n_actions=2, n_agents=2, num_cells=8, share_params=share_params
+    )
     obs = torch.randn(4, 1, 3).expand(4, 2, 3)  # both agents see the same observation
     q = net(obs)
     same = torch.allclose(q[:, 0], q[:, 1])

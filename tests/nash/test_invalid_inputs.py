@@ -95,8 +95,9 @@ def test_overflowing_range_rejected(backend):
 def test_huge_finite_payoffs_are_solved_not_rejected(backend):
     # The payoff sums overflow to inf (the numba stage's finiteness probe), the ranges do not.
     m1 = torch.tensor([[1.0e308, 0.9e308], [0.8e308, 0.7e308]], dtype=torch.float64)
-    m1, m2 = torch.stack([m1, torch.eye(2, dtype=torch.float64)]), torch.stack(
-        [m1.T.contiguous(), torch.eye(2, dtype=torch.float64)]
+    m1, m2 = (
+        torch.stack([m1, torch.eye(2, dtype=torch.float64)]),
+        torch.stack([m1.T.contiguous(), torch.eye(2, dtype=torch.float64)]),
     )
     if backend == "numba":
         flagged = pure_stage_numba(m1, m2, 1e-9, "welfare", 1e-6)["bad"]

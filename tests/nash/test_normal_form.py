@@ -43,9 +43,13 @@ def test_pure_equilibria_match_brute_force():
         eqs = []
         for a in itertools.product(range(2), range(3), range(2)):
             ok = all(
-                payoffs[g, i][a] >= payoffs[g, i].select(i, 0).new_tensor(
+                payoffs[g, i][a]
+                >= payoffs[g, i]
+                .select(i, 0)
+                .new_tensor(
                     [payoffs[g, i][a[:i] + (k,) + a[i + 1 :]] for k in range(payoffs.shape[2 + i])]
-                ).max()
+                )
+                .max()
                 for i in range(3)
             )
             if ok:
@@ -68,7 +72,9 @@ def test_fallback_reports_its_gap():
         p[2, a, b, c] = float(c == a) + 0.5 * float(c == 0)
     sol = solve_normal_form(p[None], n_players=3, max_iter=4000)
     strat = sol.strategies
-    assert (strat >= 0).all() and torch.allclose(strat.sum(-1), torch.ones(1, 3, dtype=torch.float64))
+    assert (strat >= 0).all() and torch.allclose(
+        strat.sum(-1), torch.ones(1, 3, dtype=torch.float64)
+    )
     ref = _three_player_regrets(p[None], strat)
     assert torch.allclose(sol.nash_gap, ref, atol=1e-12), f"reported {sol.nash_gap} vs {ref}"
     assert not sol.pure.any() and sol.nash_gap.item() < 0.05, f"gap {sol.nash_gap.item()}"
@@ -80,7 +86,9 @@ def test_two_players_delegate_to_solve_bimatrix():
     m1, m2 = matching_pennies()
     sol = solve_normal_form(torch.stack([m1, m2])[None], n_players=2)
     ref = solve_bimatrix(m1[None], m2[None])
-    assert torch.allclose(sol.strategies[:, 0], ref.pi1) and torch.allclose(sol.strategies[:, 1], ref.pi2)
+    assert torch.allclose(sol.strategies[:, 0], ref.pi1) and torch.allclose(
+        sol.strategies[:, 1], ref.pi2
+    )
     assert torch.equal(sol.converged, ref.converged)
 
 

@@ -14,9 +14,7 @@ from marl_manip.nash import NASH_TOL, solve_bimatrix
 
 from .games import assert_distribution, regrets
 
-SETTINGS = settings(
-    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow]
-)
+SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _games(seed: int, batch: int, a1: int, a2: int, kind: str):

@@ -5,10 +5,21 @@ from __future__ import annotations
 import pytest
 
 TINY = [
-    "env=planar2", "env.num_envs=4", "env.horizon=20", "collector.frames_per_batch=40",
-    "collector.init_random_frames=40", "algo.batch_size=32", "algo.utd=2", "algo.hidden=[32,32]",
-    "episodes=12", "eval_every_episodes=6", "eval_episodes=4", "checkpoint_every_episodes=6",
-    "logger=csv", "logger.video=false", "progress=false",
+    "env=planar2",
+    "env.num_envs=4",
+    "env.horizon=20",
+    "collector.frames_per_batch=40",
+    "collector.init_random_frames=40",
+    "algo.batch_size=32",
+    "algo.utd=2",
+    "algo.hidden=[32,32]",
+    "episodes=12",
+    "eval_every_episodes=6",
+    "eval_episodes=4",
+    "checkpoint_every_episodes=6",
+    "logger=csv",
+    "logger.video=false",
+    "progress=false",
 ]
 
 

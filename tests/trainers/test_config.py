@@ -21,31 +21,53 @@ GROUPS = {
 def test_every_group_option_composes(group, option):
     cfg = load_config([f"{group}={option}"])
     node = getattr(cfg, group)
-    assert (node.kind if group == "collector" else getattr(node, "name", option)) == option or group == "logger"
+    assert (
+        node.kind if group == "collector" else getattr(node, "name", option)
+    ) == option or group == "logger"
     CarryConfig(**cfg.carry_kwargs())  # the env part is a valid task config
 
 
 def test_defaults_are_the_paper_default_job():
     cfg = load_config()
     assert (cfg.algo.name, cfg.reward.name, cfg.env.name, cfg.collector.kind) == (
-        "da_rl", "rs1", "sawyer2_kinematic", "sync")
+        "da_rl",
+        "rs1",
+        "sawyer2_kinematic",
+        "sync",
+    )
     assert cfg.logger.backends == ["wandb", "csv"] and cfg.logger.wandb_mode == "offline"
     assert cfg.run_dir == "runs/da_rl_rs1_sawyer2_kinematic_s0"
 
 
 def test_overrides_reach_the_config():
-    cfg = load_config(["algo=gt_rl", "reward=rs2", "seed=3", "algo.lr=0.01", "env.num_envs=8",
-                       "collector.frames_per_batch=80"])
+    cfg = load_config(
+        [
+            "algo=gt_rl",
+            "reward=rs2",
+            "seed=3",
+            "algo.lr=0.01",
+            "env.num_envs=8",
+            "collector.frames_per_batch=80",
+        ]
+    )
     assert (cfg.algo.name, cfg.reward.name, cfg.seed, cfg.algo.lr, cfg.env.num_envs) == (
-        "gt_rl", "rs2", 3, 0.01, 8)
+        "gt_rl",
+        "rs2",
+        3,
+        0.01,
+        8,
+    )
     assert cfg.run_dir.endswith("gt_rl_rs2_sawyer2_kinematic_s3")
 
 
-@pytest.mark.parametrize("override,needle", [
-    ("algo.lrr=0.1", "lrr"),
-    ("nonsense=1", "nonsense"),
-    ("env.robott=sawyer", "robott"),
-])
+@pytest.mark.parametrize(
+    "override,needle",
+    [
+        ("algo.lrr=0.1", "lrr"),
+        ("nonsense=1", "nonsense"),
+        ("env.robott=sawyer", "robott"),
+    ],
+)
 def test_unknown_key_fails_naming_it(override, needle):
     with pytest.raises(ConfigCompositionException) as err:
         load_config([override])
@@ -63,14 +85,17 @@ def test_unknown_group_option_fails():
         load_config(["algo=ppo"])
 
 
-@pytest.mark.parametrize("override,needle", [
-    ("algo.lr=-1", "algo.lr"),
-    ("algo.gamma=1.5", "algo.gamma"),
-    ("algo.eps_start=0.01", "eps_start"),
-    ("collector.frames_per_batch=17", "collector.frames_per_batch"),
-    ("logger.backends=[wandb,mlflow]", "logger.backends"),
-    ("episodes=0", "episodes"),
-])
+@pytest.mark.parametrize(
+    "override,needle",
+    [
+        ("algo.lr=-1", "algo.lr"),
+        ("algo.gamma=1.5", "algo.gamma"),
+        ("algo.eps_start=0.01", "eps_start"),
+        ("collector.frames_per_batch=17", "collector.frames_per_batch"),
+        ("logger.backends=[wandb,mlflow]", "logger.backends"),
+        ("episodes=0", "episodes"),
+    ],
+)
 def test_bad_values_fail_naming_the_key(override, needle):
     with pytest.raises(ValueError, match=needle):
         load_config([override])

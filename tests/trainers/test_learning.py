@@ -13,14 +13,26 @@ from marl_manip.trainers.train import train
 
 
 def test_da_rl_learns_planar2(tmp_path):
-    cfg = load_config([
-        "env=planar2", "env.pos_tol=0.03", "env.ang_tol=0.05", "episodes=400", "eval_every_episodes=50", "eval_episodes=32",
-        "algo.eps_anneal_frames=15000", "logger=csv", "logger.video=false", "progress=false",
-        f"run_dir={tmp_path / 'run'}",
-    ])
+    cfg = load_config(
+        [
+            "env=planar2",
+            "env.pos_tol=0.03",
+            "env.ang_tol=0.05",
+            "episodes=400",
+            "eval_every_episodes=50",
+            "eval_episodes=32",
+            "algo.eps_anneal_frames=15000",
+            "logger=csv",
+            "logger.video=false",
+            "progress=false",
+            f"run_dir={tmp_path / 'run'}",
+        ]
+    )
     summary = train(cfg)
     evals = read_csv(tmp_path / "run" / "eval.csv")
     assert evals[0]["success_ratio"] <= 0.1, "the untrained policy should fail"
     best = max(r["success_ratio"] for r in evals)
-    assert best >= 0.5, f"DA-RL never exceeded a 0.5 greedy success ratio: {[r['success_ratio'] for r in evals]}"
+    assert best >= 0.5, (
+        f"DA-RL never exceeded a 0.5 greedy success ratio: {[r['success_ratio'] for r in evals]}"
+    )
     assert summary["updates"] > 100, summary

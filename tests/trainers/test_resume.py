@@ -17,11 +17,17 @@ LONG = ["episodes=100000", "checkpoint_every_episodes=10"]
 
 
 def _start(overrides: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "marl_manip.cli", "train", *overrides],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "marl_manip.cli", "train", *overrides],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
-def _wait_for_checkpoint(run: Path, proc: subprocess.Popen, min_episodes: int, timeout: float = 120.0) -> dict:
+def _wait_for_checkpoint(
+    run: Path, proc: subprocess.Popen, min_episodes: int, timeout: float = 120.0
+) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         assert proc.poll() is None, f"training exited early:\n{proc.stdout.read()}"
@@ -37,7 +43,9 @@ def _wait_for_checkpoint(run: Path, proc: subprocess.Popen, min_episodes: int, t
 
 def _assert_consistent(run: Path, episodes: int) -> None:
     rows = read_csv(run / "episodes.csv")
-    assert [r["episode"] for r in rows] == list(range(1, episodes + 1)), "episode log has gaps or repeats"
+    assert [r["episode"] for r in rows] == list(range(1, episodes + 1)), (
+        "episode log has gaps or repeats"
+    )
     frames = [r["frames"] for r in rows]
     assert frames == sorted(frames)
 
@@ -81,6 +89,10 @@ def test_resuming_a_finished_run_changes_nothing(tiny_overrides, tmp_path):
     rows = read_csv(tmp_path / "run" / "episodes.csv")
     evals = read_csv(tmp_path / "run" / "eval.csv")
     again = train(load_config(tiny_overrides("resume=true")))
-    assert (again["episodes"], again["frames"], again["updates"]) == (first["episodes"], first["frames"], first["updates"])
+    assert (again["episodes"], again["frames"], again["updates"]) == (
+        first["episodes"],
+        first["frames"],
+        first["updates"],
+    )
     assert read_csv(tmp_path / "run" / "episodes.csv") == rows
     assert read_csv(tmp_path / "run" / "eval.csv") == evals, "a finished run was evaluated again"

@@ -15,8 +15,15 @@ def test_paper_sweep_is_the_papers_grid():
     cfg = load_sweep("paper")
     runs = sweep_runs(cfg)
     grid = {(r.algo, r.reward) for r in runs}
-    assert grid == {("da_rl", "rs1"), ("da_rl", "rs2"), ("gt_rl", "rs1"), ("gt_rl", "rs2"),
-                    ("central_dqn", "rs1"), ("vdn", "rs1"), ("qmix", "rs1")}
+    assert grid == {
+        ("da_rl", "rs1"),
+        ("da_rl", "rs2"),
+        ("gt_rl", "rs1"),
+        ("gt_rl", "rs2"),
+        ("central_dqn", "rs1"),
+        ("vdn", "rs1"),
+        ("qmix", "rs1"),
+    }
     assert len(runs) == 7 * 10 and "episodes=8000" in cfg.overrides
     assert len({r.run_dir for r in runs}) == len(runs), "two runs share a directory"
 
@@ -32,11 +39,18 @@ def test_unknown_sweep_config_lists_the_available_ones():
 
 
 def test_sweep_runs_each_combination_once_and_skips_finished(tmp_path):
-    cfg = SweepConfig(algos=["da_rl"], rewards=["rs1", "rs2"], seeds=[0], overrides=[*TINY, "episodes=6"],
-                      runs_dir=str(tmp_path))
+    cfg = SweepConfig(
+        algos=["da_rl"],
+        rewards=["rs1", "rs2"],
+        seeds=[0],
+        overrides=[*TINY, "episodes=6"],
+        runs_dir=str(tmp_path),
+    )
     results = run_sweep(cfg)
     assert [r["returncode"] for r in results] == [0, 0], results
     assert all((run.run_dir / "summary.json").is_file() for run in sweep_runs(cfg))
     assert run_sweep(cfg) == [], "finished runs were started again"
     curves = aggregate_curves(find_runs(tmp_path))
-    assert set(curves) == {"da_rl/rs1", "da_rl/rs2"} and all(c["seeds"] == 1 for c in curves.values())
+    assert set(curves) == {"da_rl/rs1", "da_rl/rs2"} and all(
+        c["seeds"] == 1 for c in curves.values()
+    )

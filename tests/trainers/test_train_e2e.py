@@ -42,7 +42,9 @@ def test_every_algo_trains_with_the_sync_collector(algo, tiny_overrides):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algo_trains_with_the_multiprocess_collector(algo, tiny_overrides):
-    cfg = load_config(tiny_overrides(f"algo={algo}", "collector=multiprocess", "collector.num_workers=2"))
+    cfg = load_config(
+        tiny_overrides(f"algo={algo}", "collector=multiprocess", "collector.num_workers=2")
+    )
     summary = train(cfg)
     _check_run(summary, cfg)
 
@@ -52,7 +54,11 @@ def test_training_changes_the_weights_and_the_target_follows(tiny_overrides):
     summary = train(cfg)
     state = load_checkpoint(summary["checkpoint"])["loss"]
     online = {k: v for k, v in state.items() if k.startswith("value_network_params")}
-    target = {k.replace("target_", "", 1): v for k, v in state.items() if k.startswith("target_value_network_params")}
+    target = {
+        k.replace("target_", "", 1): v
+        for k, v in state.items()
+        if k.startswith("target_value_network_params")
+    }
     assert online and set(online) == set(target)
     # With a hard copy after every update, the target equals the online network at the end.
     assert all(torch.equal(online[k], target[k]) for k in online)

@@ -81,27 +81,56 @@ def build_planar3(name: str = "planar3") -> Arm:
     model = mjcf.RootElement(model=name)
     model.compiler.angle = "radian"  # joint ranges below are in radians
     model.worldbody.add(
-        "geom", name="pedestal", type="capsule", size=(_PLANAR_PEDESTAL_RADIUS,),
-        fromto=(0.0, 0.0, 0.0, 0.0, 0.0, _PLANAR_SHOULDER_HEIGHT), rgba=_PLANAR_RGBA,
-        contype=0, conaffinity=0,
+        "geom",
+        name="pedestal",
+        type="capsule",
+        size=(_PLANAR_PEDESTAL_RADIUS,),
+        fromto=(0.0, 0.0, 0.0, 0.0, 0.0, _PLANAR_SHOULDER_HEIGHT),
+        rgba=_PLANAR_RGBA,
+        contype=0,
+        conaffinity=0,
     )
     joints, actuators = [], []
     parent, pos = model.worldbody, (0.0, 0.0, _PLANAR_SHOULDER_HEIGHT)
     for index, link in enumerate(_PLANAR_LINKS):
         body = parent.add("body", name=f"link{index}", pos=pos)
-        joint = body.add("joint", name=f"joint{index}", type="hinge", axis=_PLANAR_AXIS,
-                         range=link.joint_range, limited=True, damping=_PLANAR_JOINT_DAMPING,
-                         armature=_PLANAR_ARMATURE)
-        body.add("geom", name=f"link{index}", type="capsule", size=(link.radius,),
-                 fromto=(0.0, 0.0, 0.0, link.length, 0.0, 0.0), mass=link.mass,
-                 rgba=_PLANAR_RGBA, contype=LINK_CONTYPE, conaffinity=LINK_CONAFFINITY)
-        actuators.append(model.actuator.add(
-            "position", name=f"actuator{index}", joint=joint, kp=link.kp, kv=link.kv,
-            ctrlrange=link.joint_range, ctrllimited=True,
-            forcerange=(-link.force_limit, link.force_limit), forcelimited=True,
-        ))
+        joint = body.add(
+            "joint",
+            name=f"joint{index}",
+            type="hinge",
+            axis=_PLANAR_AXIS,
+            range=link.joint_range,
+            limited=True,
+            damping=_PLANAR_JOINT_DAMPING,
+            armature=_PLANAR_ARMATURE,
+        )
+        body.add(
+            "geom",
+            name=f"link{index}",
+            type="capsule",
+            size=(link.radius,),
+            fromto=(0.0, 0.0, 0.0, link.length, 0.0, 0.0),
+            mass=link.mass,
+            rgba=_PLANAR_RGBA,
+            contype=LINK_CONTYPE,
+            conaffinity=LINK_CONAFFINITY,
+        )
+        actuators.append(
+            model.actuator.add(
+                "position",
+                name=f"actuator{index}",
+                joint=joint,
+                kp=link.kp,
+                kv=link.kv,
+                ctrlrange=link.joint_range,
+                ctrllimited=True,
+                forcerange=(-link.force_limit, link.force_limit),
+                forcelimited=True,
+            )
+        )
         joints.append(joint)
         parent, pos = body, (link.length, 0.0, 0.0)
-    site = parent.add("site", name=END_EFFECTOR_SITE_NAME, pos=pos, size=(0.01,),
-                      rgba=(0.0, 1.0, 0.0, 1.0))
+    site = parent.add(
+        "site", name=END_EFFECTOR_SITE_NAME, pos=pos, size=(0.01,), rgba=(0.0, 1.0, 0.0, 1.0)
+    )
     return Arm(model, joints, actuators, site, PLANAR3_HOME_QPOS)

@@ -85,54 +85,103 @@ _SMALL = dict(kp=500.0, kv=50.0, force_limit=9.0)
 # The moving links, base to tip; each is the child of the previous one.
 _SAWYER_LINKS: tuple[_Link, ...] = (
     _Link(
-        "right_l0", (0.0, 0.0, 0.08), (1.0, 0.0, 0.0, 0.0), (-3.0503, 3.0503),
-        _Inertial(5.3213, (0.0243645, 0.0109688, 0.143631),
-                  (0.894821, 0.0089945, -0.17028, 0.412576), (0.0651599, 0.0510954, 0.0186221)),
+        "right_l0",
+        (0.0, 0.0, 0.08),
+        (1.0, 0.0, 0.0, 0.0),
+        (-3.0503, 3.0503),
+        _Inertial(
+            5.3213,
+            (0.0243645, 0.0109688, 0.143631),
+            (0.894821, 0.0089945, -0.17028, 0.412576),
+            (0.0651599, 0.0510954, 0.0186221),
+        ),
         (_Geom("capsule", (0.07,), fromto=(0.0, 0.0, -0.005, 0.0, 0.0, 0.25)),),
         **_LARGE,
     ),
     _Link(
-        "right_l1", (0.081, 0.05, 0.237), (1.0, -1.0, 1.0, 1.0), (-3.8095, 2.2736),
-        _Inertial(4.505, (-0.0030849, -0.026811, 0.092521),
-                  (0.424888, 0.891987, 0.132364, -0.0794294), (0.0224339, 0.0221624, 0.00970971)),
+        "right_l1",
+        (0.081, 0.05, 0.237),
+        (1.0, -1.0, 1.0, 1.0),
+        (-3.8095, 2.2736),
+        _Inertial(
+            4.505,
+            (-0.0030849, -0.026811, 0.092521),
+            (0.424888, 0.891987, 0.132364, -0.0794294),
+            (0.0224339, 0.0221624, 0.00970971),
+        ),
         (_Geom("capsule", (0.068,), fromto=(0.0, 0.0, -0.06, 0.0, 0.0, 0.13)),),
         **_LARGE,
     ),
     _Link(
-        "right_l2", (0.0, -0.14, 0.1425), (1.0, 1.0, 0.0, 0.0), (-3.0426, 3.0426),
-        _Inertial(1.745, (-0.00016044, -0.014967, 0.13582),
-                  (0.707831, -0.0524761, 0.0516006, 0.702537), (0.0257928, 0.025506, 0.00292516)),
+        "right_l2",
+        (0.0, -0.14, 0.1425),
+        (1.0, 1.0, 0.0, 0.0),
+        (-3.0426, 3.0426),
+        _Inertial(
+            1.745,
+            (-0.00016044, -0.014967, 0.13582),
+            (0.707831, -0.0524761, 0.0516006, 0.702537),
+            (0.0257928, 0.025506, 0.00292516),
+        ),
         (_Geom("capsule", (0.055,), fromto=(0.0, 0.0, -0.15, 0.0, 0.0, 0.26)),),
         **_MEDIUM,
     ),
     _Link(
-        "right_l3", (0.0, -0.042, 0.26), (1.0, -1.0, 0.0, 0.0), (-3.0439, 3.0439),
-        _Inertial(2.5097, (-0.0048135, -0.0281, -0.084154),
-                  (0.902999, 0.385391, -0.0880901, 0.168247), (0.0102404, 0.0096997, 0.00369622)),
+        "right_l3",
+        (0.0, -0.042, 0.26),
+        (1.0, -1.0, 0.0, 0.0),
+        (-3.0439, 3.0439),
+        _Inertial(
+            2.5097,
+            (-0.0048135, -0.0281, -0.084154),
+            (0.902999, 0.385391, -0.0880901, 0.168247),
+            (0.0102404, 0.0096997, 0.00369622),
+        ),
         (_Geom("capsule", (0.055,), fromto=(0.0, 0.0, -0.115, 0.0, 0.0, 0.03)),),
         **_MEDIUM,
     ),
     _Link(
-        "right_l4", (0.0, -0.125, -0.1265), (1.0, 1.0, 0.0, 0.0), (-2.9761, 2.9761),
-        _Inertial(1.1136, (-0.00188917, 0.00689948, 0.134095),
-                  (0.803247, 0.031244, -0.0298409, 0.594077), (0.0136555, 0.0135498, 0.00127385)),
+        "right_l4",
+        (0.0, -0.125, -0.1265),
+        (1.0, 1.0, 0.0, 0.0),
+        (-2.9761, 2.9761),
+        _Inertial(
+            1.1136,
+            (-0.00188917, 0.00689948, 0.134095),
+            (0.803247, 0.031244, -0.0298409, 0.594077),
+            (0.0136555, 0.0135498, 0.00127385),
+        ),
         (_Geom("capsule", (0.045,), fromto=(0.0, 0.0, -0.13, 0.0, 0.0, 0.27)),),
         **_SMALL,
     ),
     _Link(
-        "right_l5", (0.0, 0.031, 0.275), (1.0, -1.0, 0.0, 0.0), (-2.9761, 2.9761),
-        _Inertial(1.5625, (0.0061133, -0.023697, 0.076416),
-                  (0.404076, 0.9135, 0.0473125, 0.00158335), (0.00474131, 0.00422857, 0.00190672)),
-        (_Geom("capsule", (0.045,), fromto=(0.0, 0.0, -0.02, 0.0, 0.0, 0.1)),
-         _Geom("capsule", (0.045,), fromto=(0.0, 0.0, 0.105, 0.0, -0.082, 0.105))),
+        "right_l5",
+        (0.0, 0.031, 0.275),
+        (1.0, -1.0, 0.0, 0.0),
+        (-2.9761, 2.9761),
+        _Inertial(
+            1.5625,
+            (0.0061133, -0.023697, 0.076416),
+            (0.404076, 0.9135, 0.0473125, 0.00158335),
+            (0.00474131, 0.00422857, 0.00190672),
+        ),
+        (
+            _Geom("capsule", (0.045,), fromto=(0.0, 0.0, -0.02, 0.0, 0.0, 0.1)),
+            _Geom("capsule", (0.045,), fromto=(0.0, 0.0, 0.105, 0.0, -0.082, 0.105)),
+        ),
         **_SMALL,
     ),
     _Link(
-        "right_l6", (0.0, -0.11, 0.1053), (0.0616248, 0.06163, -0.704416, 0.704416),
+        "right_l6",
+        (0.0, -0.11, 0.1053),
+        (0.0616248, 0.06163, -0.704416, 0.704416),
         (-4.7124, 4.7124),
-        _Inertial(0.3292, (-8.0726e-06, 0.0085838, -0.0049566),
-                  (0.479044, 0.515636, -0.513069, 0.491321),
-                  (0.000360268, 0.000311078, 0.000214984)),
+        _Inertial(
+            0.3292,
+            (-8.0726e-06, 0.0085838, -0.0049566),
+            (0.479044, 0.515636, -0.513069, 0.491321),
+            (0.000360268, 0.000311078, 0.000214984),
+        ),
         (_Geom("cylinder", (0.045, 0.02), pos=(0.0, 0.0, 0.0)),),
         **_SMALL,
     ),
@@ -141,12 +190,20 @@ _SAWYER_LINKS: tuple[_Link, ...] = (
 # The head (display and camera) is a fixed child of right_l0; its head_pan joint is commented out
 # in Menagerie too. It adds mass to link 0 and a collision volume.
 _SAWYER_HEAD = _Link(
-    "head", (0.0, 0.0, 0.2965), (1.0, 0.0, 0.0, 0.0), None,
-    _Inertial(1.5795, (0.00532226, -2.65473e-05, 0.1021),
-              (0.999993, 7.08384e-05, -0.00359812, -0.000626267),
-              (0.0118334, 0.00827097, 0.00496582)),
-    (_Geom("capsule", (0.04,), fromto=(-0.005, 0.0, 0.02, -0.005, 0.0, 0.205)),
-     _Geom("box", (0.01, 0.13, 0.08), pos=(0.025, 0.0, 0.1))),
+    "head",
+    (0.0, 0.0, 0.2965),
+    (1.0, 0.0, 0.0, 0.0),
+    None,
+    _Inertial(
+        1.5795,
+        (0.00532226, -2.65473e-05, 0.1021),
+        (0.999993, 7.08384e-05, -0.00359812, -0.000626267),
+        (0.0118334, 0.00827097, 0.00496582),
+    ),
+    (
+        _Geom("capsule", (0.04,), fromto=(-0.005, 0.0, 0.02, -0.005, 0.0, 0.205)),
+        _Geom("box", (0.01, 0.13, 0.08), pos=(0.025, 0.0, 0.1)),
+    ),
 )
 
 # End-effector site on right_l6: Menagerie's attachment_site (the flange face).
@@ -168,12 +225,24 @@ sideways link offsets so that the end effector is on the base's ``x`` axis."""
 def _add_link(parent: mjcf.Element, link: _Link, rgba) -> mjcf.Element:
     body = parent.add("body", name=link.name, pos=link.pos, quat=link.quat)
     inertial = link.inertial
-    body.add("inertial", mass=inertial.mass, pos=inertial.pos, quat=inertial.quat,
-             diaginertia=inertial.diaginertia)
+    body.add(
+        "inertial",
+        mass=inertial.mass,
+        pos=inertial.pos,
+        quat=inertial.quat,
+        diaginertia=inertial.diaginertia,
+    )
     for geom in link.geoms:
         kwargs = dict(fromto=geom.fromto) if geom.fromto is not None else dict(pos=geom.pos)
-        body.add("geom", type=geom.type, size=geom.size, rgba=rgba,
-                 contype=LINK_CONTYPE, conaffinity=LINK_CONAFFINITY, **kwargs)
+        body.add(
+            "geom",
+            type=geom.type,
+            size=geom.size,
+            rgba=rgba,
+            contype=LINK_CONTYPE,
+            conaffinity=LINK_CONAFFINITY,
+            **kwargs,
+        )
     return body
 
 
@@ -205,25 +274,58 @@ def build_sawyer(name: str = "sawyer") -> Arm:
     model = mjcf.RootElement(model=name)
     model.compiler.angle = "radian"  # joint ranges below are in radians
     base = model.worldbody.add("body", name="base")
-    base.add("inertial", mass=_SAWYER_BASE_MASS, pos=_SAWYER_BASE_COM,
-             fullinertia=_SAWYER_BASE_FULLINERTIA)
-    base.add("geom", name="base_visual", type="cylinder", size=_SAWYER_BASE_VISUAL_SIZE,
-             pos=_SAWYER_BASE_VISUAL_POS, rgba=_SAWYER_HEAD_RGBA, contype=0, conaffinity=0)
+    base.add(
+        "inertial",
+        mass=_SAWYER_BASE_MASS,
+        pos=_SAWYER_BASE_COM,
+        fullinertia=_SAWYER_BASE_FULLINERTIA,
+    )
+    base.add(
+        "geom",
+        name="base_visual",
+        type="cylinder",
+        size=_SAWYER_BASE_VISUAL_SIZE,
+        pos=_SAWYER_BASE_VISUAL_POS,
+        rgba=_SAWYER_HEAD_RGBA,
+        contype=0,
+        conaffinity=0,
+    )
 
     joints, actuators, parent = [], [], base
     for index, link in enumerate(_SAWYER_LINKS):
         parent = body = _add_link(parent, link, _SAWYER_LINK_RGBA)
-        joint = body.add("joint", name=f"right_j{index}", type="hinge", axis=(0.0, 0.0, 1.0),
-                         range=link.joint_range, limited=True, damping=_SAWYER_JOINT_DAMPING,
-                         armature=_SAWYER_ARMATURE)
+        joint = body.add(
+            "joint",
+            name=f"right_j{index}",
+            type="hinge",
+            axis=(0.0, 0.0, 1.0),
+            range=link.joint_range,
+            limited=True,
+            damping=_SAWYER_JOINT_DAMPING,
+            armature=_SAWYER_ARMATURE,
+        )
         joints.append(joint)
-        actuators.append(model.actuator.add(
-            "position", name=f"right_a{index}", joint=joint, kp=link.kp, kv=link.kv,
-            ctrlrange=link.joint_range, ctrllimited=True,
-            forcerange=(-link.force_limit, link.force_limit), forcelimited=True,
-        ))
+        actuators.append(
+            model.actuator.add(
+                "position",
+                name=f"right_a{index}",
+                joint=joint,
+                kp=link.kp,
+                kv=link.kv,
+                ctrlrange=link.joint_range,
+                ctrllimited=True,
+                forcerange=(-link.force_limit, link.force_limit),
+                forcelimited=True,
+            )
+        )
         if index == 0:
             _add_link(body, _SAWYER_HEAD, _SAWYER_HEAD_RGBA)
-    site = parent.add("site", name=END_EFFECTOR_SITE_NAME, pos=_SAWYER_EE_POS,
-                      quat=_SAWYER_EE_QUAT, size=(0.01,), rgba=(0.0, 1.0, 0.0, 1.0))
+    site = parent.add(
+        "site",
+        name=END_EFFECTOR_SITE_NAME,
+        pos=_SAWYER_EE_POS,
+        quat=_SAWYER_EE_QUAT,
+        size=(0.01,),
+        rgba=(0.0, 1.0, 0.0, 1.0),
+    )
     return Arm(model, joints, actuators, site, SAWYER_HOME_QPOS)
