@@ -6,10 +6,11 @@ import functools
 
 import pytest
 import torch
-from collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
 from marl_manip.collectors import COLLECTOR_KINDS, make_collector, worker_seeds
 from marl_manip.envs import CooperativeCarryEnv
+
+from .collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
 
 @pytest.fixture(scope="module")

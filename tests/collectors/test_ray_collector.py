@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import ray
-from collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
 from marl_manip.collectors import make_collector
+
+from .collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
 
 def test_ray_collector_batches_weights_and_shutdown():

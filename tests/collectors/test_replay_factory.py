@@ -7,7 +7,6 @@ import shutil
 
 import pytest
 import torch
-from collector_helpers import KEYS, make_env
 from tensordict import TensorDict
 
 from marl_manip.collectors import (
@@ -17,6 +16,8 @@ from marl_manip.collectors import (
     prioritized_replay_available,
     prioritized_replay_unavailable_reason,
 )
+
+from .collector_helpers import KEYS, make_env
 
 
 def _data(n: int, start: int = 0) -> TensorDict:

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import pytest
 import torch
-from matrix_game_env import COORDINATION, TabularQ, repeated_matrix_game, uniform_random_policy
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data.postprocs import MultiStep
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from marl_manip.losses import IndependentQLoss
+
+from .matrix_game_env import COORDINATION, TabularQ, repeated_matrix_game, uniform_random_policy
 
 B, N_AGENTS, N_STATES, A = 6, 2, 3, 4
 GAMMA = 0.9

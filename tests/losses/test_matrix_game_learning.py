@@ -21,7 +21,13 @@ from __future__ import annotations
 
 import pytest
 import torch
-from matrix_game_env import (
+from tensordict.nn import TensorDictModule
+from torchrl.modules import MultiAgentMLP
+
+from marl_manip.losses import IndependentQLoss, NashQLoss
+from marl_manip.modules import JointActionQNet
+
+from .matrix_game_env import (
     CLIMBING,
     COORDINATION,
     N_AGENTS,
@@ -29,11 +35,6 @@ from matrix_game_env import (
     repeated_matrix_game,
     uniform_random_policy,
 )
-from tensordict.nn import TensorDictModule
-from torchrl.modules import MultiAgentMLP
-
-from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import JointActionQNet
 
 HORIZON, GAMMA = 3, 0.9
 NUM_ENVS, N_UPDATES = 32, 300

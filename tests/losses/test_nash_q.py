@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import pytest
 import torch
-from matrix_game_env import CLIMBING, COORDINATION, PENNIES, PENNIES_VALUES, TabularJointQ
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from marl_manip.losses import NashQLoss
 from marl_manip.modules import JointActionQNet
 from marl_manip.nash import NashValueOperator
+
+from .matrix_game_env import CLIMBING, COORDINATION, PENNIES, PENNIES_VALUES, TabularJointQ
 
 B, N_AGENTS, A = 6, 2, 2
 GAMMA = 0.9

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from _policies import check_one_update, da_rl, gt_rl
 
 from marl_manip.envs import CooperativeCarryEnv
+
+from ._policies import check_one_update, da_rl, gt_rl
 
 NUM_ENVS, STEPS = 4, 4
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from _policies import check_one_update, da_rl, gt_rl
 from torchrl.envs.libs.vmas import VmasEnv
+
+from ._policies import check_one_update, da_rl, gt_rl
 
 NUM_ENVS, STEPS, N_AGENTS = 8, 4, 2
 

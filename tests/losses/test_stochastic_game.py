@@ -20,7 +20,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from matrix_game_env import (
+from tensordict.nn import TensorDictModule
+
+from marl_manip.losses import NashQLoss
+
+from .matrix_game_env import (
     N_AGENTS,
     TabularJointQ,
     grid_game,
@@ -29,9 +33,6 @@ from matrix_game_env import (
     two_state_nash_values,
     uniform_random_policy,
 )
-from tensordict.nn import TensorDictModule
-
-from marl_manip.losses import NashQLoss
 
 VALUE_TOL = 0.05  # absolute; the two-state game's values are about 1.3
 STRATEGY_TOL = 0.05

@@ -65,3 +65,10 @@ def assert_distribution(pi: torch.Tensor, name: str, atol: float = 1e-6) -> None
     assert (pi >= 0).all(), f"{name} has negative entries: {pi.min()}"
     sums = pi.double().sum(-1)
     assert torch.allclose(sums, torch.ones_like(sums), atol=atol), f"{name} sums to {sums}"
+
+
+def random_games(n, a1, a2, seed):
+    gen = torch.Generator().manual_seed(seed)
+    m1 = torch.rand(n, a1, a2, generator=gen, dtype=torch.float64)
+    m2 = torch.rand(n, a1, a2, generator=gen, dtype=torch.float64)
+    return m1, m2

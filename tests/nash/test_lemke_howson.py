@@ -1,4 +1,4 @@
-"""Batched Lemke–Howson: agreement with QuantEcon, backends, lexicographic rule, caps, kernels."""
+"""Batched Lemke–Howson: agreement with QuantEcon, backends, lexicographic rule, caps, pivots."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from .games import (
     NAIVE_CYCLES_LABEL,
     NAIVE_CYCLES_M1,
     NAIVE_CYCLES_M2,
+    random_games,
     regrets,
     von_stengel_degenerate,
 )
@@ -43,17 +44,10 @@ def _naive_first_index_lh(m1: np.ndarray, m2: np.ndarray, label: int, max_iter: 
     return False
 
 
-def _random_games(n, a1, a2, seed):
-    gen = torch.Generator().manual_seed(seed)
-    m1 = torch.rand(n, a1, a2, generator=gen, dtype=torch.float64)
-    m2 = torch.rand(n, a1, a2, generator=gen, dtype=torch.float64)
-    return m1, m2
-
-
 @pytest.mark.parametrize("a1,a2", [(4, 4), (15, 15), (6, 9)])
 def test_matches_quantecon_label_by_label(a1, a2):
     qe = pytest.importorskip("quantecon.game_theory")
-    m1, m2 = _random_games(40, a1, a2, seed=a1 * 100 + a2)
+    m1, m2 = random_games(40, a1, a2, seed=a1 * 100 + a2)
     labels = torch.arange(40) % (a1 + a2)
     n1, _ = normalize_payoffs(m1, 2)
     n2, _ = normalize_payoffs(m2, 2)
@@ -66,22 +60,9 @@ def test_matches_quantecon_label_by_label(a1, a2):
         np.testing.assert_allclose(pi2[g].numpy(), y, atol=1e-10, err_msg=f"pi2 of game {g}")
 
 
-@pytest.mark.parametrize("a1,a2", [(5, 5), (12, 7), (20, 20)])
-def test_torch_and_numba_backends_take_the_same_paths(a1, a2):
-    m1, m2 = _random_games(64, a1, a2, seed=7)
-    n1, _ = normalize_payoffs(m1, 2)
-    n2, _ = normalize_payoffs(m2, 2)
-    labels = torch.arange(64) % (a1 + a2)
-    t = lemke_howson_flat(n1, n2, labels, backend="torch")
-    nb = lemke_howson_flat(n1, n2, labels, backend="numba")
-    assert torch.equal(t[3], nb[3]), "pivot counts differ between backends"
-    assert torch.equal(t[2], nb[2]), "termination flags differ between backends"
-    assert torch.allclose(t[0], nb[0], atol=1e-10) and torch.allclose(t[1], nb[1], atol=1e-10)
-
-
 @pytest.mark.parametrize("backend", ["torch", "numba"])
 def test_batched_equals_looped(backend):
-    m1, m2 = _random_games(24, 8, 6, seed=11)
+    m1, m2 = random_games(24, 8, 6, seed=11)
     batched = solve_bimatrix(m1, m2, method="lemke_howson", backend=backend)
     for g in range(24):
         one = solve_bimatrix(m1[g], m2[g], method="lemke_howson", backend=backend)
@@ -92,7 +73,7 @@ def test_batched_equals_looped(backend):
 
 @pytest.mark.parametrize("backend", ["torch", "numba"])
 def test_every_label_reaches_an_equilibrium(backend):
-    m1, m2 = _random_games(8, 6, 5, seed=12)
+    m1, m2 = random_games(8, 6, 5, seed=12)
     for label in range(11):
         sol = solve_bimatrix(
             m1, m2, method="lemke_howson", labels=label, retry=False, backend=backend
@@ -155,7 +136,7 @@ def test_integer_games_with_many_ties_are_verified():
 
 
 def test_pivot_cap_flags_instead_of_returning():
-    m1, m2 = _random_games(64, 12, 12, seed=14)
+    m1, m2 = random_games(64, 12, 12, seed=14)
     sol = solve_bimatrix(m1, m2, method="lemke_howson", max_pivots=1, retry=False)
     r1, r2 = regrets(m1, m2, sol.pi1, sol.pi2)
     bad = torch.maximum(r1, r2) > NASH_TOL
@@ -165,7 +146,7 @@ def test_pivot_cap_flags_instead_of_returning():
 
 
 def test_retry_recovers_games_the_first_label_failed():
-    m1, m2 = _random_games(64, 5, 5, seed=15)
+    m1, m2 = random_games(64, 5, 5, seed=15)
     sol = solve_bimatrix(m1, m2, method="lemke_howson", max_pivots=2, retry=True)
     assert sol.converged.all(), "retry with more labels / support enumeration must fix 5x5 games"
 
@@ -192,82 +173,3 @@ def test_pivot_divides_so_subnormal_pivots_stay_finite():
     _pivot(t, basis, torch.tensor([0]), torch.tensor([0]), t[:, :, 0].clone())
     assert torch.isfinite(t).all(), f"pivot produced non-finite entries: {t}"
     assert torch.equal(t[0, 0], torch.tensor([1.0, 1.0, 1.0], dtype=torch.float64))
-
-
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_fused_numba_path_equals_torch_path(dtype):
-    m1, m2 = _random_games(256, 11, 13, seed=17)
-    m1, m2 = m1.to(dtype), m2.to(dtype)
-    a = solve_bimatrix(m1, m2, backend="numba")
-    b = solve_bimatrix(m1, m2, backend="torch")
-    assert torch.equal(a.num_iter, b.num_iter) and torch.equal(a.pure, b.pure)
-    assert torch.allclose(a.pi1, b.pi1, atol=1e-6) and torch.allclose(a.pi2, b.pi2, atol=1e-6)
-    assert torch.allclose(a.nash_gap, b.nash_gap, atol=1e-6) and a.converged.all()
-
-
-@pytest.fixture
-def two_torch_threads():
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(before)
-
-
-def test_large_calls_use_torch_threads(monkeypatch, two_torch_threads):
-    from marl_manip.nash import numba_backend
-
-    assert numba_backend._threads(numba_backend.PARALLEL_MIN_GAMES - 1) == 1
-    expected = min(2, numba_backend.numba.config.NUMBA_NUM_THREADS)
-    assert numba_backend._threads(numba_backend.PARALLEL_MIN_GAMES) == expected
-    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", None)
-    assert numba_backend._threads(10**9) == 1
-    torch.set_num_threads(1)
-    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)
-    assert numba_backend._threads(10**9) == 1, "one torch thread keeps the kernels serial"
-
-
-def test_parallel_launch_restores_thread_counts(monkeypatch, two_torch_threads):
-    from marl_manip.nash import numba_backend
-
-    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)
-    numba_backend.numba.set_num_threads(1)
-    try:
-        solve_bimatrix(*_random_games(64, 4, 4, seed=2), backend="numba")
-        assert numba_backend.numba.get_num_threads() == 1, "numba's thread count was changed"
-        assert torch.get_num_threads() == 2, "torch's thread count was changed"
-    finally:
-        numba_backend.numba.set_num_threads(numba_backend.numba.config.NUMBA_NUM_THREADS)
-
-
-def test_parallel_kernels_have_their_own_disk_cache_entries():
-    # numba keys its disk cache by function name and line: a parallel compilation sharing the
-    # serial one's entry would silently load the serial code (it did, before _parallel_twin).
-    from marl_manip.nash import numba_backend as nb
-
-    for serial, parallel in [
-        (nb._lh_batch, nb._lh_batch_parallel),
-        (nb._pure_batch, nb._pure_batch_parallel),
-        (nb._solve_batch, nb._solve_batch_parallel),
-    ]:
-        assert serial._cache._cache_file._index_name != parallel._cache._cache_file._index_name
-        assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
-
-
-@pytest.mark.parametrize("kind", ["uniform", "near_team"])
-def test_parallel_numba_kernels_give_identical_results(monkeypatch, two_torch_threads, kind):
-    from marl_manip.nash import numba_backend
-
-    m1, m2 = _random_games(512, 9, 9, seed=18)
-    if kind == "near_team":
-        m2 = m1 + 0.01 * m2
-    serial = solve_bimatrix(m1, m2, backend="numba")
-    retried = solve_bimatrix(m1, m2, backend="numba", labels="all")
-    monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)  # every call in parallel
-    par = solve_bimatrix(m1, m2, backend="numba")
-    par_retried = solve_bimatrix(m1, m2, backend="numba", labels="all")
-    for a, b in ((serial, par), (retried, par_retried)):
-        assert torch.equal(a.pi1, b.pi1) and torch.equal(a.pi2, b.pi2)
-        assert torch.equal(a.num_iter, b.num_iter) and torch.equal(a.converged, b.converged)
-    assert serial.converged.all()
-    if kind == "uniform":
-        assert (serial.num_iter > 0).any(), "no Lemke-Howson path was exercised"

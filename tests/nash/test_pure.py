@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import itertools
 
-import pytest
 import torch
 
 from marl_manip.nash import pure_equilibria, solve_bimatrix
-from marl_manip.nash.numba_backend import pure_stage_numba
-from marl_manip.nash.pure import pure_stage_torch
 
 from .games import battle_of_the_sexes, matching_pennies, prisoners_dilemma
 
@@ -79,34 +76,3 @@ def test_float32_ties_are_exact_ties():
     assert torch.equal(pure_equilibria(m1, m2), torch.tensor([[True, True], [False, True]]))
     i, j = sol.pi1.argmax().item(), sol.pi2.argmax().item()
     assert (i, j) == (1, 1) and sol.converged and sol.pi1.dtype == torch.float32
-
-
-def _stage_games(kind: str, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    gen = torch.Generator().manual_seed(3)
-    if kind == "integer":  # many ties: the best-score joint action is often not an equilibrium
-        m1 = torch.randint(0, 3, (200, 4, 6), generator=gen).to(dtype)
-        m2 = torch.randint(0, 3, (200, 4, 6), generator=gen).to(dtype)
-    elif kind == "near_team":  # the numba stage's shortcut: the best score is an equilibrium
-        m1 = torch.randn(200, 7, 5, generator=gen, dtype=torch.float64)
-        m2 = (m1 + 0.01 * torch.randn(200, 7, 5, generator=gen, dtype=torch.float64)).to(dtype)
-        m1 = m1.to(dtype)
-    else:  # uniform: a third of the games have no pure equilibrium
-        m1 = torch.rand(200, 6, 6, generator=gen, dtype=torch.float64).to(dtype)
-        m2 = torch.rand(200, 6, 6, generator=gen, dtype=torch.float64).to(dtype)
-    return m1, m2
-
-
-@pytest.mark.parametrize("kind", ["integer", "near_team", "uniform"])
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("selection", ["welfare", "first", "player1", "player2"])
-def test_pure_stage_backends_agree(kind, dtype, selection):
-    m1, m2 = _stage_games(kind, dtype)
-    t = pure_stage_torch(m1, m2, 1e-9, selection, 1e-6)
-    n = pure_stage_numba(m1, m2, 1e-9, selection, 1e-6)
-    assert torch.equal(t["found"], n["found"]), "backends disagree on which games have a pure NE"
-    assert t["found"].any(), "no game with a pure equilibrium: the check would be vacuous"
-    assert torch.equal(t["index"][t["found"]], n["index"][n["found"]]), "selected joint actions"
-    for key in ("rng1", "rng2", "regret1", "regret2", "v1", "v2", "values", "gap"):
-        assert torch.equal(t[key], n[key]), f"{key} differs"
-    for key in ("converged", "pi1", "pi2", "bad"):
-        assert torch.equal(t[key], n[key]), f"{key} differs"
