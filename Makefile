@@ -26,8 +26,11 @@ install: $(STAMP)
 train: $(STAMP)
 	$(VENV)/bin/marl-manip train
 
+LINT_PATHS := marl_manip tests benchmarks $(wildcard examples)
+
 test: $(STAMP)
 	$(VENV)/bin/ruff check marl_manip tests benchmarks
+	$(VENV)/bin/ruff format --check $(LINT_PATHS)
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)
@@ -38,6 +41,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check marl_manip tests benchmarks
+	$(VENV)/bin/ruff format --check $(LINT_PATHS)
 
 clean:
 	rm -rf $(VENV) outputs runs

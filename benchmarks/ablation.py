@@ -91,7 +91,8 @@ def main() -> None:
         )
     )
     print(
-        f"| variant | seeds reaching 0.9 within {args.episodes} | median episodes to 0.9 | final success (mean) | wall clock s (mean) |"
+        f"| variant | seeds reaching 0.9 within {args.episodes} | median episodes to 0.9 "
+        "| final success (mean) | wall clock s (mean) |"
     )
     print("|---|---|---|---|---|")
     for name in VARIANTS:
@@ -99,7 +100,8 @@ def main() -> None:
         hit = [r["episodes_to_90"] for r in rs if r["episodes_to_90"] is not None]
         med = f"{np.median(hit):.0f}" if hit else "never"
         print(
-            f"| {name} | {len(hit)}/{len(rs)} | {med} | {np.mean([r['final_success'] for r in rs]):.2f} | "
+            f"| {name} | {len(hit)}/{len(rs)} | {med} "
+            f"| {np.mean([r['final_success'] for r in rs]):.2f} | "
             f"{np.mean([r['wall_clock_s'] for r in rs]):.0f} |"
         )
 

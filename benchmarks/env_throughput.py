@@ -104,17 +104,20 @@ def main() -> None:
     sizes = (1, 16) if args.quick else (1, 16, 64, 256)
     min_time = 0.05 if args.quick else 0.5
     print(
-        f"# env_throughput ({platform.processor() or platform.machine()}, torch threads={args.threads})"
+        f"# env_throughput ({platform.processor() or platform.machine()}, "
+        f"torch threads={args.threads})"
     )
     print(
-        "| dynamics | num_envs | env steps/s | floor steps/s | floor+io steps/s | env/floor | env/(floor+io) |"
+        "| dynamics | num_envs | env steps/s | floor steps/s | floor+io steps/s | env/floor "
+        "| env/(floor+io) |"
     )
     print("|---|---|---|---|---|---|---|")
     for dynamics in ("kinematic", "dynamic"):
         for num_envs in sizes:
             r = measure(dynamics, num_envs, min_time)
             print(
-                f"| {dynamics} | {num_envs} | {r['env']:,.0f} | {r['floor']:,.0f} | {r['floor_io']:,.0f} "
+                f"| {dynamics} | {num_envs} | {r['env']:,.0f} | {r['floor']:,.0f} "
+                f"| {r['floor_io']:,.0f} "
                 f"| {r['ratio']:.2f} | {r['ratio_io']:.2f} |",
                 flush=True,
             )

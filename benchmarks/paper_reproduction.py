@@ -1,7 +1,8 @@
-"""Collect the paper sweep's runs into ``benchmarks/results/paper_reproduction.json`` and the figures.
+"""Collect the paper sweep's runs into ``benchmarks/results/paper_reproduction.json`` and figures.
 
     marl-manip sweep --config-name paper                     # the runs (resumable)
-    python benchmarks/paper_reproduction.py [--runs runs/paper] [--out benchmarks/results] [--docs docs]
+    python benchmarks/paper_reproduction.py [--runs runs/paper] [--out benchmarks/results] \
+        [--docs docs]
 
 Per run: ``algo, reward, seed, episodes, episodes_to_80`` (first greedy evaluation with success
 ratio >= 0.8, ``null`` if never), ``final_success`` and ``wall_clock_s``; per (algo, reward): the
@@ -70,7 +71,8 @@ def main() -> None:
     for e in entries:
         groups.setdefault((e["algo"], e["reward"]), []).append(e)
     print(
-        "| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) | wall clock s (mean) |"
+        "| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) "
+        "| wall clock s (mean) |"
     )
     print("|---|---|---|---|---|---|---|")
     for (algo, reward), es in sorted(groups.items()):
@@ -78,7 +80,8 @@ def main() -> None:
         med = f"{np.median(reached):.0f}" if reached else "never"
         print(
             f"| {algo} | {reward} | {len(es)} | {len(reached)}/{len(es)} | {med} | "
-            f"{np.mean([e['final_success'] for e in es]):.2f} | {np.mean([e['wall_clock_s'] for e in es]):.0f} |"
+            f"{np.mean([e['final_success'] for e in es]):.2f} "
+            f"| {np.mean([e['wall_clock_s'] for e in es]):.0f} |"
         )
 
 

@@ -1,4 +1,5 @@
-"""How DA-RL and GT-RL scale with the number of arms: success after a fixed budget, learner time, memory.
+"""How DA-RL and GT-RL scale with the number of arms: success after a fixed budget, learner time,
+memory.
 
     python benchmarks/scaling.py [--arms 2 3 4] [--episodes 2000] [--seed 0]
 
@@ -129,18 +130,22 @@ def main() -> None:
     )
     _plot(rows, Path(args.plot))
     print(
-        "| algo | arms | joint actions/agent | final success | episodes to 80% | learner ms/update | params | peak RSS MB |"
+        "| algo | arms | joint actions/agent | final success | episodes to 80% "
+        "| learner ms/update | params | peak RSS MB |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         if "refused" in r:
             print(
-                f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} | refused: {r['refused']} | | | | |"
+                f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} "
+                f"| refused: {r['refused']} | | | | |"
             )
             continue
         print(
-            f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} | {r.get('final_success', 'n/a')} | "
-            f"{r.get('episodes_to_80')} | {r['learner_ms']:.1f} | {r['parameters']:,} | {r.get('peak_rss_mb')} |"
+            f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} "
+            f"| {r.get('final_success', 'n/a')} | "
+            f"{r.get('episodes_to_80')} | {r['learner_ms']:.1f} | {r['parameters']:,} "
+            f"| {r.get('peak_rss_mb')} |"
         )
 
 

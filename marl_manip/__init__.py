@@ -1,8 +1,8 @@
 """marl-manip: cooperative multi-robot object manipulation with distributed multi-agent Q-learning.
 
-Subpackages: ``envs`` (the dm_control task and its TorchRL env), ``nash`` (batched equilibrium solvers),
-``losses`` (``IndependentQLoss``, ``NashQLoss``), ``modules`` (Q networks, equilibrium policies),
-``collectors``, ``trainers``.
+Subpackages: ``envs`` (the dm_control task and its TorchRL env), ``nash`` (batched equilibrium
+solvers), ``losses`` (``IndependentQLoss``, ``NashQLoss``), ``modules`` (Q networks, equilibrium
+policies), ``collectors``, ``trainers``.
 """
 
 import os

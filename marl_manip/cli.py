@@ -50,7 +50,8 @@ def _train(args) -> int:
     )
     state = "interrupted (resume with resume=true)" if summary["interrupted"] else "done"
     print(
-        f"{state}: {cfg.algo.name} {cfg.reward.name} seed {cfg.seed}: {summary['episodes']} episodes, "
+        f"{state}: {cfg.algo.name} {cfg.reward.name} seed {cfg.seed}: "
+        f"{summary['episodes']} episodes, "
         f"{summary['frames']} frames, {summary['updates']} updates, greedy success ratio "
         f"{summary['final_success']:.2f}, {summary['wall_clock_s']:.0f} s"
     )
@@ -115,13 +116,16 @@ def _demo(args) -> int:
     frame_path = out / "carry_frame.png"
     imageio.imwrite(frame_path, env.render(0))
     print(
-        f"task: {env.n_agents} x {env.config.robot}, {env.config.dynamics}, reward {env.config.reward}, "
+        f"task: {env.n_agents} x {env.config.robot}, {env.config.dynamics}, "
+        f"reward {env.config.reward}, "
         f"{env.num_actions} actions per agent"
     )
     for name, res in (("random policy", random), ("scripted oracle", oracle)):
         print(
-            f"{name:>16}: success ratio {res['success'].float().mean():.2f} over {args.episodes} episodes, "
-            f"mean system return {res['system_return'].mean():.2f}, mean length {res['length'].float().mean():.1f}"
+            f"{name:>16}: success ratio {res['success'].float().mean():.2f} "
+            f"over {args.episodes} episodes, "
+            f"mean system return {res['system_return'].mean():.2f}, "
+            f"mean length {res['length'].float().mean():.1f}"
         )
     print(f"rendered frame: {frame_path}")
     return 0

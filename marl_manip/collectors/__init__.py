@@ -4,8 +4,8 @@
   (:class:`~torchrl.collectors.MultiSyncCollector`) or ``"ray"``
   (:class:`~torchrl.collectors.distributed.RayCollector`), policy weights kept in sync through
   ``collector.update_policy_weights_()``.
-- :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap storage,
-  uniform or (where TorchRL's C++ extension loads) prioritized sampling.
+- :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap
+  storage, uniform or (where TorchRL's C++ extension loads) prioritized sampling.
 """
 
 from marl_manip.collectors.factory import (

@@ -146,7 +146,8 @@ def make_collector(
         kind: one of :data:`COLLECTOR_KINDS` (``"sync"``, ``"multiprocess"``, ``"ray"``).
         create_env_fn: returns the env; picklable for ``"multiprocess"``/``"ray"`` (a
             ``functools.partial`` of the env class is).
-        policy: the exploration policy (e.g. ``TensorDictSequential(q_net, QValueModule, EGreedyModule)``).
+        policy: the exploration policy (e.g.
+            ``TensorDictSequential(q_net, QValueModule, EGreedyModule)``).
 
     Keyword Args:
         frames_per_batch: frames per yielded batch (``batch.numel()``); ``W * B`` must divide it.
@@ -172,7 +173,8 @@ def make_collector(
     Raises:
         ValueError: unknown ``kind``; ``frames_per_batch <= 0`` or not divisible by ``W * B``;
             ``total_frames`` neither ``-1`` nor a positive multiple of ``frames_per_batch``;
-            ``num_workers < 1``; ``init_random_frames < 0``; more Ray actors' CPUs than ``ray.init``'s.
+            ``num_workers < 1``; ``init_random_frames < 0``; more Ray actors' CPUs than
+            ``ray.init``'s.
         TypeError: a non-callable ``create_env_fn``, a policy that is not a
             :class:`~tensordict.nn.TensorDictModuleBase`, a non-integer count or seed.
 
@@ -192,7 +194,8 @@ def make_collector(
         ...               ("agents", "chosen_action_value")]))
         >>> collector = make_collector("sync", make_env, policy, frames_per_batch=8, seed=0)
         >>> batch = next(iter(collector))
-        >>> batch.batch_size, batch["agents", "action"].shape, batch["next", "agents", "reward"].shape
+        >>> (batch.batch_size, batch["agents", "action"].shape,
+        ...  batch["next", "agents", "reward"].shape)
         (torch.Size([4, 2]), torch.Size([4, 2, 2]), torch.Size([4, 2, 2, 1]))
         >>> collector.update_policy_weights_()  # after each optimiser step
         >>> collector.shutdown()
@@ -268,7 +271,8 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
         if len(env_fns) * actor_cpus > cluster_cpus:
             raise ValueError(
                 f"num_workers={len(env_fns)} Ray actors of num_cpus={actor_cpus} need "
-                f"{len(env_fns) * actor_cpus} CPUs, but ray_init_kwargs gives num_cpus={cluster_cpus}"
+                f"{len(env_fns) * actor_cpus} CPUs, "
+                f"but ray_init_kwargs gives num_cpus={cluster_cpus}"
             )
     collector = RayCollector(
         env_fns,

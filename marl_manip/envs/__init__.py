@@ -1,4 +1,4 @@
-"""The cooperative-carry task: robots' MJCF, scene, rewards, the composer task and the TorchRL env."""
+"""The cooperative-carry task: robots' MJCF, scene, rewards, composer task and the TorchRL env."""
 
 from marl_manip.envs.action_sets import ACTION_SETS, increment_table
 from marl_manip.envs.carry_env import CarryKeys, CooperativeCarryEnv

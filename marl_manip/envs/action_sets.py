@@ -1,7 +1,8 @@
 """Discrete joint-increment action sets: each action index maps to a direction in ``{-1, 0, +1}^J``.
 
 The paper's dynamics ``q_{t+1} = q_t + Delta a * Delta t + eps`` use a discrete joint increment
-``Delta a``; an action set is the table of allowed increment directions, scaled by ``delta`` (rad/s).
+``Delta a``; an action set is the table of allowed increment directions, scaled by ``delta``
+(rad/s).
 """
 
 from __future__ import annotations
@@ -21,10 +22,10 @@ def increment_table(
 ) -> torch.Tensor:
     """Build the direction table ``[A, J]`` (float64, entries in ``{-1, 0, 1}``) of an action set.
 
-    * ``"single_joint"``: ``A = 2J + 1``. Action 0 is the no-op; action ``1 + 2j`` moves joint ``j`` by
-      ``+delta``, action ``2 + 2j`` by ``-delta``.
-    * ``"factored"``: ``A = 3^|joints|``, every combination of ``{-1, 0, +1}`` on the chosen ``joints``
-      (default: all); the other joints stay still. Action 0 is the no-op.
+    * ``"single_joint"``: ``A = 2J + 1``. Action 0 is the no-op; action ``1 + 2j`` moves joint ``j``
+      by ``+delta``, action ``2 + 2j`` by ``-delta``.
+    * ``"factored"``: ``A = 3^|joints|``, every combination of ``{-1, 0, +1}`` on the chosen
+      ``joints`` (default: all); the other joints stay still. Action 0 is the no-op.
 
     Examples:
         >>> increment_table("single_joint", 2)

@@ -1,4 +1,4 @@
-"""Many ``MjData`` of one compiled scene, stepped in a tight loop: the physics behind the batched env.
+"""Many ``MjData`` of one compiled scene, stepped in a tight loop: the physics of the batched env.
 
 The env's per-step Python work is one loop over the physics instances; everything else (actions,
 noise, rewards, success) is batched torch. Arrays cross the loop as preallocated NumPy buffers.
@@ -64,7 +64,8 @@ class BatchedPhysics:
             self._sites, np.arange(self._sites[0], self._sites[0] + len(self._sites))
         )
         self.end_effectors = np.zeros((num_envs, len(self._sites), 3))
-        # NumPy views into each MjData's buffers, made once (attribute access costs more than a copy).
+        # NumPy views into each MjData's buffers, made once (attribute access costs more than
+        # a copy).
         self._qpos_views = [data.qpos for data in self.datas]
         s0 = int(self._sites[0])
         self._site_views = [data.site_xpos[s0 : s0 + len(self._sites)] for data in self.datas]
@@ -93,8 +94,9 @@ class BatchedPhysics:
     # ------------------------------------------------------------------ dynamic mode
     def step_servos(self, ctrl: np.ndarray, substeps: int, active: np.ndarray) -> np.ndarray:
         """Set position-servo targets ``ctrl [B, N*J]`` and run ``substeps`` of ``mj_step`` on every
-        ``active`` instance. Returns ``failed [B]`` (bool): a MuJoCo divergence warning was raised or
-        the state is not finite; failed instances are left as they are, for the caller to reset."""
+        ``active`` instance. Returns ``failed [B]`` (bool): a MuJoCo divergence warning was raised
+        or the state is not finite; failed instances are left as they are, for the caller to
+        reset."""
         model = self.model
         failed = np.zeros(self.num_envs, dtype=bool)
         for i in np.flatnonzero(active):
@@ -126,8 +128,9 @@ class BatchedPhysics:
     ) -> None:
         """Reset instances ``env_ids`` to joints ``q [len(env_ids), N*J]`` (servo targets too);
         ``free_qpos [len(env_ids), 7]`` places the free object where the scene has one. Then
-        ``settle_steps`` of ``mj_step`` while the servos hold ``q`` bring the instance to rest in its
-        welds (which keep a small pre-load where noisy joints ``q`` do not fit the home grasp)."""
+        ``settle_steps`` of ``mj_step`` while the servos hold ``q`` bring the instance to rest in
+        its welds (which keep a small pre-load where noisy joints ``q`` do not fit the home
+        grasp)."""
         for row, i in enumerate(env_ids):
             data = self.datas[i]
             mujoco.mj_resetData(self.model, data)

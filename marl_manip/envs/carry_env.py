@@ -1,26 +1,31 @@
-"""``CooperativeCarryEnv``: the cooperative-carry task as a natively batched TorchRL multi-agent env.
+"""``CooperativeCarryEnv``: the cooperative-carry task as a natively batched TorchRL multi-agent
+env.
 
-Layout (TorchRL's multi-agent convention, as ``VmasEnv``): a group ``"agents"`` of size ``N`` holds the
-per-robot entries, the shared ``done`` sits at the root and is repeated under the group so that
-per-agent losses (TorchRL's ``DQNLoss`` with ``set_keys``, :class:`~marl_manip.losses.IndependentQLoss`)
-find it where they look. With ``B = num_envs``:
+Layout (TorchRL's multi-agent convention, as ``VmasEnv``): a group ``"agents"`` of size ``N`` holds
+the per-robot entries, the shared ``done`` sits at the root and is repeated under the group so that
+per-agent losses (TorchRL's ``DQNLoss`` with ``set_keys``,
+:class:`~marl_manip.losses.IndependentQLoss`) find it where they look. With ``B = num_envs``:
 
-=================================  ============================  =========================================
-key                                shape, dtype                  meaning
-=================================  ============================  =========================================
-``("agents", "observation")``      ``[B, N, state_dim + N]`` f32 common state ``s`` + one-hot agent index
-``"state"``                        ``[B, state_dim]`` f32        ``s = (q^1..q^N, p^1..p^N[, targets])``
-``("agents", "action")``           ``[B, N]`` int64              action index per robot (Categorical)
-``("agents", "reward")``           ``[B, N, 1]`` f32             ``r^k`` (RS-1 or RS-2)
-``"system_reward"``                ``[B, 1]`` f32                ``sum_k r^k`` (Figure 2's y-axis)
-``"success"``                      ``[B, 1]`` bool               target position and posture reached
-``"physics_failure"``              ``[B, 1]`` bool               MuJoCo diverged (dynamic mode; truncates)
-``"done"/"terminated"/"truncated"`` ``[B, 1]`` bool              root; the same ``[B, N, 1]`` in ``"agents"``
-=================================  ============================  =========================================
+=============================  =========================  ==========================================
+key                            shape, dtype               meaning
+=============================  =========================  ==========================================
+``("agents", "observation")``  ``[B, N, state_dim + N]``  common state ``s`` + one-hot agent index
+                               f32
+``"state"``                    ``[B, state_dim]`` f32     ``s = (q^1..q^N, p^1..p^N[, targets])``
+``("agents", "action")``       ``[B, N]`` int64           action index per robot (Categorical)
+``("agents", "reward")``       ``[B, N, 1]`` f32          ``r^k`` (RS-1 or RS-2)
+``"system_reward"``            ``[B, 1]`` f32             ``sum_k r^k`` (Figure 2's y-axis)
+``"success"``                  ``[B, 1]`` bool            target position and posture reached
+``"physics_failure"``          ``[B, 1]`` bool            MuJoCo diverged (dynamic mode; truncates)
+``"done"``                     ``[B, 1]`` bool            root; the same ``[B, N, 1]`` in
+                                                          ``"agents"``
+``"terminated"``               ``[B, 1]`` bool            as ``"done"``
+``"truncated"``                ``[B, 1]`` bool            as ``"done"``
+=============================  =========================  ==========================================
 
 Success terminates an episode; the horizon truncates it, and so does a physics failure (the instance
-keeps its last valid state, so the failure earns nothing and losses bootstrap from a finite state). Partial resets follow
-TorchRL's ``"_reset"`` masks (root or group level).
+keeps its last valid state, so the failure earns nothing and losses bootstrap from a finite state).
+Partial resets follow TorchRL's ``"_reset"`` masks (root or group level).
 """
 
 from __future__ import annotations
@@ -64,7 +69,8 @@ _SETTLE_TIME = 0.2  # s of simulated time after a dynamic reset (servos hold the
 
 
 class CooperativeCarryEnv(EnvBase):
-    """N robot arms carry one object to a target position and posture; ``num_envs`` copies in one env.
+    """N robot arms carry one object to a target position and posture; ``num_envs`` copies in one
+    env.
 
     Args:
         num_envs: batch size ``B`` (independent physics instances of one compiled scene).
@@ -74,8 +80,8 @@ class CooperativeCarryEnv(EnvBase):
         seed: seeds the env's generator (initial joints, targets, noise).
 
     Raises:
-        ValueError: an unknown keyword, an invalid config value, ``num_envs < 1``; at ``step``, an action
-            of the wrong shape, dtype or range.
+        ValueError: an unknown keyword, an invalid config value, ``num_envs < 1``; at ``step``, an
+            action of the wrong shape, dtype or range.
 
     Example:
         >>> env = CooperativeCarryEnv(num_envs=4, robot="planar3", seed=0)
@@ -124,7 +130,8 @@ class CooperativeCarryEnv(EnvBase):
         self._q = self.task.home_qpos.expand(num_envs, n, j).clone()
         self._command = self._q.clone()  # dynamic mode: the servos' reference joints
         self._ee = torch.from_numpy(self.physics.end_effectors)  # shares the physics buffer
-        # Placeholder targets until the first reset (drawn elsewhere: set_seed(s) must match seed=s).
+        # Placeholder targets until the first reset (drawn elsewhere: set_seed(s) must match
+        # seed=s).
         self._targets = self.task.sample_targets(num_envs, torch.Generator().manual_seed(0))
         self._steps = torch.zeros(num_envs, dtype=torch.int64)
         self._failed = torch.zeros(num_envs, dtype=torch.bool)
@@ -224,7 +231,7 @@ class CooperativeCarryEnv(EnvBase):
         return torch.ones(self.batch_size[0], dtype=torch.bool)
 
     def _free_object_poses(self, q0: torch.Tensor) -> np.ndarray:
-        """Object pose ``[len, 7]`` consistent with the end effectors at joints ``q0 [len, N, J]``."""
+        """Object pose ``[len, 7]`` matching the end effectors at joints ``q0 [len, N, J]``."""
         data = self._scratch
         out = np.zeros((len(q0), 7))
         for row, q in enumerate(q0.reshape(len(q0), -1).numpy()):
@@ -349,7 +356,8 @@ class CooperativeCarryEnv(EnvBase):
     ) -> np.ndarray:
         """RGB frame ``uint8 [height, width, 3]`` of instance ``env_index`` from the named camera.
 
-        Headless: set ``MUJOCO_GL=egl`` (the package's default) or ``osmesa`` before importing mujoco.
+        Headless: set ``MUJOCO_GL=egl`` (the package's default) or ``osmesa`` before importing
+        mujoco.
         """
         if not 0 <= env_index < self.batch_size[0]:
             raise ValueError(f"env_index must be in [0, {self.batch_size[0]}), got {env_index}")
@@ -364,8 +372,10 @@ class CooperativeCarryEnv(EnvBase):
                 self._renderer = mujoco.Renderer(model, height=height, width=width)
             except mujoco.FatalError as err:
                 raise RuntimeError(
-                    f"offscreen rendering failed ({err}); MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}. "
-                    "Set MUJOCO_GL=egl (or osmesa) before mujoco is first imported (marl_manip sets egl "
+                    f"offscreen rendering failed ({err}); "
+                    f"MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}. "
+                    "Set MUJOCO_GL=egl (or osmesa) before mujoco is first imported "
+                    "(marl_manip sets egl "
                     "when it is imported first; import it before torchrl or dm_control)."
                 ) from err
         if self.config.dynamics == "kinematic":

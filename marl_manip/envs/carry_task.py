@@ -43,15 +43,18 @@ class CarryConfig:
 
     Attributes:
         n_agents: number of arms ``N`` (>= 2).
-        robot: ``"sawyer"`` (built-in), ``"sawyer_menagerie"`` (local Menagerie model) or ``"planar3"``.
-        dynamics: ``"kinematic"`` (paper: ``q' = clip(q + Delta a Delta t + eps)``, positions by forward
-            kinematics) or ``"dynamic"`` (MuJoCo simulation, position servos, object welded to the hands).
+        robot: ``"sawyer"`` (built-in), ``"sawyer_menagerie"`` (local Menagerie model) or
+            ``"planar3"``.
+        dynamics: ``"kinematic"`` (paper: ``q' = clip(q + Delta a Delta t + eps)``, positions by
+            forward kinematics) or ``"dynamic"`` (MuJoCo simulation, position servos, object welded
+            to the hands).
         actions: ``"single_joint"`` (``2J + 1`` actions) or ``"factored"`` (``3^|action_joints|``).
         action_joints: joint subset for ``"factored"`` (default: all joints).
         delta: joint speed ``|Delta a|`` of an action (rad/s).
         dt: control period ``Delta t`` (s); one action moves a joint by ``delta * dt``.
         noise_std: ``sigma`` of the per-joint Gaussian noise ``eps`` (rad), 0 allowed.
-        substeps: MuJoCo steps per control step in ``"dynamic"`` mode (physics timestep ``dt / substeps``).
+        substeps: MuJoCo steps per control step in ``"dynamic"`` mode (physics timestep
+            ``dt / substeps``).
         target: ``"fixed"`` or ``"random"`` (goal-conditioned: the targets join the observation).
         reward: ``"rs1"`` (eq. 1) or ``"rs2"`` (eq. 2).
         kappa: posture weight ``kappa`` of RS-2, and ``sum_k kappa_k`` of RS-1.
@@ -122,7 +125,8 @@ class CarryConfig:
                 raise ValueError(f"every kappa must be > 0, got {list(self.kappas)}")
             if not math.isclose(sum(self.kappas), self.kappa, rel_tol=1e-9, abs_tol=1e-12):
                 raise ValueError(
-                    f"kappas {self.kappas} must sum to kappa={self.kappa} (paper: kappa_1 + kappa_2 = kappa)"
+                    f"kappas {self.kappas} must sum to kappa={self.kappa} "
+                    "(paper: kappa_1 + kappa_2 = kappa)"
                 )
         if self.action_joints is not None and self.actions != "factored":
             raise ValueError("action_joints only applies to actions='factored'")
@@ -213,7 +217,8 @@ class CooperativeCarry(composer.Task):
 
     # ------------------------------------------------------------------ batched task logic
     def sample_initial_joints(self, batch: int, generator: torch.Generator) -> torch.Tensor:
-        """``home + U(-init_noise, init_noise)``, clipped to the joint ranges: ``[batch, N, J]`` float64."""
+        """``home + U(-init_noise, init_noise)``, clipped to the joint ranges: ``[batch, N, J]``
+        float64."""
         u = torch.rand(
             (batch, self.n_agents, self.num_joints), generator=generator, dtype=torch.float64
         )
@@ -221,7 +226,8 @@ class CooperativeCarry(composer.Task):
         return torch.minimum(torch.maximum(q, self.joint_low), self.joint_high)
 
     def sample_targets(self, batch: int, generator: torch.Generator) -> torch.Tensor:
-        """Target end-effector positions ``[batch, N, 3]`` float64 (fixed, or a random rigid motion)."""
+        """Target end-effector positions ``[batch, N, 3]`` float64 (fixed, or a random rigid
+        motion)."""
         if self.config.target == "fixed":
             return self._fixed_target.expand(batch, -1, -1).clone()
         u = 2 * torch.rand((batch, 5), generator=generator, dtype=torch.float64) - 1
@@ -243,7 +249,8 @@ class CooperativeCarry(composer.Task):
 
         Args:
             q: joints ``[B, N, J]`` float64.
-            actions: action indices ``[B, N]`` int64 in ``[0, num_actions)`` (validated by the caller).
+            actions: action indices ``[B, N]`` int64 in ``[0, num_actions)`` (validated by the
+                caller).
             generator: source of ``eps ~ N(0, noise_std^2)``.
 
         Returns:
@@ -261,8 +268,9 @@ class CooperativeCarry(composer.Task):
         """Rewards and success at end effectors ``ee [B, N, 3]`` for ``targets [B, N, 3]``.
 
         Returns:
-            per-robot rewards ``[B, N]`` of the configured structure, and ``success`` ``bool [B]``: every
-            ``||p^k - p^k_target||_1 <= pos_tol`` and the posture angle ``<= ang_tol``.
+            per-robot rewards ``[B, N]`` of the configured structure, and ``success``
+            ``bool [B]``: every ``||p^k - p^k_target||_1 <= pos_tol`` and the posture angle
+            ``<= ang_tol``.
         """
         cfg = self.config
         dist = rewards_lib.l1_distance(ee, targets)  # [B, N]
@@ -282,10 +290,10 @@ class CooperativeCarry(composer.Task):
         return torch.cat(parts, -1)
 
     def object_pose(self, ee: np.ndarray, out_pos: np.ndarray, out_quat: np.ndarray) -> None:
-        """Object pose from the end effectors ``ee [N, 3]`` of one scene, written into ``out_pos [3]``
-        and ``out_quat [4]`` (wxyz): the centre of the grasp points, and the rotation taking the home
-        grasp points onto the current ones (for a rod, the minimal rotation of its axis; for a plate,
-        Kabsch) applied to the object's home orientation."""
+        """Object pose from the end effectors ``ee [N, 3]`` of one scene, written into
+        ``out_pos [3]`` and ``out_quat [4]`` (wxyz): the centre of the grasp points, and the
+        rotation taking the home grasp points onto the current ones (for a rod, the minimal
+        rotation of its axis; for a plate, Kabsch) applied to the object's home orientation."""
         centre = ee.mean(0)
         home = self.scene.home_end_effectors
         if self.n_agents == 2:

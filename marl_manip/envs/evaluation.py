@@ -1,4 +1,4 @@
-"""Success ratio of a policy: one episode per env instance, stepped in lockstep until all are done."""
+"""Success ratio of a policy: one episode per env instance, stepped in lockstep until all end."""
 
 from __future__ import annotations
 
@@ -18,11 +18,12 @@ __all__ = ["episode_outcomes", "success_ratio"]
 def episode_outcomes(
     env: CooperativeCarryEnv, policy: Callable[[TensorDictBase], TensorDictBase] | None = None
 ) -> dict[str, torch.Tensor]:
-    """Run one episode in each of the env's ``B`` instances (``policy=None``: uniform random actions).
+    """Run one episode in each of the env's ``B`` instances (``policy=None``: uniform random
+    actions).
 
     Returns:
-        ``success [B]`` bool, ``length [B]`` int64, ``system_return [B]`` float32 (undiscounted sum of
-        the system reward), each measured up to the instance's first ``done``.
+        ``success [B]`` bool, ``length [B]`` int64, ``system_return [B]`` float32 (undiscounted sum
+        of the system reward), each measured up to the instance's first ``done``.
     """
     b = env.batch_size[0]
     td = env.reset()
@@ -50,8 +51,8 @@ def success_ratio(
     policy: Callable[[TensorDictBase], TensorDictBase] | None = None,
     num_episodes: int | None = None,
 ) -> float:
-    """Fraction of successful episodes over ``num_episodes`` (default: one per env instance, rounded up
-    to a whole number of batches)."""
+    """Fraction of successful episodes over ``num_episodes`` (default: one per env instance,
+    rounded up to a whole number of batches)."""
     b = env.batch_size[0]
     rounds = 1 if num_episodes is None else math.ceil(num_episodes / b)
     wins = [episode_outcomes(env, policy)["success"] for _ in range(rounds)]

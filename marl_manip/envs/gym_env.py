@@ -1,8 +1,9 @@
 """The centralised single-agent view of the task for gymnasium-based libraries.
 
-``gymnasium.make("marl_manip/CooperativeCarry-v0", **CarryConfig fields)``: one agent picks the joint
-action ``a = (a^1, ..., a^N)`` as one ``Discrete(A**N)`` index (robot 1's action most significant) and
-receives the system reward ``sum_k r^k``; the observation is the common state ``s``.
+``gymnasium.make("marl_manip/CooperativeCarry-v0", **CarryConfig fields)``: one agent picks the
+joint action ``a = (a^1, ..., a^N)`` as one ``Discrete(A**N)`` index (robot 1's action most
+significant) and receives the system reward ``sum_k r^k``; the observation is the common state
+``s``.
 """
 
 from __future__ import annotations

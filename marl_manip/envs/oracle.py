@@ -1,12 +1,12 @@
 """A scripted reference controller that shows the task is solvable with the discrete action set.
 
 Each robot, independently, linearises its end-effector position with the site Jacobian
-``J^k = dp^k/dq^k`` (``mj_jacSite``) and takes the action whose increment, after clipping to the joint
-limits, brings the predicted end effector closest to its target, with a damping term
-``lambda ||Delta q||^2`` (the damped least-squares objective restricted to the action set). The targets
-are a rigid motion of the grasp points, so reaching every position target also reaches the posture.
-It reads privileged state (the targets and the physics) from the env, so it is a reference, not a
-learner.
+``J^k = dp^k/dq^k`` (``mj_jacSite``) and takes the action whose increment, after clipping to the
+joint limits, brings the predicted end effector closest to its target, with a damping term
+``lambda ||Delta q||^2`` (the damped least-squares objective restricted to the action set). The
+targets are a rigid motion of the grasp points, so reaching every position target also reaches the
+posture. It reads privileged state (the targets and the physics) from the env, so it is a reference,
+not a learner.
 """
 
 from __future__ import annotations
@@ -21,11 +21,12 @@ from marl_manip.envs.carry_env import KEYS, CooperativeCarryEnv
 __all__ = ["JacobianOracle"]
 
 DAMPING = 1e-3
-"""``lambda`` of the damped objective ``||e - J Delta q||^2 + lambda ||Delta q||^2`` (m^2 / rad^2)."""
+"""``lambda`` of the damped objective ``||e - J Delta q||^2 + lambda ||Delta q||^2``, m^2/rad^2."""
 
 
 class JacobianOracle:
-    """Policy ``td -> td`` writing ``("agents", "action") [B, N]`` for a :class:`CooperativeCarryEnv`.
+    """Policy ``td -> td`` writing ``("agents", "action") [B, N]`` for a
+    :class:`CooperativeCarryEnv`.
 
     Args:
         env: the env whose physics and targets the oracle reads.

@@ -31,8 +31,8 @@ def rollout_frames(
     height: int = 240,
     width: int = 320,
 ) -> list[np.ndarray]:
-    """Frames ``uint8 [H, W, 3]`` of one episode of instance ``env_index`` (``policy=None``: random),
-    from the reset to its first ``done`` or ``max_steps`` (default: the horizon)."""
+    """Frames ``uint8 [H, W, 3]`` of one episode of instance ``env_index`` (``policy=None``:
+    random), from the reset to its first ``done`` or ``max_steps`` (default: the horizon)."""
     td = env.reset()
     frames = [env.render(env_index, height=height, width=width)]
     for _ in range(max_steps or env.config.horizon):
@@ -46,7 +46,7 @@ def rollout_frames(
 
 
 def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 25) -> Path:
-    """Write ``frames`` (each ``uint8 [H, W, 3]``) to ``path`` (``.mp4`` via ffmpeg, or ``.gif``)."""
+    """Write ``frames`` (each ``uint8 [H, W, 3]``) to ``path`` (``.mp4`` via ffmpeg or ``.gif``)."""
     path = Path(path)
     if path.suffix not in VIDEO_SUFFIXES:
         raise ValueError(f"video path must end in one of {VIDEO_SUFFIXES}, got {str(path)!r}")

@@ -1,7 +1,8 @@
-"""Reward structures RS-1 and RS-2 of the seed paper (eqs. 1 and 2), as pure batched torch functions.
+"""Reward structures RS-1 and RS-2 of the seed paper (eqs. 1 and 2) as pure batched torch functions.
 
-Notation (paper, section 2): ``p^k`` is robot k's end-effector position, ``d(p, p') = ||p - p'||_1`` and
-``a`` is the absolute angle between ``p^1 - p^2`` and ``p^1_target - p^2_target``.
+Notation (paper, section 2): ``p^k`` is robot k's end-effector position,
+``d(p, p') = ||p - p'||_1`` and ``a`` is the absolute angle between ``p^1 - p^2`` and
+``p^1_target - p^2_target``.
 
 RS-1 (eq. 1)::
 
@@ -15,13 +16,13 @@ RS-2 (eq. 2)::
 
 Generalisation to N >= 3 robots (documented choice of this package):
 
-* the posture deviation ``a`` is the rotation angle of the object from its target orientation, where the
-  object's orientation is the rigid rotation that best maps the target grasp points onto the current
-  ones (Kabsch). For two points this minimal rotation is exactly the paper's angle between
+* the posture deviation ``a`` is the rotation angle of the object from its target orientation, where
+  the object's orientation is the rigid rotation that best maps the target grasp points onto the
+  current ones (Kabsch). For two points this minimal rotation is exactly the paper's angle between
   ``p^1 - p^2`` and its target, so :func:`object_rotation_angle` reduces to :func:`posture_angle`.
 * RS-1: ``r^k = -d(p^k, p^k_target) - kappa_k * a`` with one ``kappa_k`` per robot.
-* RS-2: robot 1 carries the whole displacement term ``-sum_k d(p^k, p^k_target)``; robots 2..N share the
-  posture term, ``r^k = -kappa / (N - 1) * a``.
+* RS-2: robot 1 carries the whole displacement term ``-sum_k d(p^k, p^k_target)``; robots 2..N share
+  the posture term, ``r^k = -kappa / (N - 1) * a``.
 
 With ``sum_k kappa_k = kappa`` both structures give the same system reward
 ``sum_k r^k = -sum_k d(p^k, p^k_target) - kappa * a`` (the y-axis of the paper's Figure 2),
@@ -68,8 +69,8 @@ def l1_distance(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
 
 
 def _angle_between(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    # atan2(|u x v|, u.v) is accurate near 0 and pi, where arccos of a normalised dot product is not,
-    # and is 0 (not NaN) when either vector is zero.
+    # atan2(|u x v|, u.v) is accurate near 0 and pi, where arccos of a normalised dot product
+    # is not, and is 0 (not NaN) when either vector is zero.
     cross = torch.linalg.vector_norm(torch.linalg.cross(u, v, dim=-1), dim=-1)
     return torch.atan2(cross, (u * v).sum(-1))
 
@@ -77,7 +78,8 @@ def _angle_between(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
 def posture_angle(
     p1: torch.Tensor, p2: torch.Tensor, p1_target: torch.Tensor, p2_target: torch.Tensor
 ) -> torch.Tensor:
-    """The paper's ``a``: absolute angle (radians, in ``[0, pi]``) between ``p1 - p2`` and ``p1_target - p2_target``.
+    """The paper's ``a``: absolute angle (radians, in ``[0, pi]``) between ``p1 - p2`` and
+    ``p1_target - p2_target``.
 
     Args:
         p1, p2, p1_target, p2_target: positions ``[*B, 3]``.
@@ -94,7 +96,8 @@ def posture_angle(
 
 
 def _kabsch_rotation(points: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Proper rotation ``R [*B, 3, 3]`` minimising ``sum_k ||R (t_k - t_mean) - (p_k - p_mean)||^2``."""
+    """Proper rotation ``R [*B, 3, 3]`` minimising
+    ``sum_k ||R (t_k - t_mean) - (p_k - p_mean)||^2``."""
     p = points - points.mean(-2, keepdim=True)
     t = target - target.mean(-2, keepdim=True)
     h = t.transpose(-1, -2) @ p  # [*B, 3, 3]
@@ -190,7 +193,8 @@ def carry_rewards(
 ) -> torch.Tensor:
     """Per-robot rewards ``[*B, N]`` of the named structure (``"rs1"`` or ``"rs2"``).
 
-    For RS-1, ``kappas`` defaults to ``kappa / N`` each, so that ``sum_k kappa_k = kappa`` as in the paper.
+    For RS-1, ``kappas`` defaults to ``kappa / N`` each, so that ``sum_k kappa_k = kappa`` as in the
+    paper.
     """
     if structure == "rs1":
         n = p.shape[-2]
@@ -206,7 +210,8 @@ def system_reward(rewards: torch.Tensor) -> torch.Tensor:
 
 
 def check_kappas(kappas, n: int) -> torch.Tensor:
-    """``kappas`` as a float64 tensor ``[n]``; raises ``ValueError`` unless there are ``n`` positive values."""
+    """``kappas`` as a float64 tensor ``[n]``; raises ``ValueError`` unless there are ``n``
+    positive values."""
     kappas = torch.as_tensor(kappas, dtype=torch.float64)
     if kappas.shape != (n,):
         raise ValueError(f"expected {n} kappas (one per robot), got shape {tuple(kappas.shape)}")

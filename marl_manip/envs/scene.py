@@ -1,4 +1,4 @@
-"""The cooperative-carry scene: an arena, N arms placed around the workspace, and the carried object.
+"""The cooperative-carry scene: an arena, N arms placed around the workspace and the carried object.
 
 Layout: arm ``k`` sits on the floor at angle ``theta_k = pi + 2 pi k / N`` around the origin, facing
 the origin, at the radius that puts its home end effector :data:`_GRASP_RADIUS` from the centre.
@@ -85,7 +85,8 @@ class CarryArena(composer.Arena):
         self._camera = root.worldbody.add("camera", name="workspace", pos=(0, -2, 1.5))
 
     def frame_workspace(self, centre: np.ndarray, extent: float) -> None:
-        """Point the ``workspace`` camera at ``centre`` from the front, far enough to see ``extent`` m."""
+        """Point the ``workspace`` camera at ``centre`` from the front, far enough to see
+        ``extent`` m."""
         distance = 1.05 * extent + 0.3
         eye = np.array([centre[0], centre[1] - distance, centre[2] + 0.6 * distance])
         z = eye - centre
@@ -300,7 +301,7 @@ def build_carry_scene(
 
 
 def _weld_to_end_effectors(arena, arms, carried, physics, centre, quat) -> None:
-    """One weld per arm between the end effector's body and the object, at the home relative pose."""
+    """One weld per arm between the end effector's body and the object at the home relative pose."""
     obj_rot = np.zeros(9)
     mujoco.mju_quat2Mat(obj_rot, quat)
     obj_rot = obj_rot.reshape(3, 3)
@@ -308,7 +309,8 @@ def _weld_to_end_effectors(arena, arms, carried, physics, centre, quat) -> None:
         ee_body = arm.end_effector_site.parent
         b = physics.bind(ee_body)
         body_rot = np.array(b.xmat).reshape(3, 3)
-        # Pose of the object relative to the end-effector body (MuJoCo's weld `relpose`: body2 in body1).
+        # Pose of the object relative to the end-effector body (MuJoCo's weld `relpose`: body2
+        # in body1).
         rel_pos = body_rot.T @ (centre - np.array(b.xpos))
         rel_quat = np.zeros(4)
         mujoco.mju_mat2Quat(rel_quat, (body_rot.T @ obj_rot).reshape(-1))

@@ -1,4 +1,4 @@
-"""Multi-agent Q-learning losses: DA-RL (:class:`IndependentQLoss`) and GT-RL (:class:`NashQLoss`)."""
+"""Multi-agent Q-learning losses: DA-RL (:class:`IndependentQLoss`), GT-RL (:class:`NashQLoss`)."""
 
 from marl_manip.losses.independent_q import IndependentQLoss
 from marl_manip.losses.nash_q import NashQLoss, NashStateValue

@@ -22,7 +22,8 @@ __all__ = ["GroupQLoss"]
 
 
 class GroupQLoss(LossModule):
-    """Base of the per-agent Q losses: ``value_network`` is ``TensorDictSequential(q_net, value_stage)``."""
+    """Base of the per-agent Q losses: ``value_network`` is
+    ``TensorDictSequential(q_net, value_stage)``."""
 
     default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss"]

@@ -60,8 +60,9 @@ class IndependentQLoss(GroupQLoss):
 
     Output: ``"loss"`` (scalar, sum over agents), ``("agents", "loss")`` ``[n_agents]``,
     ``("agents", "td_error")`` ``[n_agents]`` (mean squared TD error) and ``"q_values"`` (mean
-    predicted Q); the per-agent entries sit in the reward key's group (``"agents"``). The priority ``tensor_keys.priority`` (``[*B]``, squared TD error averaged over
-    agents) is written into the input tensordict for prioritized replay.
+    predicted Q); the per-agent entries sit in the reward key's group (``"agents"``). The priority
+    ``tensor_keys.priority`` (``[*B]``, squared TD error averaged over agents) is written into the
+    input tensordict for prioritized replay.
 
     Examples:
         >>> import torch

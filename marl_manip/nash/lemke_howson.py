@@ -231,8 +231,12 @@ def lemke_howson_flat(
         >>> import torch
         >>> mp = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]], dtype=torch.float64)  # matching pennies
         >>> pi1, pi2, ok, it = lemke_howson_flat(mp, 1 - mp, torch.tensor([0]))
-        >>> pi1, pi2, ok
-        (tensor([[0.5000, 0.5000]], dtype=torch.float64), tensor([[0.5000, 0.5000]], dtype=torch.float64), tensor([True]))
+        >>> pi1
+        tensor([[0.5000, 0.5000]], dtype=torch.float64)
+        >>> pi2
+        tensor([[0.5000, 0.5000]], dtype=torch.float64)
+        >>> ok
+        tensor([True])
     """
     g, a1, a2 = n1.shape
     pi1 = n1.new_empty(g, a1)

@@ -427,8 +427,8 @@ def _pure_one(f1, f2, g, a2, tie_tol, sel, col, row, stats):
     largest score is checked first: when it is an equilibrium it is the selected one (no
     equilibrium scores more, and the first maximiser in row-major order wins ties, as in the full
     scan). On (near-)team games it almost always is, which makes the stage two vectorised passes
-    over the payoffs (the scan and the search for the first maximiser) plus ``A1 + A2`` reads. Otherwise (and for ``"first"``) every joint action is
-    checked against the best-response payoffs.
+    over the payoffs (the scan and the search for the first maximiser) plus ``A1 + A2`` reads.
+    Otherwise (and for ``"first"``) every joint action is checked against the best-response payoffs.
     """
     a1 = f1.shape[1] // a2
     lo1, hi1, lo2, hi2, best_welfare, stats[g, 6] = _scan_payoffs(f1, f2, g)

@@ -1,14 +1,18 @@
-"""Build each algorithm's networks, acting policy, loss and target updater from a :class:`TrainConfig`.
+"""Build each algorithm's networks, acting policy, loss and target updater from a
+:class:`TrainConfig`.
 
-=============  ===========================================  =============================================
-algo           value network                                loss
-=============  ===========================================  =============================================
-``da_rl``      per-agent Q ``[*B, N, A]`` (MultiAgentMLP)   :class:`~marl_manip.losses.IndependentQLoss`
-``gt_rl``      joint Q ``[*B, N, A, ..., A]``               :class:`~marl_manip.losses.NashQLoss`
-``central_dqn``  one Q over joint actions ``[*B, A^N]``     TorchRL ``DQNLoss`` on the system reward
-``vdn``        per-agent Q + ``VDNMixer``                   TorchRL ``QMixerLoss`` on the system reward
-``qmix``       per-agent Q + ``QMixer`` (reads ``state``)   TorchRL ``QMixerLoss`` on the system reward
-=============  ===========================================  =============================================
+===============  ===================================  ==============================================
+algo             value network                        loss
+===============  ===================================  ==============================================
+``da_rl``        per-agent Q ``[*B, N, A]``           :class:`~marl_manip.losses.IndependentQLoss`
+                 (MultiAgentMLP)
+``gt_rl``        joint Q ``[*B, N, A, ..., A]``       :class:`~marl_manip.losses.NashQLoss`
+``central_dqn``  one Q over joint actions             TorchRL ``DQNLoss`` on the system reward
+                 ``[*B, A^N]``
+``vdn``          per-agent Q + ``VDNMixer``           TorchRL ``QMixerLoss`` on the system reward
+``qmix``         per-agent Q + ``QMixer``             TorchRL ``QMixerLoss`` on the system reward
+                 (reads ``state``)
+===============  ===================================  ==============================================
 
 Every acting policy ends with TorchRL's ``EGreedyModule`` (annealed by ``exploration.step(frames)``)
 and is greedy under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
@@ -57,7 +61,8 @@ class Algorithm:
     """What the training loop needs.
 
     Attributes:
-        policy: the exploration policy handed to the collector (greedy under DETERMINISTIC exploration).
+        policy: the exploration policy handed to the collector (greedy under DETERMINISTIC
+            exploration).
         exploration: its ``EGreedyModule`` (``.step(frames)`` anneals epsilon; ``.eps`` reads it).
         loss: the TorchRL loss module (holds the online and target parameters).
         target_updater: ``HardUpdate`` or ``SoftUpdate`` on ``loss``; ``.step()`` once per update.

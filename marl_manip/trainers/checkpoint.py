@@ -1,8 +1,8 @@
-"""Atomic checkpoints: write to a temporary file in the same folder, fsync, then rename over the target.
+"""Atomic checkpoints: write to a temporary file in the same folder, fsync, rename over the target.
 
-A reader therefore sees either the previous complete checkpoint or the new complete one, never a torn
-file, whatever kills the writer (SIGKILL, power loss after the rename's fsync). The replay buffer,
-when included, is stored in the same file so the two can never disagree.
+A reader therefore sees either the previous complete checkpoint or the new complete one, never a
+torn file, whatever kills the writer (SIGKILL, power loss after the rename's fsync). The replay
+buffer, when included, is stored in the same file so the two can never disagree.
 """
 
 from __future__ import annotations

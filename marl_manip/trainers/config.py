@@ -1,14 +1,15 @@
 """Structured training configs: every default lives here, registered in hydra's ConfigStore.
 
-The YAML files under ``configs/`` (shipped inside the package as ``marl_manip/configs``) only override
-these dataclasses; hydra composes them in struct mode, so an unknown key or a value of the wrong type
-is an error naming the key before anything starts, and :meth:`TrainConfig.__post_init__` (run by
-:func:`load_config`) rejects out-of-range values the same way.
+The YAML files under ``configs/`` (shipped inside the package as ``marl_manip/configs``) only
+override these dataclasses; hydra composes them in struct mode, so an unknown key or a value of the
+wrong type is an error naming the key before anything starts, and
+:meth:`TrainConfig.__post_init__` (run by :func:`load_config`) rejects out-of-range values the
+same way.
 
 Groups: ``algo`` (``da_rl``, ``gt_rl``, ``central_dqn``, ``vdn``, ``qmix``), ``env``
-(``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``planar2``), ``reward`` (``rs1``,
-``rs2``), ``collector`` (``sync``, ``multiprocess``, ``ray``), ``logger`` (``wandb``, ``csv``,
-``tensorboard``).
+(``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``planar2``), ``reward``
+(``rs1``, ``rs2``), ``collector`` (``sync``, ``multiprocess``, ``ray``), ``logger`` (``wandb``,
+``csv``, ``tensorboard``).
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def _positive(key: str, value) -> None:
 
 @dataclass
 class EnvConfig:
-    """The task (:class:`~marl_manip.envs.CarryConfig` fields) and the number of parallel instances."""
+    """The task (:class:`~marl_manip.envs.CarryConfig` fields) and the number of parallel
+    instances."""
 
     name: str = "sawyer2_kinematic"
     num_envs: int = 16
@@ -86,7 +88,8 @@ class RewardConfig:
 
 @dataclass
 class AlgoConfig:
-    """Learner and exploration. ``hidden``: MLP widths; ``utd``: gradient updates per collected batch."""
+    """Learner and exploration. ``hidden``: MLP widths; ``utd``: gradient updates per collected
+    batch."""
 
     name: str = "da_rl"
     gamma: float = 0.95
@@ -137,7 +140,8 @@ class ReplayConfig:
 
 @dataclass
 class LoggerConfig:
-    """``backends`` from :data:`LOGGER_BACKENDS`; wandb runs with ``wandb_mode`` (offline by default)."""
+    """``backends`` from :data:`LOGGER_BACKENDS`; wandb runs with ``wandb_mode`` (default
+    offline)."""
 
     backends: list[str] = field(default_factory=lambda: ["wandb", "csv"])
     project: str = "marl-manip"
@@ -242,7 +246,7 @@ class TrainConfig:
         )
 
     def carry_kwargs(self) -> dict:
-        """Keyword arguments of :class:`~marl_manip.envs.CooperativeCarryEnv` (without ``num_envs``)."""
+        """Keyword arguments of :class:`~marl_manip.envs.CooperativeCarryEnv` (no ``num_envs``)."""
         env = dataclasses.asdict(self.env)
         env.pop("name")
         env.pop("num_envs")
@@ -275,12 +279,13 @@ def register_configs() -> ConfigStore:
 def load_config(
     overrides: list[str] | tuple[str, ...] = (), config_name: str = "config"
 ) -> TrainConfig:
-    """Compose ``config_name`` (from the packaged ``marl_manip/configs``) with hydra-style ``overrides``
-    (``["algo=gt_rl", "reward=rs2", "seed=3"]``) and return the validated :class:`TrainConfig`.
+    """Compose ``config_name`` (from the packaged ``marl_manip/configs``) with hydra-style
+    ``overrides`` (``["algo=gt_rl", "reward=rs2", "seed=3"]``) and return the validated
+    :class:`TrainConfig`.
 
     Raises:
-        hydra.errors.ConfigCompositionException / omegaconf.errors.ValidationError: an unknown key or
-            group option, or a value of the wrong type (the message names it).
+        hydra.errors.ConfigCompositionException / omegaconf.errors.ValidationError: an unknown key
+            or group option, or a value of the wrong type (the message names it).
         ValueError: a value out of range (the message names the key).
     """
     from hydra import compose, initialize_config_module

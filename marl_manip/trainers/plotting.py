@@ -1,10 +1,10 @@
 """The paper's figures from run directories: Figure 2 (learning curve) and Figure 3 (success ratio).
 
-Runs are grouped by ``(algo, reward)`` (from each run's ``config.json``); each curve is the mean across
-seeds with a 95% Student-t interval, against training episodes.
+Runs are grouped by ``(algo, reward)`` (from each run's ``config.json``); each curve is the mean
+across seeds with a 95% Student-t interval, against training episodes.
 
-- Figure 2: the sum of the agents' mean rewards per episode (``mean_system_reward``), smoothed per seed
-  by a trailing window.
+- Figure 2: the sum of the agents' mean rewards per episode (``mean_system_reward``), smoothed per
+  seed by a trailing window.
 - Figure 3: the greedy evaluation success ratio (``eval.csv``).
 """
 
@@ -72,7 +72,8 @@ def mean_ci95(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def find_runs(runs_dir: str | Path) -> list[Path]:
-    """Run directories under ``runs_dir`` (itself included) that hold ``config.json`` and ``episodes.csv``."""
+    """Run directories under ``runs_dir`` (itself included) that hold ``config.json`` and
+    ``episodes.csv``."""
     root = Path(runs_dir)
     if not root.exists():
         raise FileNotFoundError(f"no runs directory {str(root)!r}")

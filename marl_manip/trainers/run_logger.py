@@ -1,11 +1,11 @@
-"""Where a run's numbers go: TorchRL loggers (wandb offline by default, CSV, TensorBoard) for dashboards,
-and two plain CSV files in the run directory that are the source of the paper's figures:
+"""Where a run's numbers go: TorchRL loggers (wandb offline by default, CSV, TensorBoard) for
+dashboards, and two plain CSV files in the run directory that are the source of the paper's figures:
 
 - ``episodes.csv``: one row per finished training episode (``episode, frames, system_return,
-  mean_system_reward, success, length, return_agent0, ...``); ``mean_system_reward`` is the sum of the
-  agents' mean rewards over the episode, the y-axis of Figure 2.
-- ``eval.csv``: one row per greedy evaluation (``episode, frames, success_ratio, system_return``), the
-  y-axis of Figure 3.
+  mean_system_reward, success, length, return_agent0, ...``); ``mean_system_reward`` is the sum of
+  the agents' mean rewards over the episode, the y-axis of Figure 2.
+- ``eval.csv``: one row per greedy evaluation (``episode, frames, success_ratio, system_return``),
+  the y-axis of Figure 3.
 
 On resume both files are cut back to the checkpoint's episode count, so an interrupted run never
 counts an episode twice.
@@ -51,7 +51,7 @@ def read_csv(path: str | Path) -> list[dict[str, float]]:
 
 
 def first_episode_reaching(evals: list[dict[str, float]], threshold: float) -> int | None:
-    """The first evaluation's episode whose success ratio is ``>= threshold`` (``None`` if never)."""
+    """The first evaluation's episode whose success ratio is ``>= threshold`` (else ``None``)."""
     return next((int(r["episode"]) for r in evals if r["success_ratio"] >= threshold), None)
 
 
@@ -140,7 +140,8 @@ class RunLogger:
         )
 
     def log_video(self, path: Path, step: int) -> None:
-        """Attach an mp4 written by :func:`~marl_manip.envs.record_rollout` to wandb (file, no re-encode)."""
+        """Attach an mp4 written by :func:`~marl_manip.envs.record_rollout` to wandb (file, no
+        re-encode)."""
         for backend in self.backends:
             if type(backend).__name__ == "WandbLogger":
                 import wandb

@@ -67,8 +67,8 @@ class SweepRun:
 def load_sweep(
     config_name: str = "default", overrides: list[str] | tuple[str, ...] = ()
 ) -> SweepConfig:
-    """Load ``configs/sweep/<config_name>.yaml`` onto :class:`SweepConfig` with ``key=value`` overrides
-    (unknown keys raise, naming the key)."""
+    """Load ``configs/sweep/<config_name>.yaml`` onto :class:`SweepConfig` with ``key=value``
+    overrides (unknown keys raise, naming the key)."""
     path = resources.files("marl_manip.configs").joinpath("sweep", f"{config_name}.yaml")
     if not path.is_file():
         available = sorted(
@@ -85,8 +85,8 @@ def load_sweep(
 
 
 def sweep_runs(cfg: SweepConfig) -> list[SweepRun]:
-    """Every run of the sweep, seed-major (every configuration gets seed 0 before any gets seed 1), so
-    a sweep stopped early is still balanced across configurations."""
+    """Every run of the sweep, seed-major (every configuration gets seed 0 before any gets seed 1),
+    so a sweep stopped early is still balanced across configurations."""
     root = Path(cfg.runs_dir)
     combos = [(a, r) for a in cfg.algos for r in cfg.rewards]
     combos += [(a, r) for a in cfg.extra.algos for r in cfg.extra.rewards if (a, r) not in combos]

@@ -1,9 +1,10 @@
-"""The training loop, top to bottom: collect, store, update, sync targets, anneal, log, evaluate, checkpoint.
+"""The training loop, top to bottom: collect, store, update, sync targets, anneal, log, evaluate,
+checkpoint.
 
-``train(cfg)`` runs one :class:`~marl_manip.trainers.config.TrainConfig`; ``marl-manip train key=value ...``
-is its command line. Episodes are the paper's unit: the budget is ``cfg.episodes`` finished training
-episodes, evaluations and checkpoints are every K episodes, and everything is logged against frames
-and episodes.
+``train(cfg)`` runs one :class:`~marl_manip.trainers.config.TrainConfig`;
+``marl-manip train key=value ...`` is its command line. Episodes are the paper's unit: the budget is
+``cfg.episodes`` finished training episodes, evaluations and checkpoints are every K episodes, and
+everything is logged against frames and episodes.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ def _seed_everything(seed: int) -> None:
 
 
 def _loss_metrics(outputs: list[TensorDictBase]) -> dict[str, float]:
-    """Mean over the batch's updates of every scalar the loss reported, under ``losses/`` or ``nash/``."""
+    """Mean over the batch's updates of every scalar the loss reported, under ``losses/`` or
+    ``nash/``."""
     metrics: dict[str, float] = {}
     for key in outputs[0].keys(True, True):
         values = torch.stack([o.get(key).detach().float() for o in outputs])  # [U, ...]
@@ -123,7 +125,7 @@ def _loss_metrics(outputs: list[TensorDictBase]) -> dict[str, float]:
 
 def train(cfg: TrainConfig) -> dict:
     """Run one training job; returns a summary (episodes, frames, final success ratio, paths)."""
-    # ---------------------------------------------------------------- set-up: seeds, run dir, threads
+    # ----------------------------------------------------------- set-up: seeds, run dir, threads
     torch.set_num_threads(cfg.torch_threads)
     run_dir = Path(cfg.run_dir)
     ckpt_path = run_dir / CHECKPOINT_NAME
@@ -253,7 +255,8 @@ def train(cfg: TrainConfig) -> dict:
             logger.log_episodes(rows)
             recent_success.extend(r["success"] for r in rows)
 
-            # -- store, then learn: `utd` gradient steps per batch once the buffer can fill a minibatch
+            # -- store, then learn: `utd` gradient steps per batch once the buffer can fill
+            # a minibatch
             buffer.extend(batch.exclude(*acting_only).reshape(-1))
             outputs = []
             if len(buffer) >= max(cfg.algo.batch_size, cfg.collector.init_random_frames):

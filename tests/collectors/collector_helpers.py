@@ -1,4 +1,4 @@
-"""Shared pieces of the collector tests: the small carry env and a policy whose action is a parameter.
+"""Shared pieces of the collector tests: the small carry env, a policy whose action is a parameter.
 
 The Q-net's last layer has zero weights and a one-hot bias, so the greedy action of every agent is
 the bias's hot index whatever the observation: changing that parameter changes every action, which
@@ -63,7 +63,8 @@ class ParamPolicy:
 def check_batch_layout(
     batch: TensorDictBase, frames: int, lead: tuple[int, ...], n_agents: int, obs_dim: int
 ) -> None:
-    """``batch`` is ``[*lead, T]`` with ``frames`` frames and the carry env's keys and trailing shapes."""
+    """``batch`` is ``[*lead, T]`` with ``frames`` frames and the carry env's keys and trailing
+    shapes."""
     assert batch.numel() == frames, f"batch holds {batch.numel()} frames, expected {frames}"
     time = frames // int(torch.tensor(lead).prod())
     assert tuple(batch.batch_size) == (*lead, time), (

@@ -1,4 +1,5 @@
-"""make_collector: the "sync" and "multiprocess" kinds on the real carry env (Ray: test_ray_collector)."""
+"""make_collector: the "sync" and "multiprocess" kinds on the real carry env (Ray:
+test_ray_collector)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""make_collector("ray"): one end-to-end run on a local 2-CPU Ray cluster (started and stopped here)."""
+"""make_collector("ray"): one end-to-end run on a local 2-CPU Ray cluster (started and stopped
+here)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""make_replay_buffer: seeded uniform sampling, both storages, checkpoints, the prioritized branch."""
+"""make_replay_buffer: seeded uniform sampling, both storages, checkpoints, prioritized branch."""
 
 from __future__ import annotations
 

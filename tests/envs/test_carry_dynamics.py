@@ -1,4 +1,5 @@
-"""Kinematic-mode dynamics of CooperativeCarryEnv: the paper's ``q' = clip(q + Delta a Delta t + eps)``.
+"""Kinematic-mode dynamics of CooperativeCarryEnv: the paper's
+``q' = clip(q + Delta a Delta t + eps)``.
 
 With ``noise_std=0`` and ``init_noise=0`` every episode starts at the arms' home joints, so joint
 increments can be checked exactly. Rewards, success and end effectors are recomputed here from the
@@ -66,7 +67,8 @@ def test_single_joint_action_moves_one_joint_by_delta_dt(robot, num_joints, agen
             expected,
             atol=INCREMENT_ATOL,
             rtol=0,
-            msg=f"action {b} of agent {agent} moved {dq[b, agent].tolist()}, expected {expected.tolist()}",
+            msg=f"action {b} of agent {agent} moved {dq[b, agent].tolist()}, "
+            f"expected {expected.tolist()}",
         )
         others = [k for k in range(env.n_agents) if k != agent]
         assert (dq[b, others] == 0).all(), f"no-op agents moved under action {b} of agent {agent}"
@@ -160,7 +162,8 @@ def test_no_noise_and_noop_keeps_joints_fixed():
 
 
 def independent_end_effectors(env: CooperativeCarryEnv) -> torch.Tensor:
-    """Forward kinematics of ``env.joints`` on a fresh ``MjData`` of the env's model: ``[B, N, 3]``."""
+    """Forward kinematics of ``env.joints`` on a fresh ``MjData`` of the env's model:
+    ``[B, N, 3]``."""
     model = env.physics.model
     data = mujoco.MjData(model)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, i) for i in range(model.njnt)]
@@ -196,7 +199,7 @@ def test_end_effectors_are_forward_kinematics_of_the_joints(kw):
 def hand_rewards(
     ee: torch.Tensor, targets: torch.Tensor, reward: str, kappa: float
 ) -> torch.Tensor:
-    """Eqs. (1)/(2) written out: ``ee, targets [B, N, 3] -> [B, N]`` (RS-1 with kappa_k = kappa / N)."""
+    """Eqs. (1)/(2) written out: ``ee, targets [B, N, 3] -> [B, N]`` (RS-1, kappa_k = kappa / N)."""
     n = ee.shape[1]
     d = (ee - targets).abs().sum(-1)  # [B, N]
     if n == 2:

@@ -20,8 +20,9 @@ def env():
 
 
 def step_with(env, actions):
-    """Step with ``actions`` under ``("agents", "action")`` in a TensorDict batched as ``[B]`` only, so
-    that any action shape reaches the env (an ``[B, N]``-batched group would reject some itself)."""
+    """Step with ``actions`` under ``("agents", "action")`` in a TensorDict batched as ``[B]`` only,
+    so that any action shape reaches the env (an ``[B, N]``-batched group would reject some
+    itself)."""
     env.reset()
     return env.step(TensorDict({KEYS.action: actions}, batch_size=[B]))
 

@@ -1,7 +1,7 @@
-"""Specs and output layout of CooperativeCarryEnv (TorchRL's multi-agent convention, done at the root).
+"""Specs and output layout of CooperativeCarryEnv (TorchRL's multi-agent convention, root done).
 
-Shapes promised by the env's module docstring, with ``B = num_envs``, ``N = n_agents``, ``J`` joints:
-observation ``[B, N, state_dim + N]``, action ``Categorical(2J + 1)`` (single_joint) or
+Shapes promised by the env's module docstring, with ``B = num_envs``, ``N = n_agents``, ``J``
+joints: observation ``[B, N, state_dim + N]``, action ``Categorical(2J + 1)`` (single_joint) or
 ``Categorical(3^k)`` (factored), reward ``[B, N, 1]``, done flags ``[B, 1]`` at the root and
 ``[B, N, 1]`` in the group.
 """

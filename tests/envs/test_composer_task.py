@@ -1,4 +1,5 @@
-"""The CooperativeCarry composer task run by ``dm_control.composer.Environment`` (one episode at a time).
+"""The CooperativeCarry composer task run by ``dm_control.composer.Environment`` (an episode at a
+time).
 
 Its rewards are checked against the batched TorchRL env on the same joint trajectory: with
 ``noise_std=0`` and ``init_noise=0`` both start at home with the fixed target, so the same actions
@@ -21,8 +22,8 @@ EXACT = dict(noise_std=0.0, init_noise=0.0)
 
 
 def oracle_episode(**kw):
-    """Actions ``[T, N]`` of the oracle on the TorchRL env until success, with its rewards ``[T, N]``
-    and success flags ``[T]``."""
+    """Actions ``[T, N]`` of the oracle on the TorchRL env until success, with its rewards
+    ``[T, N]`` and success flags ``[T]``."""
     env = CooperativeCarryEnv(num_envs=1, seed=0, **EXACT, **kw)
     oracle, td = JacobianOracle(env), env.reset()
     actions, rewards, success = [], [], []

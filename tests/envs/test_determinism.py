@@ -1,4 +1,5 @@
-"""Seeding of CooperativeCarryEnv: same seed, same rollout (bitwise, on CPU); other seed, other rollout.
+"""Seeding of CooperativeCarryEnv: same seed, same rollout (bitwise, on CPU); other seed, other
+rollout.
 
 The actions come from a separately seeded generator so that only the env's own randomness (initial
 joints, random targets, joint noise) is under test; TorchRL's ``rand_action`` draws from torch's

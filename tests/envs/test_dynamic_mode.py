@@ -42,7 +42,8 @@ def test_servos_move_the_commanded_joint_in_its_direction(robot, joint):
     commanded = STEPS * env.config.delta * env.config.dt
     assert dq[0] > dq[2] > dq[1], f"joint {joint} moved {dq.tolist()} for (+, -, no-op)"
     assert dq[0] - dq[1] > 0.2 * 2 * commanded, (
-        f"+/- commands of {commanded} rad separated joint {joint} by only {float(dq[0] - dq[1]):.3f}"
+        f"+/- commands of {commanded} rad separated joint {joint} "
+        f"by only {float(dq[0] - dq[1]):.3f}"
     )
 
 

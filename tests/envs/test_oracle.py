@@ -1,5 +1,6 @@
-"""The task is solvable and not trivial: the scripted JacobianOracle succeeds, a uniform-random policy
-does not (success measured by marl_manip.envs.evaluation.episode_outcomes, one episode per instance)."""
+"""The task is solvable and not trivial: the scripted JacobianOracle succeeds, a uniform-random
+policy does not (success measured by marl_manip.envs.evaluation.episode_outcomes, one episode per
+instance)."""
 
 from __future__ import annotations
 
@@ -76,8 +77,8 @@ PLANAR3_LINKS = (0.30, 0.25, 0.15)  # m, from marl_manip/envs/robots/planar.py's
 
 def test_planar3_fixed_target_reachable_with_welded_hands():
     # In dynamic scenes each hand is welded to the rod, so at the target the last link has turned
-    # with the rod: wrist = target - L3 * (rotated last-link direction) must be within L1 + L2 of the
-    # shoulder. Everything lies in the x-z plane (planar arms, y = 0).
+    # with the rod: wrist = target - L3 * (rotated last-link direction) must be within L1 + L2 of
+    # the shoulder. Everything lies in the x-z plane (planar arms, y = 0).
     env = CooperativeCarryEnv(
         num_envs=1, seed=0, robot="planar3", dynamics="dynamic", init_noise=0.0
     )

@@ -1,4 +1,5 @@
-"""Partial resets of CooperativeCarryEnv through TorchRL's ``"_reset"`` masks, and auto-reset in rollouts.
+"""Partial resets of CooperativeCarryEnv through TorchRL's ``"_reset"`` masks, and auto-reset in
+rollouts.
 
 Step counters are private, so they are observed through truncation: with ``horizon = H``, an env
 whose counter was reset after ``s`` steps truncates ``s`` steps later than one that was not.

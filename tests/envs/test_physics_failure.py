@@ -1,5 +1,5 @@
-"""Dynamic mode: a diverged MuJoCo instance is flagged, terminated and zero-rewarded on its own, and a
-reset clears it. The divergence is forced by writing a non-finite or huge velocity into one
+"""Dynamic mode: a diverged MuJoCo instance is flagged, terminated and zero-rewarded on its own, and
+a reset clears it. The divergence is forced by writing a non-finite or huge velocity into one
 instance's ``MjData`` (MuJoCo's own bad-qvel check then fires inside ``mj_step``)."""
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
-"""Tests of marl_manip.envs.rewards against hand-computed values of the seed paper's eqs. (1) and (2).
+"""Tests of marl_manip.envs.rewards against hand-computed values of the seed paper's eqs. (1), (2).
 
 The hand computations are written out in the tests (L1 distances coordinate by coordinate, angles
-from geometry), and rotations of 3+ grasp points come from SciPy's ``Rotation``, not from the package.
+from geometry), and rotations of 3+ grasp points come from SciPy's ``Rotation``, not from the
+package.
 """
 
 from __future__ import annotations
@@ -110,8 +111,8 @@ SQUARE = torch.stack([t(0.2, 0.0, 0.3), t(0.0, 0.2, 0.3), t(-0.2, 0.0, 0.3), t(0
 
 
 def rotate(points: torch.Tensor, angle: float, axis, shift) -> torch.Tensor:
-    """Rigidly move ``points [N, 3]``: rotate by ``angle`` about ``axis`` through their centroid, then
-    translate by ``shift`` (SciPy's rotation, independent of the package's Kabsch)."""
+    """Rigidly move ``points [N, 3]``: rotate by ``angle`` about ``axis`` through their centroid,
+    then translate by ``shift`` (SciPy's rotation, independent of the package's Kabsch)."""
     axis = torch.tensor(axis, dtype=F64)
     rot = torch.from_numpy(Rotation.from_rotvec((angle * axis / axis.norm()).numpy()).as_matrix())
     centre = points.mean(0)

@@ -69,7 +69,8 @@ def test_collector_with_random_policy():
             assert key in batch.keys(True), f"collector batch lacks {key}"
         actions = batch[KEYS.action]
         assert actions.shape == (B, 4, N) and ((actions >= 0) & (actions < 7)).all()
-    # With horizon 4, each batch of 4 steps per env is one full episode: new trajectory ids each time.
+    # With horizon 4, each batch of 4 steps per env is one full episode: new trajectory ids each
+    # time.
     ids = torch.stack([b["collector", "traj_ids"] for b in batches])  # [2, B, 4]
     assert (ids[0] != ids[1]).all(), "the second batch should continue with new episodes"
 

@@ -59,8 +59,9 @@ def gt_rl(env, n_agents: int, n_actions: int, obs_dim: int):
 
 
 def check_one_update(env, method, n_agents: int, n_actions: int, steps: int, source: str) -> None:
-    """Roll out ``method``'s policy for ``steps`` on ``env``, take one loss step, and assert the loss,
-    gradients, per-agent terms and priority are what every TorchRL multi-agent env should give."""
+    """Roll out ``method``'s policy for ``steps`` on ``env``, take one loss step, and assert the
+    loss, gradients, per-agent terms and priority are what every TorchRL multi-agent env should
+    give."""
     obs_dim = env.observation_spec[OBS].shape[-1]
     policy, loss = method(env, n_agents, n_actions, obs_dim)
     data = env.rollout(steps, policy, break_when_any_done=False).reshape(-1)

@@ -1,4 +1,4 @@
-"""Checkpoints are atomic: an interrupted write leaves the previous checkpoint intact and no debris."""
+"""Checkpoints are atomic: an interrupted write leaves the previous checkpoint intact, no debris."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""DA-RL really learns: a clearly non-zero greedy success ratio on two planar arms within the budget.
+"""DA-RL really learns: a clearly non-zero greedy success ratio on two planar arms within budget.
 
 The tolerances are tightened (3 cm L1, 0.05 rad) so that the untrained greedy Q-network succeeds in
 none of the evaluation episodes; a broken learner (no updates, wrong targets, a detached loss) stays
