@@ -6,17 +6,24 @@ Public names:
   batched Lemke–Howson, support enumeration), every pair verified.
 - :func:`solve_normal_form` — N-player games ``[*B, N, A1, ..., AN]``: pure equilibria, else a
   fictitious-play ε-equilibrium with its gap.
+- :func:`solve_polymatrix` — N-player polymatrix games (``utility [*B, N, A]`` plus
+  ``pairwise [*B, N, N, A, A]``): pure equilibria (exact enumeration for small joint spaces,
+  best-response dynamics otherwise), else a fictitious-play ε-equilibrium, every profile verified
+  by :func:`polymatrix_gap`.
 - :class:`NashValueOperator` — a no-grad TensorDict module mapping joint Q-values to Nash
   strategies and values (GT-RL, eq. 7 of the paper).
-- :class:`BimatrixSolution`, :class:`NormalFormSolution` — frozen results.
+- :class:`BimatrixSolution`, :class:`NormalFormSolution`, :class:`PolymatrixSolution` — frozen
+  results.
 - Tolerance constants: :data:`NASH_TOL`, :data:`TIE_TOL`, :data:`PIVOT_TOL`, :data:`RATIO_TOL`,
   :data:`MAX_PIVOTS`.
 """
 
 from .normal_form import solve_normal_form
 from .operator import NashValueOperator
+from .polymatrix import solve_polymatrix
+from .polymatrix_game import polymatrix_gap, polymatrix_to_normal_form
 from .pure import pure_equilibria
-from .result import BimatrixSolution, NormalFormSolution
+from .result import BimatrixSolution, NormalFormSolution, PolymatrixSolution
 from .solve import solve_bimatrix
 from .tolerances import (
     FICTITIOUS_PLAY_ITERS,
@@ -31,6 +38,10 @@ from .tolerances import (
 __all__ = [
     "solve_bimatrix",
     "solve_normal_form",
+    "solve_polymatrix",
+    "polymatrix_gap",
+    "polymatrix_to_normal_form",
+    "PolymatrixSolution",
     "NashValueOperator",
     "BimatrixSolution",
     "NormalFormSolution",

@@ -97,3 +97,49 @@ class NormalFormSolution:
         if self.converged.numel() == 0:
             return 1.0
         return float(self.converged.double().mean())
+
+
+@dataclass(frozen=True)
+class PolymatrixSolution:
+    """A verified strategy profile for each polymatrix game of a batch ``[*B]``.
+
+    Attributes:
+        strategies: ``[*B, N, A]``, each player's mixed strategy (non-negative, sums to 1).
+        values: ``[*B, N]``, each player's expected payoff under the profile.
+        nash_gap: ``[*B]``, the largest regret over players (best-response value minus current
+            value), in payoff units, computed from the payoffs by ``polymatrix_gap``.
+        converged: ``bool[*B]``, every player's regret is at most ``tol`` times its payoff range.
+            A ``False`` entry is *not* an equilibrium: it is the best profile found, with its gap.
+        pure: ``bool[*B]``, the profile is a verified pure equilibrium (one-hot and converged;
+            a least-regret pure profile returned without convergence is not flagged).
+        num_iter: ``int64[*B]``, best-response rounds (pure search) or the fictitious-play
+            iteration of the returned profile (0 when enumeration settled it).
+        exhaustive: ``True`` when pure equilibria were enumerated exactly (``A^N`` at most
+            ``enumerate_max``): then ``pure == False`` means the game has no pure equilibrium.
+            ``False``: best-response dynamics searched, and a pure equilibrium may be missed.
+        tol: relative Nash-gap tolerance used for ``converged``.
+        tie_tol: relative tie tolerance of the best responses.
+        max_iter: fictitious-play iteration cap.
+    """
+
+    strategies: torch.Tensor
+    values: torch.Tensor
+    nash_gap: torch.Tensor
+    converged: torch.Tensor
+    pure: torch.Tensor
+    num_iter: torch.Tensor
+    exhaustive: bool
+    tol: float
+    tie_tol: float
+    max_iter: int
+
+    @property
+    def residual(self) -> torch.Tensor:
+        """Alias of :attr:`nash_gap`."""
+        return self.nash_gap
+
+    def converged_frac(self) -> float:
+        """Fraction of games whose profile was verified."""
+        if self.converged.numel() == 0:
+            return 1.0
+        return float(self.converged.double().mean())

@@ -21,6 +21,12 @@ Values:
 - ``FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS = 6``: ``solve_bimatrix`` retries a game that failed
   verification with support enumeration only when both players have at most this many actions.
 - ``FICTITIOUS_PLAY_ITERS = 2000``: iterations of the N-player fictitious-play fallback.
+- ``POLYMATRIX_ENUMERATE_MAX = 4096``: ``solve_polymatrix`` enumerates pure equilibria exactly
+  when the joint space ``A^N`` has at most this many actions (3 x 15 actions: 3,375), else it runs
+  best-response dynamics.
+- ``POLYMATRIX_RANDOM_STARTS = 4``: random starts of those best-response dynamics (beside two
+  deterministic ones).
+- ``POLYMATRIX_BR_ROUNDS = 50``: best-response rounds per start.
 """
 
 from __future__ import annotations
@@ -33,6 +39,9 @@ MAX_PIVOTS: int = 2000
 SUPPORT_ENUMERATION_MAX_PAIRS: int = 70_000
 FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS: int = 6
 FICTITIOUS_PLAY_ITERS: int = 2000
+POLYMATRIX_ENUMERATE_MAX: int = 4096
+POLYMATRIX_RANDOM_STARTS: int = 4
+POLYMATRIX_BR_ROUNDS: int = 50
 
 __all__ = [
     "NASH_TOL",
@@ -43,4 +52,7 @@ __all__ = [
     "SUPPORT_ENUMERATION_MAX_PAIRS",
     "FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS",
     "FICTITIOUS_PLAY_ITERS",
+    "POLYMATRIX_ENUMERATE_MAX",
+    "POLYMATRIX_RANDOM_STARTS",
+    "POLYMATRIX_BR_ROUNDS",
 ]
