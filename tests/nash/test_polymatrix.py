@@ -28,7 +28,7 @@ def _random_games(g: int, n: int, a: int, seed: int, team: bool = False):
 
 
 def _full_regret(full: torch.Tensor, strategies: torch.Tensor) -> torch.Tensor:
-    """Reference max regret ``[G]`` of ``strategies [G, 3, A]`` in full games ``[G, 3, A, A, A]``."""
+    """Reference max regret ``[G]`` of ``strategies [G, 3, A]`` in games ``[G, 3, A, A, A]``."""
     s0, s1, s2 = strategies[:, 0], strategies[:, 1], strategies[:, 2]
     u0 = torch.einsum("gabc,gb,gc->ga", full[:, 0], s1, s2)
     u1 = torch.einsum("gabc,ga,gc->gb", full[:, 1], s0, s2)
