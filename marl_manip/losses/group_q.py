@@ -1,29 +1,55 @@
-"""The machinery shared by the group Q losses (:class:`IndependentQLoss`, :class:`NashQLoss`).
+"""The base of the group Q losses (:class:`IndependentQLoss`, :class:`NashQLoss`).
 
 Both wrap the Q network with a value stage (the greedy or the Nash state value) so that TorchRL's
 value estimators (TD(0), TD(1), TD(lambda)) can bootstrap through it, keep target parameters via
-``convert_to_functional``, and declare the same data keys. Subclasses hold the ``_AcceptedKeys`` and
-the loss itself.
+``convert_to_functional``, declare the same data keys, and turn a prediction and a target
+``[*B, n_agents, 1]`` into the same loss terms. :class:`GroupQLoss` holds all of that; a subclass
+holds its ``_AcceptedKeys``, its value stage and its ``forward``.
+
+A subclass:
+
+1. declares ``_AcceptedKeys`` with at least ``advantage``, ``value_target``, ``value``, ``action``,
+   ``priority``, ``reward``, ``done``, ``terminated``, ``steps_to_next_obs`` and
+   ``priority_weight`` (see :class:`~marl_manip.losses.IndependentQLoss`);
+2. calls ``super().__init__(loss_function=..., reduction=..., delay_value=...,
+   use_prioritized_weights=...)``, then :meth:`GroupQLoss._require_target` for a double-estimator
+   option, then :meth:`GroupQLoss._set_value_network` with its Q network and value stage;
+3. in ``forward``: clones the input shallowly, calls :meth:`GroupQLoss._prepare_group_flags`,
+   runs the Q network with :meth:`GroupQLoss._network_output`, checks the action with
+   :meth:`GroupQLoss._categorical_action` and :meth:`GroupQLoss._check_action_range`, asks
+   ``self.value_estimator.value_estimate`` for the target and returns
+   :meth:`GroupQLoss._td_output`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
-from tensordict import TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import ValueEstimatorBase
-
-from marl_manip.losses._utils import refresh_sequence_keys
 
 __all__ = ["GroupQLoss"]
 
 
 class GroupQLoss(LossModule):
-    """Base of the per-agent Q losses: ``value_network`` is
-    ``TensorDictSequential(q_net, value_stage)``."""
+    """Base of the per-agent Q losses: ``value_network = TensorDictSequential(q_net, value_stage)``.
+
+    Keyword Args:
+        loss_function (str): one of :attr:`LOSS_FUNCTIONS` (``"l1"``, ``"l2"``, ``"smooth_l1"``).
+        reduction (str): one of :attr:`REDUCTIONS` (``"none"``, ``"mean"``, ``"sum"``), applied
+            over the batch for each agent.
+        delay_value (bool): keep target parameters (``target_value_network_params``).
+        use_prioritized_weights (bool or "auto"): weight the loss by
+            ``tensor_keys.priority_weight`` when present.
+    """
+
+    LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+    REDUCTIONS = ("none", "mean", "sum")
 
     default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss"]
@@ -37,12 +63,70 @@ class GroupQLoss(LossModule):
     value_network_params: TensorDictParams
     target_value_network_params: TensorDictParams
 
+    def __init__(
+        self,
+        *,
+        loss_function: str,
+        reduction: str,
+        delay_value: bool,
+        use_prioritized_weights: str | bool,
+    ) -> None:
+        super().__init__()
+        if loss_function not in self.LOSS_FUNCTIONS:
+            raise ValueError(
+                f"loss_function={loss_function!r}; expected one of {self.LOSS_FUNCTIONS}."
+            )
+        if reduction not in self.REDUCTIONS:
+            raise ValueError(f"reduction={reduction!r}; expected one of {self.REDUCTIONS}.")
+        self.loss_function = loss_function
+        self.reduction = reduction
+        self.delay_value = delay_value
+        self.use_prioritized_weights = use_prioritized_weights
+        self._in_keys = None
+
+    def _require_target(self, option: str, enabled: bool) -> None:
+        """Raises a ValueError if the double-estimator ``option`` is on without target params."""
+        if enabled and not self.delay_value:
+            raise ValueError(f"{option}=True requires delay_value=True.")
+
+    def _set_value_network(
+        self, q_network: TensorDictModule, value_stage: TensorDictModuleBase
+    ) -> None:
+        """Registers ``TensorDictSequential(q_network, value_stage)`` as ``value_network``.
+
+        The value stage reads the Q network's output and writes ``tensor_keys.value``
+        ``[*B, n_agents, 1]``, the state value the estimator bootstraps on. Target parameters are
+        created when ``delay_value`` is set.
+        """
+        self.convert_to_functional(
+            TensorDictSequential(q_network, value_stage),
+            "value_network",
+            create_target_params=self.delay_value,
+        )
+
     # ----------------------------------------------------------------- keys
     def _forward_value_estimator_keys(self, **kwargs) -> None:
-        refresh_sequence_keys(self.value_network)  # the value stage reads tensor_keys
+        self._refresh_value_network_keys()  # the value stage reads tensor_keys
         if self._value_estimator is not None:
             self._value_estimator.set_keys(**self._estimator_keys())
         self._set_in_keys()
+
+    def _refresh_value_network_keys(self) -> None:
+        """Recomputes ``value_network``'s in/out keys after its stages changed theirs.
+
+        As ``TensorDictSequential`` computes them: the inputs no earlier stage writes, and every
+        stage's outputs (a key written twice counted at its last writer).
+        """
+        in_keys, out_keys = [], []
+        for stage in self.value_network.module:
+            for key in stage.in_keys:
+                if key not in out_keys + in_keys:
+                    in_keys.append(key)
+            out_keys += stage.out_keys
+        self.value_network.in_keys = in_keys
+        self.value_network.out_keys = [
+            key for i, key in enumerate(out_keys) if key not in out_keys[i + 1 :]
+        ]
 
     def _estimator_keys(self) -> dict:
         keys = self.tensor_keys
@@ -91,6 +175,7 @@ class GroupQLoss(LossModule):
         )
         return self
 
+    # ---------------------------------------------------------------- inputs
     def _network_output(
         self, tensordict: TensorDictBase, params: TensorDictBase, key: NestedKey
     ) -> torch.Tensor:
@@ -98,3 +183,168 @@ class GroupQLoss(LossModule):
         with params.to_module(self.value_network, preserve_module_state=False):
             self.value_network.module[0](tensordict)
         return tensordict.get(key)
+
+    def _prepare_group_flags(self, td: TensorDictBase, reward: torch.Tensor) -> None:
+        """Expands done/terminated (and ``steps_to_next_obs`` when present) to ``reward``'s shape.
+
+        ``td`` is a shallow copy of the input; ``reward`` is ``[*B, n_agents, 1]``.
+        """
+        keys = self.tensor_keys
+        _expand_group_flag(td, keys.done, reward.shape)
+        _expand_group_flag(td, keys.terminated, reward.shape, fallback=keys.done)
+        steps = td.get(keys.steps_to_next_obs, default=None)
+        root_steps = td.get(_leaf(keys.steps_to_next_obs), default=None)
+        steps = root_steps if steps is None else steps
+        if steps is not None:
+            lead = reward.shape[:-2]  # [*B]
+            if steps.shape in (lead, (*lead, 1)):  # root count, as MultiStep writes it
+                steps = steps.reshape(*lead, 1, 1)
+            td.set(keys.steps_to_next_obs, steps.expand(reward.shape))
+
+    def _categorical_action(self, action: torch.Tensor, group_shape) -> torch.Tensor:
+        """Returns integer actions ``[*B, n_agents]``; accepts a trailing singleton."""
+        key = self.tensor_keys.action
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise TypeError(
+                f"The action {key!r} has dtype {action.dtype}; expected integer (categorical) "
+                "actions [*B, n_agents]. One-hot actions are not supported."
+            )
+        if action.shape == (*group_shape, 1):
+            action = action.squeeze(-1)
+        self._check_shape(f"action {key!r}", action, tuple(group_shape), "[*B, n_agents]")
+        return action
+
+    def _check_action_range(self, action: torch.Tensor, n_actions: Sequence[int]) -> None:
+        """Raises a ValueError if ``action [*B, n_agents]`` leaves ``[0, A_i)`` for some agent."""
+        high = torch.tensor(tuple(n_actions), device=action.device)
+        if ((action < 0) | (action >= high)).any():
+            raise ValueError(
+                f"The action {self.tensor_keys.action!r} holds values outside [0, A_i) for "
+                f"n_actions={tuple(n_actions)}."
+            )
+
+    @staticmethod
+    def _check_shape(name: str, tensor: torch.Tensor, expected: tuple, layout: str) -> None:
+        """Raises a ValueError naming ``name`` if ``tensor.shape`` differs from ``expected``."""
+        if tuple(tensor.shape) != tuple(expected):
+            raise ValueError(
+                f"{name} has shape {tuple(tensor.shape)}, expected {tuple(expected)} ({layout})."
+            )
+
+    # ---------------------------------------------------------------- output
+    def _td_output(
+        self, tensordict: TensorDictBase, pred: torch.Tensor, target: torch.Tensor
+    ) -> TensorDict:
+        """Loss terms from ``pred`` and ``target`` ``[*B, n_agents, 1]``; writes the priority.
+
+        Returns ``"loss"`` (summed over agents), ``"q_values"`` and, unless ``reduction`` is
+        ``"none"``, ``"loss"`` and ``"td_error"`` ``[n_agents]`` in the reward key's group. The
+        priority ``tensor_keys.priority`` ``[*B]`` (squared TD error averaged over agents) is
+        written into ``tensordict``, the caller's input.
+        """
+        if target.shape != pred.shape:
+            raise ValueError(
+                f"The value target has shape {tuple(target.shape)} but the predicted Q has shape "
+                f"{tuple(pred.shape)}; both must be [*B, n_agents, 1]."
+            )
+        pred, target = pred.squeeze(-1), target.squeeze(-1)  # [*B, n_agents]
+        with torch.no_grad():
+            sq_err = (pred - target).pow(2)
+            tensordict.set(self.tensor_keys.priority, sq_err.mean(-1), inplace=True)
+        loss = distance_loss(pred, target, self.loss_function)
+        per_agent = self._reduce_per_agent(loss, tensordict)
+        n_agents = pred.shape[-1]
+        batch_dims = tuple(range(sq_err.ndim - 1))
+        out = TensorDict(
+            {
+                "loss": per_agent.sum(-1) if self.reduction != "none" else per_agent,
+                "q_values": pred.detach().mean(),
+            },
+            [],
+        )
+        if self.reduction != "none":
+            agents = TensorDict(
+                {"loss": per_agent, "td_error": sq_err.mean(batch_dims)}, [n_agents]
+            )
+            reward_key = self.tensor_keys.reward  # the per-agent terms go in its group
+            out.set(
+                reward_key[:-1]
+                if isinstance(reward_key, tuple) and len(reward_key) > 1
+                else "agents",
+                agents,
+            )
+        return out
+
+    def _reduce_per_agent(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        """Reduces ``loss [*B, n_agents]`` over the batch separately for each agent.
+
+        Returns ``loss`` unchanged (``[*B, n_agents]``) when ``reduction`` is ``"none"``,
+        otherwise a ``[n_agents]`` tensor. Masks and priority weights are applied by
+        :meth:`~torchrl.objectives.LossModule._reduce_loss`.
+        """
+        weights = self._maybe_get_priority_weight(tensordict)
+        if self.reduction == "none":
+            return self._reduce_loss(loss, tensordict, weights=weights)
+        return torch.stack(
+            [
+                self._reduce_loss(loss[..., k], tensordict, weights=weights)
+                for k in range(loss.shape[-1])
+            ]
+        )
+
+
+def _leaf(key: NestedKey) -> str:
+    return key if isinstance(key, str) else key[-1]
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+def _expand_group_flag(
+    tensordict: TensorDictBase,
+    key: NestedKey,
+    target_shape: torch.Size,
+    *,
+    fallback: NestedKey | None = None,
+) -> None:
+    """Writes ``("next", *key)`` expanded to ``target_shape`` (the per-agent reward shape).
+
+    Done and terminated flags may sit at the root (``[*B, 1]``) or in the agent group
+    (``[*B, n_agents, 1]``). The flag is read from ``("next", *key)``; where that entry is
+    missing, from the root entry with the same leaf name; where that is missing too, from
+    ``("next", *fallback)`` (terminated falls back on done, as in TorchRL's estimators).
+    The expanded flag is written back at ``("next", *key)`` of ``tensordict``, which must be
+    a (shallow) copy of the user's data.
+
+    Raises:
+        KeyError: if none of the candidate entries is present.
+        ValueError: if the flag cannot be broadcast to ``target_shape``.
+    """
+    key = _as_tuple(key)
+    candidates = [("next", *key), ("next", key[-1])]
+    if fallback is not None:
+        fallback = _as_tuple(fallback)
+        candidates += [("next", *fallback), ("next", fallback[-1])]
+    flag = None
+    for candidate in candidates:
+        flag = tensordict.get(candidate, default=None)
+        if flag is not None:
+            break
+    if flag is None:
+        raise KeyError(
+            f"None of the entries {candidates} is present in the input tensordict; "
+            "the loss needs a done/terminated flag at the root ([*B, 1]) or in the agent "
+            "group ([*B, n_agents, 1])."
+        )
+    n_lead = len(target_shape) - 2  # [*B]
+    if flag.ndim == n_lead + 1:  # root flag [*B, 1]: insert the agent dim
+        flag = flag.unsqueeze(-2)
+    try:
+        flag = flag.expand(target_shape)
+    except RuntimeError as err:
+        raise ValueError(
+            f"The flag {candidate} has shape {tuple(flag.shape)}, which cannot be expanded to "
+            f"the per-agent reward shape {tuple(target_shape)} ([*B, n_agents, 1])."
+        ) from err
+    tensordict.set(("next", *key), flag)

@@ -6,21 +6,35 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential, dispatch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives.utils import distance_loss
 
-from marl_manip.losses._utils import (
-    GreedyStateValue,
-    check_action_range,
-    check_shape,
-    expand_group_flag,
-    reduce_per_agent,
-)
 from marl_manip.losses.group_q import GroupQLoss
 
-LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
-REDUCTIONS = ("none", "mean", "sum")
+
+class GreedyStateValue(TensorDictModuleBase):
+    """Writes ``max_a Q^k(s, a)`` of a per-agent Q ``[*B, n_agents, A]`` as ``[*B, n_agents, 1]``.
+
+    The keys are read from the owning loss's ``tensor_keys`` at call time, so that
+    ``set_keys`` on the loss rewires this stage too.
+    """
+
+    def __init__(self, tensor_keys) -> None:
+        super().__init__()
+        self._keys = tensor_keys
+
+    @property
+    def in_keys(self):
+        return [self._keys.action_value]
+
+    @property
+    def out_keys(self):
+        return [self._keys.value]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        q = tensordict.get(self._keys.action_value)
+        tensordict.set(self._keys.value, q.max(dim=-1, keepdim=True).values)
+        return tensordict
 
 
 class IndependentQLoss(GroupQLoss):
@@ -152,20 +166,16 @@ class IndependentQLoss(GroupQLoss):
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
-        super().__init__()
-        _check_options(loss_function, reduction, delay_value, double_dqn)
-        self.loss_function = loss_function
-        self.reduction = reduction
-        self.delay_value = delay_value
-        self.double_dqn = double_dqn
-        self.use_prioritized_weights = use_prioritized_weights
-        self._in_keys = None
-        # Q network, then the greedy stage: the estimator's value network is the pair.
-        self.convert_to_functional(
-            TensorDictSequential(value_network, GreedyStateValue(self.tensor_keys)),
-            "value_network",
-            create_target_params=self.delay_value,
+        super().__init__(
+            loss_function=loss_function,
+            reduction=reduction,
+            delay_value=delay_value,
+            use_prioritized_weights=use_prioritized_weights,
         )
+        self._require_target("double_dqn", double_dqn)
+        self.double_dqn = double_dqn
+        # Q network, then the greedy stage: the estimator's value network is the pair.
+        self._set_value_network(value_network, GreedyStateValue(self.tensor_keys))
 
     # -------------------------------------------------------------- forward
     def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
@@ -176,17 +186,17 @@ class IndependentQLoss(GroupQLoss):
         """Computes the per-agent TD loss on ``tensordict`` (see the class docstring for keys)."""
         td = tensordict.clone(False)
         reward = td.get(("next", self.tensor_keys.reward))
-        prepare_group_flags(td, self.tensor_keys, reward)
+        self._prepare_group_flags(td, reward)
         q = self._q_values(td, self.value_network_params)  # [*B, n_agents, A]
         action = tensordict.get(self.tensor_keys.action)
-        check_shape(
+        self._check_shape(
             f"Q values {self.tensor_keys.action_value!r}",
             q,
             (*reward.shape[:-1], q.shape[-1]),
             "[*B, n_agents, A], matching the reward's [*B, n_agents, 1]",
         )
-        action = _categorical_action(action, reward.shape[:-1], self.tensor_keys.action)
-        check_action_range(action, (q.shape[-1],) * action.shape[-1], self.tensor_keys.action)
+        action = self._categorical_action(action, reward.shape[:-1])
+        self._check_action_range(action, (q.shape[-1],) * action.shape[-1])
         pred = q.gather(-1, action.unsqueeze(-1))  # [*B, n_agents, 1]
 
         next_value = None
@@ -199,76 +209,4 @@ class IndependentQLoss(GroupQLoss):
         target = self.value_estimator.value_estimate(
             td, target_params=self.target_value_network_params, next_value=next_value
         )
-        return _td_output(self, tensordict, pred, target)
-
-
-def prepare_group_flags(td: TensorDictBase, keys, reward: torch.Tensor) -> None:
-    """Expands done/terminated (and ``steps_to_next_obs`` when present) to ``reward``'s shape."""
-    expand_group_flag(td, keys.done, reward.shape)
-    expand_group_flag(td, keys.terminated, reward.shape, fallback=keys.done)
-    steps = td.get(keys.steps_to_next_obs, default=None)
-    root_steps = td.get(_leaf(keys.steps_to_next_obs), default=None)
-    steps = root_steps if steps is None else steps
-    if steps is not None:
-        lead = reward.shape[:-2]  # [*B]
-        if steps.shape in (lead, (*lead, 1)):  # root count, as MultiStep writes it
-            steps = steps.reshape(*lead, 1, 1)
-        td.set(keys.steps_to_next_obs, steps.expand(reward.shape))
-
-
-def _leaf(key: NestedKey) -> str:
-    return key if isinstance(key, str) else key[-1]
-
-
-def _categorical_action(action: torch.Tensor, group_shape, key) -> torch.Tensor:
-    """Returns integer actions ``[*B, n_agents]``; accepts a trailing singleton."""
-    if action.dtype.is_floating_point or action.dtype == torch.bool:
-        raise TypeError(
-            f"The action {key!r} has dtype {action.dtype}; expected integer (categorical) "
-            "actions [*B, n_agents]. One-hot actions are not supported."
-        )
-    if action.shape == (*group_shape, 1):
-        action = action.squeeze(-1)
-    check_shape(f"action {key!r}", action, tuple(group_shape), "[*B, n_agents]")
-    return action
-
-
-def _check_options(loss_function, reduction, delay_value, double_dqn) -> None:
-    if loss_function not in LOSS_FUNCTIONS:
-        raise ValueError(f"loss_function={loss_function!r}; expected one of {LOSS_FUNCTIONS}.")
-    if reduction not in REDUCTIONS:
-        raise ValueError(f"reduction={reduction!r}; expected one of {REDUCTIONS}.")
-    if double_dqn and not delay_value:
-        raise ValueError("double_dqn=True requires delay_value=True.")
-
-
-def _td_output(loss_module, tensordict, pred, target) -> TensorDict:
-    """Loss terms from ``pred`` and ``target`` ``[*B, n_agents, 1]``; writes the priority."""
-    if target.shape != pred.shape:
-        raise ValueError(
-            f"The value target has shape {tuple(target.shape)} but the predicted Q has shape "
-            f"{tuple(pred.shape)}; both must be [*B, n_agents, 1]."
-        )
-    pred, target = pred.squeeze(-1), target.squeeze(-1)  # [*B, n_agents]
-    with torch.no_grad():
-        sq_err = (pred - target).pow(2)
-        tensordict.set(loss_module.tensor_keys.priority, sq_err.mean(-1), inplace=True)
-    loss = distance_loss(pred, target, loss_module.loss_function)
-    per_agent = reduce_per_agent(loss_module, loss, tensordict)
-    n_agents = pred.shape[-1]
-    batch_dims = tuple(range(sq_err.ndim - 1))
-    out = TensorDict(
-        {
-            "loss": per_agent.sum(-1) if loss_module.reduction != "none" else per_agent,
-            "q_values": pred.detach().mean(),
-        },
-        [],
-    )
-    if loss_module.reduction != "none":
-        agents = TensorDict({"loss": per_agent, "td_error": sq_err.mean(batch_dims)}, [n_agents])
-        reward_key = loss_module.tensor_keys.reward  # the per-agent terms go in its group
-        out.set(
-            reward_key[:-1] if isinstance(reward_key, tuple) and len(reward_key) > 1 else "agents",
-            agents,
-        )
-    return out
+        return self._td_output(tensordict, pred, target)

@@ -8,17 +8,10 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential, dispatch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 
-from marl_manip.losses._utils import check_action_range
 from marl_manip.losses.group_q import GroupQLoss
-from marl_manip.losses.independent_q import (
-    _categorical_action,
-    _check_options,
-    _td_output,
-    prepare_group_flags,
-)
 from marl_manip.modules.joint_q import MAX_JOINT_ACTIONS, joint_action_count
 from marl_manip.modules.stage_game import expected_payoffs, solve_stage_games
 from marl_manip.nash import NashValueOperator
@@ -210,23 +203,19 @@ class NashQLoss(GroupQLoss):
         use_prioritized_weights: str | bool = "auto",
         max_joint_actions: int = MAX_JOINT_ACTIONS,
     ) -> None:
-        super().__init__()
-        _check_options(loss_function, reduction, delay_value, double_nash)
-        self.loss_function = loss_function
-        self.reduction = reduction
-        self.delay_value = delay_value
+        super().__init__(
+            loss_function=loss_function,
+            reduction=reduction,
+            delay_value=delay_value,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        self._require_target("double_nash", double_nash)
         self.double_nash = double_nash
-        self.use_prioritized_weights = use_prioritized_weights
         self.max_joint_actions = max_joint_actions
-        self._in_keys = None
         stage = NashStateValue(operator, self.tensor_keys)
         # Kept out of the registered submodules: the operator holds no parameters.
         self.__dict__["nash_stage"] = stage
-        self.convert_to_functional(
-            TensorDictSequential(value_network, stage),
-            "value_network",
-            create_target_params=self.delay_value,
-        )
+        self._set_value_network(value_network, stage)
 
     # -------------------------------------------------------------- forward
     def _joint_q(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
@@ -252,14 +241,12 @@ class NashQLoss(GroupQLoss):
         td = tensordict.clone(False)
         reward = td.get(("next", self.tensor_keys.reward))
         group_shape = reward.shape[:-1]  # [*B, n_agents]
-        prepare_group_flags(td, self.tensor_keys, reward)
+        self._prepare_group_flags(td, reward)
         q = self._joint_q(td, self.value_network_params)  # [*B, N, A_1..A_N]
         self._check_joint_q(q, group_shape)
-        action = _categorical_action(
-            tensordict.get(self.tensor_keys.action), group_shape, self.tensor_keys.action
-        )
+        action = self._categorical_action(tensordict.get(self.tensor_keys.action), group_shape)
         n_actions = q.shape[len(group_shape) :]
-        check_action_range(action, n_actions, self.tensor_keys.action)
+        self._check_action_range(action, n_actions)
         # flat joint-action index sum_i a_i * prod_{j>i} A_j, the same for every agent k
         strides = torch.tensor(
             [math.prod(n_actions[i + 1 :]) for i in range(len(n_actions))], device=action.device
@@ -280,7 +267,7 @@ class NashQLoss(GroupQLoss):
         target = self.value_estimator.value_estimate(
             td, target_params=self.target_value_network_params, next_value=next_value
         )
-        out = _td_output(self, tensordict, pred, target)
+        out = self._td_output(tensordict, pred, target)
         out.set("nash", self._diagnostics(stage))
         return out
 
