@@ -1,4 +1,4 @@
-"""Batched forward kinematics in torch, read from a compiled ``MjModel``: the kinematic env's physics.
+"""Batched forward kinematics in torch, read from a compiled ``MjModel``: kinematic-mode physics.
 
 Each end-effector site hangs at the end of a serial chain of bodies from the world. A hinge (or
 slide) joint's transform in its body's frame is affine in ``(sin q, 1 - cos q)`` (or ``q``):
@@ -6,9 +6,9 @@ slide) joint's transform in its body's frame is affine in ``(sin q, 1 - cos q)``
 absorb the body offsets (``body_pos``, ``body_quat``), the joint's axis and anchor
 (``jnt_axis``, ``jnt_pos``) and its reference ``qpos0``, exactly as ``mj_kinematics`` composes
 them; the site offset (``site_pos``) is the point the last link carries. The site position is
-then ``T_0(q_0) (T_1(q_1) (... (T_{L-1}(q_{L-1}) site)))``, evaluated from the tip: per link one
-batched ``[9, 3] @ [3, B]`` product per arm (``baddbmm``) and two fused multiply-adds. No per-instance
-Python, no NumPy: everything stays on the device the module was built on.
+then ``T_0(q_0) (T_1(q_1) (... (T_{L-1}(q_{L-1}) site)))``, evaluated from the tip: per link
+one batched ``[9, 3] @ [3, B]`` product per arm (``baddbmm``) and two fused multiply-adds. No
+per-instance Python, no NumPy: everything stays on the device the module was built on.
 
 Shapes: ``*B`` batch dims, ``N`` sites (arms), ``J`` joints per arm.
 """
