@@ -1,7 +1,7 @@
-"""Many ``MjData`` of one compiled scene, stepped in a tight loop: the physics of the batched env.
+"""Many ``MjData`` of one compiled scene: the physics behind the batched env in dynamic mode.
 
-The env's per-step Python work is one loop over the physics instances; everything else (actions,
-noise, rewards, success) is batched torch. Arrays cross the loop as preallocated NumPy buffers.
+Arrays cross to the caller as NumPy float64 buffers; the end effectors come from the env's torch
+forward kinematics of the joints returned here.
 """
 
 from __future__ import annotations
@@ -26,13 +26,10 @@ class BatchedPhysics:
         model: the compiled scene.
         num_envs: number of physics instances ``B``.
         arm_qpos_adr: ``[N*J]`` qpos addresses of the arm joints, robot-major.
-        arm_dof_adr: ``[N*J]`` dof addresses of the same joints.
-        ee_site_ids: ``[N]`` site ids of the end effectors.
         arm_actuator_ids: ``[N*J]`` actuator ids, same order as the joints.
-        object_qpos_adr: qpos address of the object's free joint (``-1``: none, kinematic scenes).
+        object_qpos_adr: qpos address of the object's free joint (``-1``: none).
 
-    Buffers exchanged with the caller are NumPy float64: joints ``[B, N*J]``, end effectors
-    ``[B, N, 3]``.
+    Buffers exchanged with the caller are NumPy float64: joints ``[B, N*J]``.
     """
 
     def __init__(
@@ -41,8 +38,6 @@ class BatchedPhysics:
         num_envs: int,
         *,
         arm_qpos_adr: np.ndarray,
-        arm_dof_adr: np.ndarray,
-        ee_site_ids: np.ndarray,
         arm_actuator_ids: np.ndarray,
         object_qpos_adr: int = -1,
     ) -> None:
@@ -52,44 +47,9 @@ class BatchedPhysics:
         self.num_envs = num_envs
         self.datas = [mujoco.MjData(model) for _ in range(num_envs)]
         self._qadr = np.asarray(arm_qpos_adr)
-        self._dadr = np.asarray(arm_dof_adr)
-        self._sites = np.asarray(ee_site_ids)
         self._act = np.asarray(arm_actuator_ids)
         self._obj = int(object_qpos_adr)
-        # Where the arm joints are the whole qpos (kinematic scenes), whole-array copies are cheaper
-        # than fancy indexing.
-        self._qpos_is_arms = np.array_equal(self._qadr, np.arange(model.nq))
         self._ctrl_is_arms = np.array_equal(self._act, np.arange(model.nu))
-        self._sites_contiguous = np.array_equal(
-            self._sites, np.arange(self._sites[0], self._sites[0] + len(self._sites))
-        )
-        self.end_effectors = np.zeros((num_envs, len(self._sites), 3))
-        # NumPy views into each MjData's buffers, made once (attribute access costs more than
-        # a copy).
-        self._qpos_views = [data.qpos for data in self.datas]
-        s0 = int(self._sites[0])
-        self._site_views = [data.site_xpos[s0 : s0 + len(self._sites)] for data in self.datas]
-
-    # ------------------------------------------------------------------ kinematic mode
-    def set_joints(self, q: np.ndarray, env_ids=None) -> None:
-        """Write arm joint angles ``q [B, N*J]`` (rows ``env_ids`` if given), zero their velocities,
-        and recompute forward kinematics (``mj_kinematics``) into :attr:`end_effectors`."""
-        model, ee = self.model, self.end_effectors
-        kinematics = mujoco.mj_kinematics
-        ids = range(self.num_envs) if env_ids is None else env_ids
-        if self._qpos_is_arms and self._sites_contiguous:  # the hot path of kinematic scenes
-            qpos, sites = self._qpos_views, self._site_views
-            for i in ids:
-                qpos[i][:] = q[i]
-                kinematics(model, self.datas[i])
-                ee[i] = sites[i]
-            return
-        for i in ids:
-            data = self.datas[i]
-            data.qpos[self._qadr] = q[i]
-            data.qvel[self._dadr] = 0.0
-            kinematics(model, data)
-            ee[i] = data.site_xpos[self._sites]
 
     # ------------------------------------------------------------------ dynamic mode
     def step_servos(self, ctrl: np.ndarray, substeps: int, active: np.ndarray) -> np.ndarray:
@@ -110,14 +70,7 @@ class BatchedPhysics:
                 mujoco.mj_step(model, data)
             after = sum(data.warning[w].number for w in _FAILURE_WARNINGS)
             failed[i] = after != before or not np.isfinite(data.qpos).all()
-        self.read_end_effectors()
         return failed
-
-    def read_end_effectors(self) -> np.ndarray:
-        """Refresh and return :attr:`end_effectors` ``[B, N, 3]`` from the current ``site_xpos``."""
-        for i, data in enumerate(self.datas):
-            self.end_effectors[i] = data.site_xpos[self._sites]
-        return self.end_effectors
 
     def joints(self) -> np.ndarray:
         """Current arm joint angles ``[B, N*J]``."""
@@ -141,4 +94,3 @@ class BatchedPhysics:
             mujoco.mj_forward(self.model, data)
             for _ in range(settle_steps):  # the servos hold `q` against gravity meanwhile
                 mujoco.mj_step(self.model, data)
-            self.end_effectors[i] = data.site_xpos[self._sites]

@@ -42,6 +42,7 @@ from torchrl.envs import EnvBase
 
 from marl_manip.envs.batched_physics import BatchedPhysics
 from marl_manip.envs.carry_task import CarryConfig, CooperativeCarry
+from marl_manip.envs.kinematics import ForwardKinematics
 
 __all__ = ["CooperativeCarryEnv", "CarryKeys"]
 
@@ -76,7 +77,9 @@ class CooperativeCarryEnv(EnvBase):
         num_envs: batch size ``B`` (independent physics instances of one compiled scene).
         config: a :class:`~marl_manip.envs.carry_task.CarryConfig`; or pass its fields as keyword
             arguments (``robot="planar3", n_agents=3, dynamics="dynamic", reward="rs2", ...``).
-        device: where the output TensorDicts live (physics always runs on the CPU).
+        device: where the episode state lives and the outputs go (default: CPU). A kinematic step
+            runs there entirely (torch forward kinematics, no NumPy); dynamic mode steps MuJoCo on
+            the CPU and moves its joints there.
         seed: seeds the env's generator (initial joints, targets, noise).
 
     Raises:
@@ -108,41 +111,53 @@ class CooperativeCarryEnv(EnvBase):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.config = _make_config(config, config_kwargs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.task = CooperativeCarry(self.config)
+        self._device = torch.device("cpu") if self.device is None else self.device
+        self.task = CooperativeCarry(self.config).to(self._device)
         self._mj_physics = self.task.scene.compile()
         self._idx = self.task.scene.indices(self._mj_physics)
-        self.physics = BatchedPhysics(
-            self._mj_physics.model.ptr,
-            num_envs,
-            arm_qpos_adr=self._idx["qpos_adr"],
-            arm_dof_adr=self._idx["dof_adr"],
-            ee_site_ids=self._idx["ee_site_ids"],
-            arm_actuator_ids=self._idx["actuator_ids"],
-            object_qpos_adr=int(self._idx["object_qpos_adr"]),
+        # The end effectors come from torch forward kinematics in both modes; dynamic mode also
+        # keeps one MjData per instance (a kinematic one needs none: 14 MB each).
+        self._fk = ForwardKinematics(
+            self.model, self._idx["ee_site_ids"], self._idx["qpos_adr"], device=self._device
         )
+        self.physics: BatchedPhysics | None = None
+        if self.config.dynamics == "dynamic":
+            self.physics = BatchedPhysics(
+                self.model,
+                num_envs,
+                arm_qpos_adr=self._idx["qpos_adr"],
+                arm_actuator_ids=self._idx["actuator_ids"],
+                object_qpos_adr=int(self._idx["object_qpos_adr"]),
+            )
         n, j = self.task.n_agents, self.task.num_joints
         self.n_agents, self.num_actions = n, self.task.num_actions
-        self._generator = torch.Generator()
+        self._generator = torch.Generator(device=self._device)
         # No seed: draw one from torch's global RNG, so distinct envs differ and torch.manual_seed
         # still makes a program reproducible.
         self._generator.manual_seed(int(torch.randint(2**62, ())) if seed is None else seed)
-        # Episode state, [B, ...]; float64 on the CPU, next to the physics.
+        # Episode state, [B, ...], float64 on the env's device.
         self._q = self.task.home_qpos.expand(num_envs, n, j).clone()
         self._command = self._q.clone()  # dynamic mode: the servos' reference joints
-        self._ee = torch.from_numpy(self.physics.end_effectors)  # shares the physics buffer
-        # Placeholder targets until the first reset (drawn elsewhere: set_seed(s) must match
-        # seed=s).
-        self._targets = self.task.sample_targets(num_envs, torch.Generator().manual_seed(0))
-        self._steps = torch.zeros(num_envs, dtype=torch.int64)
-        self._failed = torch.zeros(num_envs, dtype=torch.bool)
-        self._agent_onehot = torch.eye(n, dtype=torch.float32).expand(num_envs, n, n)
+        self._ee = self._fk(self._q)
+        # Placeholder targets until the first reset (drawn apart: set_seed(s) must match seed=s).
+        self._targets = self.task.sample_targets(
+            num_envs, torch.Generator(device=self._device).manual_seed(0)
+        )
+        self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self._device)
+        self._failed = torch.zeros(num_envs, dtype=torch.bool, device=self._device)
+        self._agent_onehot = torch.eye(n, dtype=torch.float32, device=self._device).expand(
+            num_envs, n, n
+        )
         self._make_specs()
         self._renderer: mujoco.Renderer | None = None
+        self._render_data: mujoco.MjData | None = None  # kinematic mode: the rendered instance
         # Dynamic resets let the arms settle into the welds for this long before the episode starts.
-        self._settle_steps = round(_SETTLE_TIME / self._mj_physics.model.opt.timestep)
-        self._scratch = mujoco.MjData(
-            self.physics.model
-        )  # forward kinematics off the live instances
+        self._settle_steps = round(_SETTLE_TIME / self.model.opt.timestep)
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled scene (one ``MjModel`` shared by every instance)."""
+        return self._mj_physics.model.ptr
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -201,71 +216,63 @@ class CooperativeCarryEnv(EnvBase):
         if len(ids):
             q0 = self.task.sample_initial_joints(len(ids), self._generator)
             self._targets[ids] = self.task.sample_targets(len(ids), self._generator)
-            self._q[ids] = q0
             self._command[ids] = q0
             self._steps[ids] = 0
             self._failed[ids] = False
-            ids_np = ids.numpy()
-            if self.config.dynamics == "kinematic":
-                self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy(), ids_np)
-            else:
+            if self.physics is not None:
+                ids_np = ids.cpu().numpy()
                 self.physics.reset_instances(
                     ids_np,
-                    q0.reshape(len(ids), -1).numpy(),
+                    q0.reshape(len(ids), -1).cpu().numpy(),
                     self._free_object_poses(q0),
                     settle_steps=self._settle_steps,
                 )
-                self._q[ids] = torch.from_numpy(self.physics.joints()[ids_np]).view_as(q0)
+                q0 = torch.from_numpy(self.physics.joints()[ids_np]).to(self._device).view_as(q0)
+            self._q[ids] = q0
+            self._ee[ids] = self._fk(q0)
         no = torch.zeros_like(mask)
         return self._output(None, no, no, no)
 
     def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor:
         if tensordict is None:
-            return torch.ones(self.batch_size[0], dtype=torch.bool)
+            return torch.ones(self.batch_size[0], dtype=torch.bool, device=self._device)
         root = tensordict.get(KEYS.reset, None)
         if root is not None:
-            return root.reshape(self.batch_size[0], -1).any(-1).cpu()
+            return root.reshape(self.batch_size[0], -1).any(-1).to(self._device)
         group = tensordict.get((KEYS.group, KEYS.reset), None)
         if group is not None:
-            return group.reshape(self.batch_size[0], -1).any(-1).cpu()
-        return torch.ones(self.batch_size[0], dtype=torch.bool)
+            return group.reshape(self.batch_size[0], -1).any(-1).to(self._device)
+        return torch.ones(self.batch_size[0], dtype=torch.bool, device=self._device)
 
     def _free_object_poses(self, q0: torch.Tensor) -> np.ndarray:
         """Object pose ``[len, 7]`` matching the end effectors at joints ``q0 [len, N, J]``."""
-        data = self._scratch
+        ee = self._fk(q0).cpu().numpy()
         out = np.zeros((len(q0), 7))
-        for row, q in enumerate(q0.reshape(len(q0), -1).numpy()):
-            data.qpos[self._idx["qpos_adr"]] = q
-            mujoco.mj_kinematics(self.physics.model, data)
-            self.task.object_pose(
-                data.site_xpos[self._idx["ee_site_ids"]], out[row, :3], out[row, 3:]
-            )
+        for row in range(len(q0)):
+            self.task.object_pose(ee[row], out[row, :3], out[row, 3:])
         return out
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         actions = self._check_actions(tensordict.get(KEYS.action, None))
-        if self.config.dynamics == "kinematic":
+        if self.physics is None:
             self._q = self.task.next_joints(self._q, actions, self._generator)
-            self.physics.set_joints(self._q.view(self.batch_size[0], -1).numpy())
         else:
-            ee_before, q_before = self._ee.clone(), self._q.clone()
             # The servo reference integrates the increments (as a joint position controller does);
             # the state is the measured joints.
             self._command = self.task.next_joints(self._command, actions, self._generator)
             failed = self.physics.step_servos(
-                self._command.view(self.batch_size[0], -1).numpy(),
+                self._command.view(self.batch_size[0], -1).cpu().numpy(),
                 self.config.substeps,
-                (~self._failed).numpy(),
+                (~self._failed).cpu().numpy(),
             )
-            self._failed |= torch.from_numpy(failed)
-            self._q = torch.from_numpy(self.physics.joints()).view_as(self._q)
-            if self._failed.any():
-                # A diverged instance keeps its last valid state and its episode is cut there
-                # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
-                # from a finite state.
-                self._ee[self._failed] = ee_before[self._failed]
-                self._q[self._failed] = q_before[self._failed]
+            self._failed |= torch.from_numpy(failed).to(self._device)
+            q = torch.from_numpy(self.physics.joints()).to(self._device).view_as(self._q)
+            # A diverged instance keeps its last valid state and its episode is cut there
+            # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
+            # from a finite state.
+            self._q = torch.where(self._failed[:, None, None], self._q, q)
+        self._ee = self._fk(self._q)
         self._steps += 1
         rewards, success = self.task.evaluate(self._ee, self._targets)
         success = success & ~self._failed
@@ -286,9 +293,10 @@ class CooperativeCarryEnv(EnvBase):
             )
         if actions.dtype.is_floating_point or actions.dtype in (torch.bool, torch.complex64):
             raise ValueError(f"{KEYS.action} must be an integer tensor, got dtype {actions.dtype}")
-        actions = actions.to("cpu", torch.int64)
-        bad = (actions < 0) | (actions >= self.num_actions)
-        if bad.any():
+        actions = actions.to(self._device, torch.int64)
+        low, high = torch.aminmax(actions)
+        if low < 0 or high >= self.num_actions:
+            bad = (actions < 0) | (actions >= self.num_actions)
             env, agent = (int(i) for i in torch.nonzero(bad)[0])
             raise ValueError(
                 f"action {int(actions[env, agent])} of env {env}, agent {agent} is out of range; "
@@ -315,7 +323,7 @@ class CooperativeCarryEnv(EnvBase):
             KEYS.truncated: per_agent(truncated),
         }
         if rewards is None:
-            system = torch.zeros(b, 1)
+            system = torch.zeros(b, 1, device=self._device)
         else:
             group["reward"] = rewards.to(torch.float32).unsqueeze(-1)
             system = group["reward"].sum(1)
@@ -331,8 +339,9 @@ class CooperativeCarryEnv(EnvBase):
                 KEYS.truncated: truncated,
             },
             batch_size=self.batch_size,
+            device=self.device,
         )
-        return out if self.device is None or self.device.type == "cpu" else out.to(self.device)
+        return out
 
     # ------------------------------------------------------------------ privileged views
     @property
@@ -361,7 +370,14 @@ class CooperativeCarryEnv(EnvBase):
         """
         if not 0 <= env_index < self.batch_size[0]:
             raise ValueError(f"env_index must be in [0, {self.batch_size[0]}), got {env_index}")
-        model, data = self.physics.model, self.physics.datas[env_index]
+        model = self.model
+        if self.physics is not None:
+            data = self.physics.datas[env_index]
+        else:
+            if self._render_data is None:
+                self._render_data = mujoco.MjData(model)
+            data = self._render_data
+            data.qpos[self._idx["qpos_adr"]] = self._q[env_index].reshape(-1).cpu().numpy()
         if self._renderer is None or (self._renderer.height, self._renderer.width) != (
             height,
             width,
@@ -378,14 +394,14 @@ class CooperativeCarryEnv(EnvBase):
                     "(marl_manip sets egl "
                     "when it is imported first; import it before torchrl or dm_control)."
                 ) from err
-        if self.config.dynamics == "kinematic":
+        if self.physics is None:
             self.task.object_pose(
-                self._ee[env_index].numpy(), data.mocap_pos[0], data.mocap_quat[0]
+                self._ee[env_index].cpu().numpy(), data.mocap_pos[0], data.mocap_quat[0]
             )
         for k, site in enumerate(self.task.target_sites):
-            model.site_pos[self._mj_physics.bind(site).element_id] = self._targets[
-                env_index, k
-            ].numpy()
+            model.site_pos[self._mj_physics.bind(site).element_id] = (
+                self._targets[env_index, k].cpu().numpy()
+            )
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         mujoco.mj_camlight(model, data)  # camera and light poses: mj_kinematics leaves them stale

@@ -215,12 +215,23 @@ class CooperativeCarry(composer.Task):
     def root_entity(self) -> composer.Arena:
         return self.scene.arena
 
+    def to(self, device: torch.device | str) -> CooperativeCarry:
+        """Move the tensors of the batched task logic to ``device`` (in place; returns ``self``).
+        The methods below then compute there, given inputs and a ``torch.Generator`` there."""
+        for name in ("increments", "home_qpos", "joint_low", "joint_high", "home_end_effectors"):
+            setattr(self, name, getattr(self, name).to(device))
+        self._kappas, self._fixed_target = self._kappas.to(device), self._fixed_target.to(device)
+        return self
+
     # ------------------------------------------------------------------ batched task logic
     def sample_initial_joints(self, batch: int, generator: torch.Generator) -> torch.Tensor:
         """``home + U(-init_noise, init_noise)``, clipped to the joint ranges: ``[batch, N, J]``
         float64."""
         u = torch.rand(
-            (batch, self.n_agents, self.num_joints), generator=generator, dtype=torch.float64
+            (batch, self.n_agents, self.num_joints),
+            generator=generator,
+            dtype=torch.float64,
+            device=generator.device,
         )
         q = self.home_qpos + self.config.init_noise * (2 * u - 1)
         return torch.minimum(torch.maximum(q, self.joint_low), self.joint_high)
@@ -230,8 +241,11 @@ class CooperativeCarry(composer.Task):
         motion)."""
         if self.config.target == "fixed":
             return self._fixed_target.expand(batch, -1, -1).clone()
-        u = 2 * torch.rand((batch, 5), generator=generator, dtype=torch.float64) - 1
-        trans = u[:, :3] * torch.tensor(_RANDOM_TRANSLATION, dtype=torch.float64)
+        u = torch.rand(
+            (batch, 5), generator=generator, dtype=torch.float64, device=generator.device
+        )
+        u = 2 * u - 1
+        trans = u[:, :3] * torch.tensor(_RANDOM_TRANSLATION, dtype=torch.float64, device=u.device)
         yaw, pitch = u[:, 3] * _RANDOM_YAW, u[:, 4] * _RANDOM_PITCH
         if self.scene.planar:
             # Arms in vertical planes through the centre: keep every grasp point in its arm's plane.
@@ -259,7 +273,8 @@ class CooperativeCarry(composer.Task):
         cfg = self.config
         q = q + self.increments[actions] * (cfg.delta * cfg.dt)
         if cfg.noise_std > 0:
-            q = q + cfg.noise_std * torch.randn(q.shape, generator=generator, dtype=q.dtype)
+            noise = torch.randn(q.shape, generator=generator, dtype=q.dtype, device=q.device)
+            q = q + cfg.noise_std * noise
         return q.clamp_(self.joint_low, self.joint_high)
 
     def evaluate(

@@ -45,7 +45,7 @@ class ForwardKinematics:
         >>> from marl_manip.envs import CooperativeCarryEnv
         >>> env = CooperativeCarryEnv(num_envs=4, robot="planar3", seed=0)
         >>> _ = env.reset()
-        >>> fk = ForwardKinematics(env.physics.model, env._idx["ee_site_ids"], env._idx["qpos_adr"])
+        >>> fk = ForwardKinematics(env.model, env._idx["ee_site_ids"], env._idx["qpos_adr"])
         >>> ee = fk(env.joints)  # [4, 2, 3]
         >>> bool(torch.allclose(ee, env.end_effectors, atol=1e-9))
         True

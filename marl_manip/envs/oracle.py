@@ -46,20 +46,26 @@ class JacobianOracle:
         step = task.config.delta * task.config.dt
         self._moves = task.increments * step  # [A, J]
         self._dofs = env._idx["dof_adr"].reshape(task.n_agents, task.num_joints)
+        self._qpos = env._idx["qpos_adr"]
         self._sites = env._idx["ee_site_ids"]
-        self._jac = np.zeros((3, env.physics.model.nv))
+        self._data = mujoco.MjData(env.model)  # the arms at each instance's joints, in turn
+        self._jac = np.zeros((3, env.model.nv))
 
     def jacobians(self) -> torch.Tensor:
-        """End-effector Jacobians w.r.t. each robot's own joints: ``[B, N, 3, J]`` float64."""
-        model, env = self.env.physics.model, self.env
+        """End-effector Jacobians w.r.t. each robot's own joints: ``[B, N, 3, J]`` float64, on the
+        env's device."""
+        env, model, data = self.env, self.env.model, self._data
+        joints = env.joints
+        q = joints.reshape(env.batch_size[0], -1).cpu().numpy()
         out = np.zeros((env.batch_size[0], env.n_agents, 3, env.task.num_joints))
-        for b, data in enumerate(env.physics.datas):
+        for b in range(len(q)):
+            data.qpos[self._qpos] = q[b]
             mujoco.mj_kinematics(model, data)
             mujoco.mj_comPos(model, data)  # mj_jacSite reads cdof and subtree_com
             for k, site in enumerate(self._sites):
                 mujoco.mj_jacSite(model, data, self._jac, None, int(site))
                 out[b, k] = self._jac[:, self._dofs[k]]
-        return torch.from_numpy(out)
+        return torch.from_numpy(out).to(joints.device)
 
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         env, task = self.env, self.env.task

@@ -100,7 +100,7 @@ def test_joint_limits_hold_when_driven_against_them():
     env = CooperativeCarryEnv(
         num_envs=2, seed=0, robot="planar3", noise_std=0.0, delta=2.0, horizon=200
     )
-    model = env.physics.model
+    model = env.model
     high = float(model.jnt_range[0, 1])  # arm0/joint0, read from the compiled MuJoCo model
     low = float(model.jnt_range[3, 0])  # arm1/joint0
     td = env.reset()
@@ -120,7 +120,7 @@ def test_joint_limits_hold_under_noise():
     env = CooperativeCarryEnv(
         num_envs=4, seed=1, robot="planar3", noise_std=0.05, delta=2.0, horizon=200
     )
-    rng = torch.from_numpy(env.physics.model.jnt_range.reshape(2, 3, 2))
+    rng = torch.from_numpy(env.model.jnt_range.reshape(2, 3, 2))
     td = env.reset()
     actions = torch.tensor([[1, 2]]).expand(4, 2)
     for t in range(50):
@@ -164,7 +164,7 @@ def test_no_noise_and_noop_keeps_joints_fixed():
 def independent_end_effectors(env: CooperativeCarryEnv) -> torch.Tensor:
     """Forward kinematics of ``env.joints`` on a fresh ``MjData`` of the env's model:
     ``[B, N, 3]``."""
-    model = env.physics.model
+    model = env.model
     data = mujoco.MjData(model)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, i) for i in range(model.njnt)]
     out = torch.zeros(env.batch_size[0], env.n_agents, 3, dtype=torch.float64)

@@ -7,11 +7,14 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from torchrl.envs.utils import step_mdp
 
+from marl_manip.envs import CarryKeys, CooperativeCarryEnv
 from marl_manip.envs.kinematics import ForwardKinematics
 from marl_manip.envs.robots import find_menagerie_sawyer_xml
 from marl_manip.envs.scene import build_carry_scene
 
+KEYS = CarryKeys()
 ATOL = 1e-9  # m; the issue asks for 1e-6, float64 products of unit quaternions reach ~1e-15
 
 
@@ -167,3 +170,48 @@ def test_rejects_chains_it_cannot_compute():
         ForwardKinematics(model, [0, 0], qpos_adr[:3])
     with pytest.raises(ValueError, match="dtype"):
         ForwardKinematics(model, sites, qpos_adr, dtype=torch.int64)
+
+
+# ---------------------------------------------------------------------- in the env
+
+
+@pytest.mark.parametrize("robot", ["sawyer", "planar3"])
+def test_env_rollout_matches_mujoco_kinematics(robot):
+    """Every step of a kinematic rollout (with resets) reports the end effectors, rewards and
+    success that ``mj_kinematics`` gives at its joints: the env's numbers are MuJoCo's."""
+    env = CooperativeCarryEnv(num_envs=6, robot=robot, seed=3, target="random", horizon=7)
+    model, sites, qpos_adr = env.model, env._idx["ee_site_ids"], env._idx["qpos_adr"]
+    gen = torch.Generator().manual_seed(0)
+    td = env.reset()
+    for t in range(20):  # three episodes per instance
+        td.set(KEYS.action, torch.randint(0, env.num_actions, (6, env.n_agents), generator=gen))
+        td = env.step(td)
+        ref = torch.from_numpy(mujoco_sites(model, sites, qpos_adr, env.joints.numpy()))
+        err = (env.end_effectors - ref).abs().max()
+        assert err < ATOL, f"step {t}: end effectors {err:.2e} m off mj_kinematics"
+        rewards, success = env.task.evaluate(ref, env.targets)
+        nxt = td["next"]
+        assert torch.allclose(nxt[KEYS.reward].squeeze(-1).double(), rewards, atol=1e-6)
+        assert torch.equal(nxt[KEYS.success].squeeze(-1), success), f"step {t}: success differs"
+        state = env.task.state(env.joints, ref, env.targets).float()
+        assert torch.allclose(nxt[KEYS.state], state, atol=1e-6), f"step {t}: state differs"
+        td = env.maybe_reset(step_mdp(td))
+
+
+def test_env_on_an_explicit_cpu_device_gives_the_same_rollout():
+    rollouts = []
+    for device in (None, "cpu"):
+        env = CooperativeCarryEnv(num_envs=4, robot="planar3", seed=5, device=device)
+        torch.manual_seed(0)
+        rollouts.append(env.rollout(12, break_when_any_done=False))
+    assert all(t.device.type == "cpu" for t in rollouts[1].values(True, True))
+    assert rollouts[1].device == torch.device("cpu")
+    assert (rollouts[0] == rollouts[1]).all(), "device='cpu' changed the rollout"
+
+
+def test_kinematic_env_keeps_no_mjdata_per_instance():
+    # An MjData of the two-Sawyer scene reserves a 14 MB arena: thousands of them would not fit.
+    env = CooperativeCarryEnv(num_envs=8, seed=0)
+    assert env.physics is None, "kinematic mode built per-instance MuJoCo physics"
+    frame = env.render(3, height=24, width=32)  # rendering still goes through MuJoCo
+    assert frame.shape == (24, 32, 3) and frame.any()
