@@ -16,6 +16,18 @@ from marl_manip.nash import NashValueOperator
 MODES = ("argmax", "sample")
 
 
+def act_on_strategies(strategy: torch.Tensor, mode: str) -> torch.Tensor:
+    """Actions ``int64 [*B, n_agents]`` from equilibrium strategies ``[*B, n_agents, A]``.
+
+    ``"argmax"``: each agent's most likely action. ``"sample"``: a draw from each strategy when
+    the exploration type is random (TorchRL's default while collecting), else the argmax.
+    """
+    if mode == "sample" and exploration_type() in (ExplorationType.RANDOM, None):
+        flat = strategy.flatten(0, -2).clamp_min(0.0)
+        return torch.multinomial(flat, 1).view(strategy.shape[:-1])
+    return strategy.argmax(-1)
+
+
 class EquilibriumPolicy(TensorDictModuleBase):
     r"""Acts on the Nash equilibrium of the stage game :math:`(Q^1(s), \ldots, Q^N(s))`.
 
@@ -128,12 +140,6 @@ class EquilibriumPolicy(TensorDictModuleBase):
             )
         strategies, _ = solve_stage_games(self.operator, joint_q, n_agents)
         strategy = torch.stack(strategies, -2)  # [*B, N, A]
-        sample = self.mode == "sample" and exploration_type() in (ExplorationType.RANDOM, None)
-        if sample:
-            flat = strategy.flatten(0, -2).clamp_min(0.0)
-            action = torch.multinomial(flat, 1).view(strategy.shape[:-1])
-        else:
-            action = strategy.argmax(-1)
-        tensordict.set(keys.action, action)
+        tensordict.set(keys.action, act_on_strategies(strategy, self.mode))
         tensordict.set(keys.strategy, strategy)
         return tensordict

@@ -37,7 +37,6 @@ from .polymatrix_game import (
     check_polymatrix,
     polymatrix_gap,
     polymatrix_payoff_ranges,
-    polymatrix_payoff_vectors,
     polymatrix_to_normal_form,
 )
 from .result import PolymatrixSolution
@@ -90,36 +89,48 @@ def _enumerate_pure(utility, pairwise, raw_u, raw_p, selection, tie_tol) -> _Pur
     return _PureSearch(actions, found, zeros, torch.where(found, torch.zeros_like(least), least))
 
 
-def _starts(utility, pairwise, random_starts: int) -> torch.Tensor:
+def _starts(utility, matrix, random_starts: int) -> torch.Tensor:
     """Start profiles ``int64 [G, S, N]``, ``S = 2 + random_starts``, deterministic."""
     g, n, a = utility.shape
     uniform = torch.full_like(utility, 1.0 / a)
-    to_uniform = polymatrix_payoff_vectors(utility, pairwise, uniform).argmax(-1)
-    optimistic = (utility + pairwise.amax(-1).sum(-2)).argmax(-1)  # diagonal already zero
+    to_uniform = _vectors(utility, matrix, uniform).argmax(-1)
+    # max over each partner's actions (the diagonal blocks are zero), summed over partners
+    optimistic = (utility + matrix.reshape(g, n, a, n, a).amax(-1).sum(-1)).argmax(-1)
     gen = torch.Generator(device=utility.device).manual_seed(0)
     rand = torch.randint(a, (g, random_starts, n), generator=gen, device=utility.device)
     return torch.cat([to_uniform[:, None], optimistic[:, None], rand], 1)
 
 
+def _block_matrix(pairwise: torch.Tensor) -> torch.Tensor:
+    """``pairwise [G, N, N, A, A]`` (diagonal zero) as one matrix ``[G, N*A, N*A]``.
+
+    Row ``k*A + a``, column ``j*A + b`` holds ``pairwise[k, j, a, b]``, so the payoff vectors of
+    a profile ``pi [G, N, A]`` are ``utility + (matrix @ pi.reshape(G, N*A, 1))``: one batched
+    matmul per evaluation instead of an einsum over the five-dimensional tensor.
+    """
+    g, n, _, a, _ = pairwise.shape
+    return pairwise.permute(0, 1, 3, 2, 4).reshape(g, n * a, n * a)
+
+
 def _best_response_dynamics(
-    utility, pairwise, raw_u, raw_p, selection, tie_tol, random_starts, max_rounds
+    utility, matrix, raw_u, raw_matrix, selection, tie_tol, random_starts, max_rounds
 ) -> _PureSearch:
-    """Phase 2: sequential best responses from several pure starts (normalised games)."""
+    """Phase 2: sequential best responses from several pure starts (normalised games).
+
+    ``matrix``/``raw_matrix``: :func:`_block_matrix` of the normalised and the raw pair tables.
+    """
     g, n, a = utility.shape
-    profile = _starts(utility, pairwise, random_starts)  # [G, S, N]
+    profile = _starts(utility, matrix, random_starts)  # [G, S, N]
     s = profile.shape[1]
-    u = utility[:, None].expand(g, s, n, a)
-    p = pairwise[:, None].expand(g, s, n, n, a, a)
     rounds = torch.zeros(g, s, dtype=torch.long, device=utility.device)
     still = torch.ones(g, s, dtype=torch.bool, device=utility.device)
     for r in range(1, max_rounds + 1):
         moved = torch.zeros_like(still)
         for k in range(n):
             # payoff of each own action against the others' current actions: [G, S, A]
-            others = p[:, :, k].gather(
-                -1, profile[:, :, :, None, None].expand(g, s, n, a, 1)
-            )  # [G, S, N(j), A, 1]
-            vec = u[:, :, k] + others.squeeze(-1).sum(-2)
+            onehot = torch.nn.functional.one_hot(profile, a).to(utility.dtype)  # [G, S, N, A]
+            block = matrix[:, k * a : (k + 1) * a]  # [G, A, N*A]
+            vec = utility[:, None, k] + (block @ onehot.reshape(g, s, n * a).mT).mT
             cur = vec.gather(-1, profile[:, :, k : k + 1]).squeeze(-1)
             best, arg = vec.max(-1)
             # Keep the current action when it is within tie_tol of the best (no tie cycling).
@@ -131,10 +142,12 @@ def _best_response_dynamics(
         if not bool(still.any()):
             break
     pure = torch.nn.functional.one_hot(profile, a).to(utility.dtype)  # [G, S, N, A]
-    vec = polymatrix_payoff_vectors(u, p, pure)
+    columns = pure.reshape(g, s, n * a).mT  # [G, N*A, S]: one matmul for all starts
+    vec = utility[:, None] + (matrix @ columns).mT.reshape(g, s, n, a)
     regret = (vec.amax(-1) - (vec * pure).sum(-1)).amax(-1)  # [G, S] (relative)
     valid = regret <= tie_tol
-    values = (polymatrix_payoff_vectors(raw_u[:, None], raw_p[:, None], pure) * pure).sum(-1)
+    raw_vec = raw_u[:, None] + (raw_matrix @ columns).mT.reshape(g, s, n, a)
+    values = (raw_vec * pure).sum(-1)  # [G, S, N]
     index, found = select_candidates(selection_score(values, selection), valid)
     index = torch.where(found, index, regret.argmin(-1))
     pick = index[:, None, None].expand(g, 1, n)
@@ -144,7 +157,13 @@ def _best_response_dynamics(
     return _PureSearch(actions, found, spent, torch.where(found, torch.zeros_like(least), least))
 
 
-def _fictitious_play(utility, pairwise, tol, max_iter):
+def _vectors(utility: torch.Tensor, matrix: torch.Tensor, strategies: torch.Tensor):
+    """Payoff vectors ``[..., N, A]`` of ``strategies [..., N, A]`` (``matrix [..., N*A, N*A]``)."""
+    flat = strategies.reshape(*strategies.shape[:-2], -1, 1)
+    return utility + (matrix @ flat).reshape(strategies.shape)
+
+
+def _fictitious_play(utility, matrix, tol, max_iter):
     """Phase 3: ``(strategies [G, N, A], relative gap [G], iteration [G])`` of the best iterate."""
     g, n, a = utility.shape
     cur = torch.full_like(utility, 1.0 / a)
@@ -152,7 +171,7 @@ def _fictitious_play(utility, pairwise, tol, max_iter):
     best_gap = utility.new_full((g,), float("inf"))
     spent = torch.zeros(g, dtype=torch.long, device=utility.device)
     for t in range(1, max_iter + 1):
-        vec = polymatrix_payoff_vectors(utility, pairwise, cur)
+        vec = _vectors(utility, matrix, cur)
         gap = (vec.amax(-1) - (vec * cur).sum(-1)).amax(-1)
         better = gap < best_gap
         best = torch.where(better[:, None, None], cur, best)
@@ -191,7 +210,7 @@ def solve_polymatrix(
         enumerate_max: enumerate pure equilibria exactly when ``A^N`` is at most this,
             ``POLYMATRIX_ENUMERATE_MAX = 4096``.
         random_starts: random starts of best-response dynamics, ``POLYMATRIX_RANDOM_STARTS = 4``.
-        br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 50``.
+        br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 20``.
 
     Returns:
         :class:`~marl_manip.nash.PolymatrixSolution` (``strategies [*B, N, A]``,
@@ -232,14 +251,23 @@ def solve_polymatrix(
         search = _enumerate_pure(norm_u, norm_p, raw_u, raw_p, selection, tie_tol)
     else:
         search = _best_response_dynamics(
-            norm_u, norm_p, raw_u, raw_p, selection, tie_tol, random_starts, br_rounds
+            norm_u,
+            _block_matrix(norm_p),
+            raw_u,
+            _block_matrix(raw_p),
+            selection,
+            tie_tol,
+            random_starts,
+            br_rounds,
         )
     strategies = torch.nn.functional.one_hot(search.actions, a).double()  # [G, N, A]
     num_iter = search.rounds.clone()
 
     todo = torch.nonzero(~search.found).squeeze(1)
     if todo.numel():
-        mixed, mixed_gap, spent = _fictitious_play(norm_u[todo], norm_p[todo], tol, max_iter)
+        mixed, mixed_gap, spent = _fictitious_play(
+            norm_u[todo], _block_matrix(norm_p[todo]), tol, max_iter
+        )
         better = mixed_gap < search.regret[todo]  # else keep the least-regret pure profile
         strategies[todo] = torch.where(better[:, None, None], mixed, strategies[todo])
         num_iter[todo] = torch.where(better, spent, num_iter[todo])

@@ -26,6 +26,7 @@ __all__ = [
     "check_polymatrix",
     "polymatrix_payoff_ranges",
     "polymatrix_payoff_vectors",
+    "polymatrix_joint_payoff",
     "polymatrix_gap",
     "polymatrix_to_normal_form",
 ]
@@ -100,6 +101,25 @@ def polymatrix_payoff_vectors(
         ``[*B, N, A]``: ``utility[k, a] + sum_{j != k} sum_b pairwise[k, j, a, b] pi_j(b)``.
     """
     return utility + torch.einsum("...kjab,...jb->...ka", _off_diagonal(pairwise), strategies)
+
+
+def polymatrix_joint_payoff(
+    utility: torch.Tensor, pairwise: torch.Tensor, actions: torch.Tensor
+) -> torch.Tensor:
+    """Each player's payoff ``[*B, N]`` at the joint action ``actions int64 [*B, N]``.
+
+    ``utility[k, a_k] + sum_{j != k} pairwise[k, j, a_k, a_j]``, by gathers (differentiable in
+    the payoffs, ``O(N^2)`` per game).
+    """
+    n, a = utility.shape[-2], utility.shape[-1]
+    own = utility.gather(-1, actions.unsqueeze(-1)).squeeze(-1)  # [*B, N]
+    lead = actions.shape[:-1]
+    rows = actions[..., :, None, None, None].expand(*lead, n, n, 1, a)  # a_k for row k
+    picked = pairwise.gather(-2, rows)  # [*B, N, N, 1, A]: pairwise[k, j, a_k, :]
+    cols = actions[..., None, :, None, None].expand(*lead, n, n, 1, 1)  # a_j for column j
+    pair = picked.gather(-1, cols).reshape(*lead, n, n)
+    keep = ~torch.eye(n, dtype=torch.bool, device=pairwise.device)
+    return own + (pair * keep).sum(-1)
 
 
 def polymatrix_payoff_ranges(

@@ -26,7 +26,7 @@ Values:
   best-response dynamics.
 - ``POLYMATRIX_RANDOM_STARTS = 4``: random starts of those best-response dynamics (beside two
   deterministic ones).
-- ``POLYMATRIX_BR_ROUNDS = 50``: best-response rounds per start.
+- ``POLYMATRIX_BR_ROUNDS = 20``: best-response rounds per start.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS: int = 6
 FICTITIOUS_PLAY_ITERS: int = 2000
 POLYMATRIX_ENUMERATE_MAX: int = 4096
 POLYMATRIX_RANDOM_STARTS: int = 4
-POLYMATRIX_BR_ROUNDS: int = 50
+POLYMATRIX_BR_ROUNDS: int = 20
 
 __all__ = [
     "NASH_TOL",

@@ -7,12 +7,19 @@ algo             value network                        loss
 ``da_rl``        per-agent Q ``[*B, N, A]``           :class:`~marl_manip.losses.IndependentQLoss`
                  (MultiAgentMLP)
 ``gt_rl``        joint Q ``[*B, N, A, ..., A]``       :class:`~marl_manip.losses.NashQLoss`
+                 (``algo.joint_q=full``)
+``gt_rl``        utility ``[*B, N, A]`` + pairwise    :class:`~marl_manip.losses.PairwiseNashQLoss`
+                 ``[*B, N, N, A, A]``                 (polymatrix stage game)
+                 (``algo.joint_q=pairwise``)
 ``central_dqn``  one Q over joint actions             TorchRL ``DQNLoss`` on the system reward
                  ``[*B, A^N]``
 ``vdn``          per-agent Q + ``VDNMixer``           TorchRL ``QMixerLoss`` on the system reward
 ``qmix``         per-agent Q + ``QMixer``             TorchRL ``QMixerLoss`` on the system reward
                  (reads ``state``)
 ===============  ===================================  ==============================================
+
+``algo.joint_q=auto`` (default) picks the full table while ``|A|^N`` is at most
+:data:`AUTO_FULL_MAX_JOINT_ACTIONS`, else the pairwise one.
 
 Every acting policy ends with TorchRL's ``EGreedyModule`` (annealed by ``exploration.step(frames)``)
 and is greedy under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
@@ -21,6 +28,7 @@ and is greedy under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -37,9 +45,9 @@ from torchrl.objectives import (
 )
 
 from marl_manip.envs import CooperativeCarryEnv
-from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import EquilibriumPolicy, JointActionQNet
-from marl_manip.nash import NashValueOperator
+from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
+from marl_manip.modules import EquilibriumPolicy, JointActionQNet, PairwiseQNet, PolymatrixPolicy
+from marl_manip.nash import NashValueOperator, solve_polymatrix
 from marl_manip.trainers.config import TrainConfig
 
 __all__ = ["Algorithm", "build_algorithm", "JointActionDecoder"]
@@ -49,6 +57,8 @@ ACTION = ("agents", "action")
 ACTION_VALUE = ("agents", "action_value")
 CHOSEN_VALUE = ("agents", "chosen_action_value")
 JOINT_Q = ("agents", "joint_action_value")
+UTILITY = ("agents", "utility")
+PAIRWISE = ("agents", "pairwise")
 _ESTIMATORS = {
     "td0": ValueEstimators.TD0,
     "td1": ValueEstimators.TD1,
@@ -132,8 +142,23 @@ def _da_rl(cfg, env):
     return TensorDictSequential(qnet, _greedy_per_agent(env), explore), explore, loss
 
 
+# algo.joint_q=auto takes the full joint-action table while |A|^N is at most this, else the
+# pairwise one: 2 Sawyers (15^2 = 225) get the full table; 3 (3,375) do not: at N = 3 the full
+# table reached 0.00 greedy success in 1,500 episodes at 28x DA-RL's update cost (BENCHMARKS.md).
+AUTO_FULL_MAX_JOINT_ACTIONS: int = 1024
+
+
+def gt_rl_representation(joint_q: str, num_actions: int, n_agents: int) -> str:
+    """``"full"`` or ``"pairwise"``: what ``algo.joint_q`` means for ``n_agents`` agents."""
+    if joint_q != "auto":
+        return joint_q
+    return "full" if num_actions**n_agents <= AUTO_FULL_MAX_JOINT_ACTIONS else "pairwise"
+
+
 def _gt_rl(cfg, env):
     a = cfg.algo
+    if gt_rl_representation(a.joint_q, env.num_actions, env.n_agents) == "pairwise":
+        return _gt_rl_pairwise(cfg, env)
     obs_dim = env.observation_spec[OBS].shape[-1]
     net = JointActionQNet(
         obs_dim,
@@ -155,6 +180,32 @@ def _gt_rl(cfg, env):
         double_nash=a.double_nash,
     )
     acting = EquilibriumPolicy(operator, mode="sample" if a.act_sample else "argmax")
+    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
+    return TensorDictSequential(qnet, acting, explore), explore, loss
+
+
+def _gt_rl_pairwise(cfg, env):
+    a = cfg.algo
+    net = PairwiseQNet(
+        env.observation_spec[OBS].shape[-1],
+        env.num_actions,
+        env.n_agents,
+        share_params=a.share_params,
+        depth=len(a.hidden),
+        num_cells=list(a.hidden),
+    )
+    qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[UTILITY, PAIRWISE])
+    solver = functools.partial(
+        solve_polymatrix, selection=a.nash_selection, max_iter=a.polymatrix_max_iter
+    )
+    loss = PairwiseNashQLoss(
+        qnet,
+        solver=solver,
+        loss_function=a.loss_function,
+        delay_value=True,
+        double_nash=a.double_nash,
+    )
+    acting = PolymatrixPolicy(solver, mode="sample" if a.act_sample else "argmax")
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(qnet, acting, explore), explore, loss
 

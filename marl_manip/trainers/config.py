@@ -7,7 +7,8 @@ wrong type is an error naming the key before anything starts, and
 same way.
 
 Groups: ``algo`` (``da_rl``, ``gt_rl``, ``central_dqn``, ``vdn``, ``qmix``), ``env``
-(``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``planar2``), ``reward``
+(``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``sawyer4_kinematic``,
+``sawyer6_kinematic``, ``planar2``), ``reward``
 (``rs1``, ``rs2``), ``collector`` (``sync``, ``multiprocess``, ``ray``), ``logger`` (``wandb``,
 ``csv``, ``tensorboard``).
 """
@@ -114,6 +115,11 @@ class AlgoConfig:
     nash_selection: str = "welfare"
     double_nash: bool = False
     act_sample: bool = False  # act on a sample of the equilibrium strategy instead of its argmax
+    # GT-RL's joint-action value: "full" table (|A|^N per agent, N-player stage game), "pairwise"
+    # (u^k(a_k) + sum_j f^kj(a_k, a_j), polymatrix stage game) or "auto" (full while |A|^N is at
+    # most trainers.algorithms.AUTO_FULL_MAX_JOINT_ACTIONS, else pairwise)
+    joint_q: str = "auto"
+    polymatrix_max_iter: int = 100  # fictitious-play iterations of the pairwise stage game
     # QMIX
     mixing_embed_dim: int = 32
 
@@ -201,6 +207,12 @@ class TrainConfig:
             "one of ('td0', 'td1', 'td_lambda')",
         )
         _check(
+            a.joint_q in ("auto", "full", "pairwise"),
+            "algo.joint_q",
+            a.joint_q,
+            "one of ('auto', 'full', 'pairwise')",
+        )
+        _check(
             a.loss_function in ("l1", "l2", "smooth_l1"),
             "algo.loss_function",
             a.loss_function,
@@ -211,6 +223,7 @@ class TrainConfig:
             "algo.utd": a.utd,
             "algo.target_update_interval": a.target_update_interval,
             "algo.eps_anneal_frames": a.eps_anneal_frames,
+            "algo.polymatrix_max_iter": a.polymatrix_max_iter,
             "env.num_envs": e.num_envs,
             "collector.frames_per_batch": c.frames_per_batch,
             "collector.num_workers": c.num_workers,

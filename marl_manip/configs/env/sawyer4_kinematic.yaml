@@ -1,0 +1,5 @@
+defaults:
+  - base
+
+name: sawyer4_kinematic
+n_agents: 4

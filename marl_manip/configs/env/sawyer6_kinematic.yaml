@@ -1,0 +1,5 @@
+defaults:
+  - base
+
+name: sawyer6_kinematic
+n_agents: 6

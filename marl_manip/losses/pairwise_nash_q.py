@@ -1,0 +1,256 @@
+"""Nash-Q loss on a pairwise (polymatrix) Q: GT-RL's eq. (7) for many agents."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict.utils import NestedKey
+
+from marl_manip.losses.group_q import GroupQLoss
+from marl_manip.losses.nash_q import NashQLoss
+from marl_manip.nash import PolymatrixSolution, solve_polymatrix
+from marl_manip.nash.polymatrix_game import polymatrix_joint_payoff, polymatrix_payoff_vectors
+
+__all__ = ["PairwiseNashQLoss", "PolymatrixStateValue"]
+
+Solver = Callable[[torch.Tensor, torch.Tensor], PolymatrixSolution]
+
+
+class PolymatrixStateValue(TensorDictModuleBase):
+    """Writes the polymatrix stage-game Nash value ``V^k(s)`` of a pairwise Q, without gradients.
+
+    Reads ``tensor_keys.utility [*B, N, A]`` and ``tensor_keys.pairwise [*B, N, N, A, A]`` and
+    writes ``tensor_keys.value [*B, N, 1]``: each agent's expected payoff under the equilibrium
+    ``solver`` returns (its ``values``, verified by
+    :func:`~marl_manip.nash.polymatrix_game.polymatrix_gap`). The last solution and the seconds
+    spent solving are kept on the module (``last_solution``, ``solve_time``) for diagnostics.
+    """
+
+    def __init__(self, solver: Solver, tensor_keys) -> None:
+        super().__init__()
+        self.solver = solver
+        self._keys = tensor_keys
+        self.last_solution = None
+        self.solve_time = 0.0
+
+    @property
+    def in_keys(self):
+        return [self._keys.utility, self._keys.pairwise]
+
+    @property
+    def out_keys(self):
+        return [self._keys.value]
+
+    @torch.no_grad()
+    def solve(self, utility: torch.Tensor, pairwise: torch.Tensor) -> PolymatrixSolution:
+        """Timed ``solver`` call; keeps the solution for diagnostics."""
+        start = time.perf_counter()
+        solution = self.solver(utility.detach(), pairwise.detach())
+        self.solve_time += time.perf_counter() - start
+        self.last_solution = solution
+        return solution
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        utility = tensordict.get(self._keys.utility)
+        solution = self.solve(utility, tensordict.get(self._keys.pairwise))
+        tensordict.set(self._keys.value, solution.values.to(utility.dtype).unsqueeze(-1))
+        return tensordict
+
+
+class PairwiseNashQLoss(GroupQLoss):
+    r"""Nash-Q learning on a pairwise Q (GT-RL, eq. 7 of the paper, with a polymatrix stage game).
+
+    Agent ``k``'s joint-action value is
+    :math:`Q^k(s, a) = u^k(s, a_k) + \sum_{j \ne k} f^{kj}(s, a_k, a_j)` (network outputs
+    ``utility [*B, n_agents, A]`` and ``pairwise [*B, n_agents, n_agents, A, A]``, e.g.
+    :class:`~marl_manip.modules.PairwiseQNet`). The prediction is :math:`Q^k(s, a)` at the joint
+    action taken; the TD(0) target is
+
+    .. math:: r^k + \gamma (1 - \text{terminated}) \sum_{a} Q^k_{target}(s', a) \prod_i \pi^i(a_i)
+
+    with :math:`\pi` the equilibrium of the polymatrix stage game of :math:`Q_{target}(s')` that
+    ``solver`` selects (or, with ``double_nash=True``, of the online :math:`Q(s')`, the values from
+    the target network). The expectation is exact and costs ``O(N^2 A^2)`` per agent. The
+    equilibrium is computed without gradients. TD(0), TD(1) and TD(λ) work through
+    :meth:`make_value_estimator`, n-step returns through TorchRL's ``MultiStep``, as in
+    :class:`~marl_manip.losses.NashQLoss`.
+
+    Args:
+        value_network (TensorDictModule): reads observations, writes ``tensor_keys.utility`` and
+            ``tensor_keys.pairwise``.
+
+    Keyword Args:
+        solver: ``(utility, pairwise) -> PolymatrixSolution``; defaults to
+            :func:`~marl_manip.nash.solve_polymatrix` (``functools.partial`` for its options).
+        loss_function (str): ``"l2"`` (default), ``"l1"`` or ``"smooth_l1"``.
+        delay_value (bool): keep target parameters. Defaults to ``True``.
+        double_nash (bool): equilibrium from the online network, values from the target.
+            Requires ``delay_value=True``. Defaults to ``False``.
+        reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``, over the batch per agent.
+        use_prioritized_weights (bool or "auto"): defaults to ``"auto"``.
+
+    Output: ``"loss"``, ``("agents", "loss")`` and ``("agents", "td_error")`` ``[n_agents]``,
+    ``"q_values"``, and the solver's diagnostics on the next states under ``"nash"``
+    (``pure_frac``, ``converged_frac``, ``gap_mean``, ``gap_max``, ``solve_time``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from marl_manip.losses import PairwiseNashQLoss
+        >>> from marl_manip.modules import PairwiseQNet
+        >>> B, n_agents, obs_dim, A = 8, 4, 5, 3
+        >>> qnet = TensorDictModule(
+        ...     PairwiseQNet(obs_dim, A, n_agents, num_cells=16),
+        ...     in_keys=[("agents", "observation")],
+        ...     out_keys=[("agents", "utility"), ("agents", "pairwise")])
+        >>> loss = PairwiseNashQLoss(qnet)
+        >>> loss.make_value_estimator(gamma=0.9)  # doctest: +ELLIPSIS
+        PairwiseNashQLoss(...)
+        >>> data = TensorDict({
+        ...     "agents": TensorDict({
+        ...         "observation": torch.randn(B, n_agents, obs_dim),
+        ...         "action": torch.randint(A, (B, n_agents))}, [B, n_agents]),
+        ...     "next": TensorDict({
+        ...         "agents": TensorDict({
+        ...             "observation": torch.randn(B, n_agents, obs_dim),
+        ...             "reward": torch.randn(B, n_agents, 1)}, [B, n_agents]),
+        ...         "done": torch.zeros(B, 1, dtype=torch.bool),
+        ...         "terminated": torch.zeros(B, 1, dtype=torch.bool)}, [B]),
+        ... }, [B])
+        >>> out = loss(data)
+        >>> out["loss"].shape, out["agents", "loss"].shape, data["td_error"].shape
+        (torch.Size([]), torch.Size([4]), torch.Size([8]))
+        >>> out["nash", "converged_frac"].item() <= 1.0
+        True
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        Attributes:
+            advantage (NestedKey): where the value estimator writes the advantage.
+                Defaults to ``"advantage"``.
+            value_target (NestedKey): where the value estimator writes the target.
+                Defaults to ``"value_target"``.
+            value (NestedKey): stage-game Nash value ``[*B, n_agents, 1]`` written by the
+                :class:`PolymatrixStateValue` stage. Defaults to ``("agents", "nash_value")``.
+            utility (NestedKey): utilities ``[*B, n_agents, A]`` written by the value network.
+                Defaults to ``("agents", "utility")``.
+            pairwise (NestedKey): pair tables ``[*B, n_agents, n_agents, A, A]`` written by the
+                value network. Defaults to ``("agents", "pairwise")``.
+            action (NestedKey): actions taken ``[*B, n_agents]`` (integer).
+                Defaults to ``("agents", "action")``.
+            priority (NestedKey): where the per-sample priority ``[*B]`` is written.
+                Defaults to ``"td_error"``.
+            reward (NestedKey): per-agent reward ``[*B, n_agents, 1]`` under ``"next"``.
+                Defaults to ``("agents", "reward")``.
+            done (NestedKey): done flag under ``"next"`` (group, else root).
+                Defaults to ``("agents", "done")``.
+            terminated (NestedKey): terminated flag under ``"next"`` (group, else root, else
+                done). Defaults to ``("agents", "terminated")``.
+            steps_to_next_obs (NestedKey): n-step count of ``MultiStep`` (root or group).
+                Defaults to ``("agents", "steps_to_next_obs")``.
+            priority_weight (NestedKey): importance weights of a prioritized replay buffer.
+                Defaults to ``"priority_weight"``.
+        """
+
+        advantage: NestedKey = "advantage"
+        value_target: NestedKey = "value_target"
+        value: NestedKey = ("agents", "nash_value")
+        utility: NestedKey = ("agents", "utility")
+        pairwise: NestedKey = ("agents", "pairwise")
+        action: NestedKey = ("agents", "action")
+        priority: NestedKey = "td_error"
+        reward: NestedKey = ("agents", "reward")
+        done: NestedKey = ("agents", "done")
+        terminated: NestedKey = ("agents", "terminated")
+        steps_to_next_obs: NestedKey = ("agents", "steps_to_next_obs")
+        priority_weight: NestedKey = "priority_weight"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        value_network: TensorDictModule,
+        *,
+        solver: Solver = solve_polymatrix,
+        loss_function: str = "l2",
+        delay_value: bool = True,
+        double_nash: bool = False,
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        super().__init__(
+            loss_function=loss_function,
+            reduction=reduction,
+            delay_value=delay_value,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        self._require_target("double_nash", double_nash)
+        self.double_nash = double_nash
+        stage = PolymatrixStateValue(solver, self.tensor_keys)
+        self.__dict__["nash_stage"] = stage  # not a registered submodule: it has no parameters
+        self._set_value_network(value_network, stage)
+
+    # -------------------------------------------------------------- forward
+    def _payoffs(
+        self, tensordict: TensorDictBase, params: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(utility [*B, N, A], pairwise [*B, N, N, A, A])`` of the network with ``params``."""
+        utility = self._network_output(tensordict, params, self.tensor_keys.utility)
+        return utility, tensordict.get(self.tensor_keys.pairwise)
+
+    def _check_payoffs(self, utility, pairwise, group_shape) -> None:
+        n = group_shape[-1]
+        a = utility.shape[-1]
+        self._check_shape(
+            f"utility {self.tensor_keys.utility!r}",
+            utility,
+            (*group_shape, a),
+            "[*B, n_agents, A], matching the reward's [*B, n_agents, 1]",
+        )
+        self._check_shape(
+            f"pairwise {self.tensor_keys.pairwise!r}",
+            pairwise,
+            (*group_shape, n, a, a),
+            "[*B, n_agents, n_agents, A, A]",
+        )
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Computes the per-agent Nash-Q TD loss on ``tensordict`` (see the class docstring)."""
+        stage = self.nash_stage
+        stage.solve_time, stage.last_solution = 0.0, None
+        td = tensordict.clone(False)
+        reward = td.get(("next", self.tensor_keys.reward))
+        group_shape = reward.shape[:-1]  # [*B, n_agents]
+        self._prepare_group_flags(td, reward)
+        utility, pairwise = self._payoffs(td, self.value_network_params)
+        self._check_payoffs(utility, pairwise, group_shape)
+        action = self._categorical_action(tensordict.get(self.tensor_keys.action), group_shape)
+        self._check_action_range(action, (utility.shape[-1],) * group_shape[-1])
+        pred = polymatrix_joint_payoff(utility, pairwise, action).unsqueeze(-1)  # [*B, N, 1]
+
+        next_value = None
+        if self.double_nash:
+            next_td = td.get("next").clone(False)
+            with torch.no_grad():
+                online = self._payoffs(next_td, self.value_network_params.data)
+                strategies = stage.solve(*online).strategies.to(utility.dtype)
+                target_u, target_p = self._payoffs(next_td, self.target_value_network_params)
+                vectors = polymatrix_payoff_vectors(target_u, target_p, strategies)
+                next_value = (vectors * strategies).sum(-1, keepdim=True)
+        target = self.value_estimator.value_estimate(
+            td, target_params=self.target_value_network_params, next_value=next_value
+        )
+        out = self._td_output(tensordict, pred, target)
+        out.set("nash", NashQLoss._diagnostics(stage))  # the same nash/ vocabulary as GT-RL
+        return out

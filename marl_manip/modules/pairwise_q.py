@@ -1,0 +1,117 @@
+r"""Pairwise (coordination-graph) Q network: each agent's Q is a polymatrix payoff (GT-RL at scale).
+
+Agent ``k``'s joint-action value is factored over the pairs it belongs to,
+
+.. math:: Q^k(s, a) = u^k(s, a_k) + \sum_{j \ne k} f^{kj}(s, a_k, a_j),
+
+as in Deep Coordination Graphs (Böhmer et al., ICML 2020) on the complete graph, but with one
+payoff per agent (general-sum: every robot keeps its own reward). The stage game
+:math:`(Q^1(s), \ldots, Q^N(s))` is then a polymatrix game, solved by
+:func:`~marl_manip.nash.solve_polymatrix`. Size per agent: ``A + (N-1) A^2`` outputs instead of
+``A^N`` (N = 6, A = 15: 1,140 instead of 11,390,625).
+
+What it gives up against the full table: agent ``k``'s value cannot depend on interactions that do
+not involve ``k`` (how ``i`` and ``j`` move together) nor on three-way and higher interactions of
+the actions; those are averaged into the pair terms by the regression.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchrl.modules import MultiAgentMLP
+
+__all__ = ["PairwiseQNet", "pairwise_output_count"]
+
+
+def pairwise_output_count(n_actions: int, n_agents: int) -> int:
+    """Head outputs per agent: ``A`` utilities plus ``(N - 1) A^2`` pair entries."""
+    return n_actions + (n_agents - 1) * n_actions**2
+
+
+class PairwiseQNet(nn.Module):
+    r"""Per-agent utilities and pairwise payoff tables from per-agent observations.
+
+    Maps ``obs [*B, n_agents, obs_dim]`` to ``(utility [*B, n_agents, A],
+    pairwise [*B, n_agents, n_agents, A, A])`` through TorchRL's
+    :class:`~torchrl.modules.MultiAgentMLP` with ``A + (N-1) A^2`` outputs per agent.
+    ``pairwise[..., k, j, a, b]`` is :math:`f^{kj}(s, a, b)`; the diagonal blocks ``k == j`` are
+    zero. The layout is the one :func:`~marl_manip.nash.solve_polymatrix` reads.
+
+    Args:
+        obs_dim: per-agent observation size.
+        n_actions: actions per agent ``A`` (the same for all agents).
+        n_agents: number of agents ``N >= 2``.
+
+    Keyword Args:
+        share_params: one MLP for all agents (default ``True``; the observation should then carry
+            the agent identity) or one per agent.
+        centralized: each agent's MLP reads all observations. Defaults to ``False``.
+        depth: hidden layers. Defaults to 2.
+        num_cells: hidden width(s). Defaults to 256.
+        activation_class: defaults to :class:`torch.nn.ReLU`.
+        device: parameter device.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict.nn import TensorDictModule
+        >>> from marl_manip.modules import PairwiseQNet
+        >>> net = PairwiseQNet(obs_dim=22, n_actions=15, n_agents=6, num_cells=64)
+        >>> utility, pairwise = net(torch.randn(8, 6, 22))
+        >>> utility.shape, pairwise.shape  # [*B, N, A], [*B, N, N, A, A]
+        (torch.Size([8, 6, 15]), torch.Size([8, 6, 6, 15, 15]))
+        >>> bool((pairwise[:, 2, 2] == 0).all())  # no self-pair
+        True
+        >>> module = TensorDictModule(net, in_keys=[("agents", "observation")],
+        ...     out_keys=[("agents", "utility"), ("agents", "pairwise")])
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        n_agents: int,
+        *,
+        share_params: bool = True,
+        centralized: bool = False,
+        depth: int = 2,
+        num_cells: int | list[int] = 256,
+        activation_class: type[nn.Module] = nn.ReLU,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 2:
+            raise ValueError(f"n_agents={n_agents!r}; a pairwise Q needs an int >= 2 agents.")
+        if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
+            raise ValueError(f"n_actions={n_actions!r}; expected an int >= 1 (same for all).")
+        self.n_agents, self.n_actions = n_agents, n_actions
+        self.mlp = MultiAgentMLP(
+            n_agent_inputs=obs_dim,
+            n_agent_outputs=pairwise_output_count(n_actions, n_agents),
+            n_agents=n_agents,
+            centralized=centralized,
+            share_params=share_params,
+            depth=depth,
+            num_cells=num_cells,
+            activation_class=activation_class,
+            device=device,
+        )
+        # Row k of the pair block lists the partners j != k in increasing order.
+        partners = [j for k in range(n_agents) for j in range(n_agents) if j != k]
+        self.register_buffer("partners", torch.tensor(partners).view(n_agents, n_agents - 1))
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``obs [*B, N, obs_dim]`` -> ``(utility [*B, N, A], pairwise [*B, N, N, A, A])``."""
+        if observation.ndim < 2 or observation.shape[-2] != self.n_agents:
+            raise ValueError(
+                f"observation has shape {tuple(observation.shape)}; expected "
+                f"[*B, n_agents={self.n_agents}, obs_dim]."
+            )
+        n, a = self.n_agents, self.n_actions
+        out = self.mlp(observation)  # [*B, N, A + (N-1) A^2]
+        utility = out[..., :a]
+        pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [*B, N, N-1, A, A]
+        pairwise = pairs.new_zeros(*pairs.shape[:-4], n, n, a, a)
+        index = self.partners.view(n, n - 1, 1, 1).expand(n, n - 1, a, a)
+        pairwise = pairwise.scatter(-3, index.expand_as(pairs), pairs)
+        return utility, pairwise

@@ -1,0 +1,113 @@
+"""PairwiseQNet (factored GT-RL Q) and PolymatrixPolicy (acting on its stage game)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from marl_manip.modules import PairwiseQNet, PolymatrixPolicy, pairwise_output_count
+from marl_manip.nash import solve_polymatrix
+
+UTILITY, PAIRWISE, ACTION, STRATEGY = (
+    ("agents", "utility"),
+    ("agents", "pairwise"),
+    ("agents", "action"),
+    ("agents", "nash_strategy"),
+)
+
+
+def test_head_size_grows_quadratically_not_exponentially():
+    assert pairwise_output_count(15, 6) == 15 + 5 * 225
+    net = PairwiseQNet(4, 15, 6, num_cells=8, depth=1)
+    assert net.mlp(torch.zeros(1, 6, 4)).shape[-1] == 1140
+
+
+def test_pair_tables_sit_at_their_partner_and_the_diagonal_is_zero():
+    torch.manual_seed(0)
+    n, a = 4, 3
+    net = PairwiseQNet(5, a, n, num_cells=16, share_params=False)
+    obs = torch.randn(2, 7, n, 5)
+    utility, pairwise = net(obs)
+    assert utility.shape == (2, 7, n, a) and pairwise.shape == (2, 7, n, n, a, a)
+    raw = net.mlp(obs)
+    assert torch.equal(utility, raw[..., :a])
+    blocks = raw[..., a:].unflatten(-1, (n - 1, a, a))
+    for k in range(n):
+        assert (pairwise[..., k, k, :, :] == 0).all(), f"self-pair of agent {k}"
+        partners = [j for j in range(n) if j != k]
+        for slot, j in enumerate(partners):
+            assert torch.equal(pairwise[..., k, j, :, :], blocks[..., k, slot, :, :]), (k, j)
+
+
+def test_gradients_reach_every_pair_output():
+    net = PairwiseQNet(3, 2, 3, num_cells=8)
+    utility, pairwise = net(torch.randn(4, 3, 3))
+    (utility.sum() + pairwise.sum()).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.parameters())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"n_agents": 1}, "n_agents"),
+        ({"n_actions": 0}, "n_actions"),
+        ({"n_agents": 2.0}, "n_agents"),
+    ],
+)
+def test_bad_sizes_are_refused(kwargs, match):
+    args = {"obs_dim": 3, "n_actions": 2, "n_agents": 3, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        PairwiseQNet(**args)
+
+
+def test_wrong_agent_count_in_the_observation_is_refused():
+    with pytest.raises(ValueError, match=r"n_agents=3"):
+        PairwiseQNet(3, 2, 3)(torch.zeros(4, 2, 3))
+
+
+def _games():
+    """[2] games of 3 agents, 2 actions: a coordination game and Jordan's matching pennies."""
+    utility = torch.zeros(2, 3, 2)
+    pairwise = torch.zeros(2, 3, 3, 2, 2)
+    pairwise[0] = torch.diag(torch.tensor([1.0, 2.0]))  # all play 1
+    match = torch.tensor([[1.0, -1.0], [-1.0, 1.0]])
+    pairwise[1, 0, 1], pairwise[1, 1, 2], pairwise[1, 2, 0] = match, match, -match
+    return utility, pairwise
+
+
+def test_policy_plays_the_equilibrium_of_each_stage_game():
+    utility, pairwise = _games()
+    td = TensorDict({UTILITY: utility, PAIRWISE: pairwise}, [2])
+    PolymatrixPolicy()(td)
+    sol = solve_polymatrix(utility, pairwise)
+    assert td[ACTION].dtype == torch.int64 and td[ACTION].shape == (2, 3)
+    assert td[ACTION][0].tolist() == [1, 1, 1]
+    assert torch.equal(td[STRATEGY], sol.strategies)
+
+
+def test_sample_mode_draws_from_mixed_strategies_only_while_exploring():
+    utility, pairwise = _games()
+    n = 4096
+    td = TensorDict(
+        {UTILITY: utility[1].expand(n, 3, 2), PAIRWISE: pairwise[1].expand(n, 3, 3, 2, 2)}, [n]
+    )
+    policy = PolymatrixPolicy(mode="sample")
+    with set_exploration_type(ExplorationType.RANDOM):
+        freq = policy(td.clone())[ACTION].float().mean(0)
+    assert torch.allclose(freq, torch.full((3,), 0.5), atol=0.04), freq
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert (policy(td.clone())[ACTION] == 0).all(), "argmax of (1/2, 1/2) is the first action"
+
+
+def test_policy_composes_after_the_network_with_custom_keys():
+    net = TensorDictModule(PairwiseQNet(4, 3, 5, num_cells=8), in_keys=["obs"], out_keys=["u", "p"])
+    policy = TensorDictSequential(net, PolymatrixPolicy().set_keys(utility="u", pairwise="p"))
+    td = policy(TensorDict({"obs": torch.randn(6, 5, 4)}, [6]))
+    assert td[ACTION].shape == (6, 5) and td[STRATEGY].shape == (6, 5, 3)
+    with pytest.raises(ValueError, match="not a key"):
+        PolymatrixPolicy().set_keys(joint_action_value="q")
+    with pytest.raises(ValueError, match="mode"):
+        PolymatrixPolicy(mode="greedy")
