@@ -343,6 +343,55 @@ class CooperativeCarryEnv(EnvBase):
         )
         return out
 
+    # ------------------------------------------------------------------ episode state (resume)
+    def get_episode_state(self) -> dict[str, torch.Tensor]:
+        """Everything the next ``step``/``reset`` depends on, as CPU tensors: the episode state
+        ``[B, ...]``, the generator's state and each physics instance's full integration state
+        (``mj_getState``, ``mjSTATE_INTEGRATION``). :meth:`set_episode_state` on an env of the same
+        config and ``num_envs`` makes its following steps repeat this env's, bit for bit."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        model = self.physics.model
+        physics = np.zeros((self.batch_size[0], mujoco.mj_stateSize(model, spec)))
+        for i, data in enumerate(self.physics.datas):
+            mujoco.mj_getState(model, data, physics[i], spec)
+        return {
+            "q": self._q.clone(),
+            "command": self._command.clone(),
+            "targets": self._targets.clone(),
+            "steps": self._steps.clone(),
+            "failed": self._failed.clone(),
+            "ee": self._ee.clone(),
+            "generator": self._generator.get_state(),
+            "physics": torch.from_numpy(physics),
+        }
+
+    def set_episode_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore a state from :meth:`get_episode_state`.
+
+        Raises:
+            ValueError: a state from an env of another batch size or scene (the shapes differ).
+        """
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        model = self.physics.model
+        expected = (self.batch_size[0], mujoco.mj_stateSize(model, spec))
+        if tuple(state["physics"].shape) != expected or state["q"].shape != self._q.shape:
+            raise ValueError(
+                f"episode state of shape q {tuple(state['q'].shape)}, physics "
+                f"{tuple(state['physics'].shape)} does not fit this env; expected q "
+                f"{tuple(self._q.shape)}, physics {expected}"
+            )
+        self._q = state["q"].clone()
+        self._command = state["command"].clone()
+        self._targets = state["targets"].clone()
+        self._steps = state["steps"].clone()
+        self._failed = state["failed"].clone()
+        self._ee.copy_(state["ee"])  # in place: it shares the physics buffer
+        self._generator.set_state(state["generator"])
+        physics = state["physics"].numpy()
+        for i, data in enumerate(self.physics.datas):
+            mujoco.mj_setState(model, data, physics[i], spec)
+            mujoco.mj_kinematics(model, data)  # positions only: leaves the integration state as is
+
     # ------------------------------------------------------------------ privileged views
     @property
     def end_effectors(self) -> torch.Tensor:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import HardUpdate
 from tqdm import tqdm
 
 from marl_manip.collectors import make_collector, make_replay_buffer
@@ -31,7 +32,7 @@ from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollou
 from marl_manip.trainers.algorithms import build_algorithm
 from marl_manip.trainers.checkpoint import (
     CHECKPOINT_NAME,
-    load_checkpoint,
+    load_resume_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -51,6 +52,13 @@ class EpisodeTracker:
 
     def __init__(self) -> None:
         self._ret = self._len = self._agent = None
+
+    def state_dict(self) -> dict:
+        """The returns and lengths of the episodes still running (for a checkpoint)."""
+        return {"ret": self._ret, "len": self._len, "agent": self._agent}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._ret, self._len, self._agent = state["ret"], state["len"], state["agent"]
 
     def update(self, batch: TensorDictBase, episode: int, frames: int) -> list[dict]:
         batch = batch.reshape(-1, batch.shape[-1])  # [E, T]
@@ -129,8 +137,9 @@ def train(cfg: TrainConfig) -> dict:
     torch.set_num_threads(cfg.torch_threads)
     run_dir = Path(cfg.run_dir)
     ckpt_path = run_dir / CHECKPOINT_NAME
-    resume = cfg.resume and ckpt_path.is_file()
-    ckpt = load_checkpoint(ckpt_path) if resume else None
+    # The latest checkpoint, or the previous one if the latest is corrupt (with a one-line warning).
+    ckpt = load_resume_checkpoint(ckpt_path) if cfg.resume else None
+    resume = ckpt is not None
     counters = (
         ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
     )
@@ -142,7 +151,12 @@ def train(cfg: TrainConfig) -> dict:
 
     # ---------------------------------------------------------------- envs, algorithm, optimiser
     env_kwargs = cfg.carry_kwargs()
-    # A resumed run continues with fresh episodes, seeded past the ones already played.
+    # The sync collector's episodes in progress are checkpointed (env, collector carrier, returns
+    # so far), so a resumed run repeats the uninterrupted one bit for bit. Collectors in other
+    # processes keep theirs out of reach: a resumed run continues with fresh episodes, seeded past
+    # those played.
+    exact_resume = cfg.collector.kind == "sync"
+    restore_collection = exact_resume and ckpt is not None and "collection" in ckpt
     env_seed = cfg.seed + 1_000_003 * counters["batches"]
     make_env = functools.partial(CooperativeCarryEnv, num_envs=cfg.env.num_envs, **env_kwargs)
     proto_env = make_env(seed=env_seed)
@@ -172,7 +186,10 @@ def train(cfg: TrainConfig) -> dict:
         optimizer.load_state_dict(ckpt["optimizer"])
         if "replay" in ckpt:
             buffer.load_state_dict(ckpt["replay"])
-        set_rng_state(ckpt["rng"])
+        if "target_updater" in ckpt:
+            alg.target_updater.counter = ckpt["target_updater"]["counter"]
+        if "eval_env" in ckpt:
+            eval_env.set_episode_state(ckpt["eval_env"])
     logger = RunLogger(
         cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None
     )
@@ -182,10 +199,24 @@ def train(cfg: TrainConfig) -> dict:
         alg.policy,
         frames_per_batch=cfg.collector.frames_per_batch,
         num_workers=cfg.collector.num_workers,
-        init_random_frames=0 if ckpt else cfg.collector.init_random_frames,
+        init_random_frames=0
+        if ckpt and not restore_collection
+        else cfg.collector.init_random_frames,
         seed=env_seed,
     )
     proto_env.close()
+    tracker = EpisodeTracker()
+    if restore_collection:
+        collection = ckpt["collection"]
+        collector.load_state_dict(collection["collector"])  # frames (random-frames phase), traj ids
+        collector.env.set_episode_state(collection["env"])
+        # The observations the next step acts on, and the trajectory-id counter as it was (loading
+        # the collector's state drew fresh ids for a carrier that is replaced here).
+        collector._carrier = collection["carrier"]
+        collector._traj_pool.load_state_dict(collection["collector"]["traj_pool"])
+        tracker.load_state_dict(collection["tracker"])
+
+    saved_at = {"batches": counters["batches"] if resume else -1}  # the latest checkpoint's batch
 
     def checkpoint() -> None:
         state = {
@@ -195,11 +226,22 @@ def train(cfg: TrainConfig) -> dict:
             "loss": alg.loss.state_dict(),
             "policy": alg.policy.state_dict(),
             "optimizer": optimizer.state_dict(),
+            "eval_env": eval_env.get_episode_state(),
             "wall_clock_s": prior_wall + time.perf_counter() - start,
         }
+        if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
+            state["target_updater"] = {"counter": alg.target_updater.counter}
+        if exact_resume:
+            state["collection"] = {
+                "collector": collector.state_dict(),
+                "env": collector.env.get_episode_state(),
+                "carrier": collector._carrier.clone(),
+                "tracker": tracker.state_dict(),
+            }
         if cfg.replay.in_checkpoint:
             state["replay"] = buffer.state_dict()
         save_checkpoint(state, ckpt_path)
+        saved_at["batches"] = counters["batches"]
 
     def evaluate() -> dict:
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
@@ -214,7 +256,6 @@ def train(cfg: TrainConfig) -> dict:
         return row
 
     # ---------------------------------------------------------------- the loop
-    tracker = EpisodeTracker()
     recent_success: deque[int] = deque(maxlen=100)
     if resume:  # the last evaluation before the stop, if it was at the checkpoint's episode count
         previous = read_csv(run_dir / "eval.csv")
@@ -243,6 +284,9 @@ def train(cfg: TrainConfig) -> dict:
     interrupted = False
     start, start_frames = time.perf_counter(), counters["frames"]
     prior_wall = ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0
+    if ckpt:  # last, so that nothing set up above draws from the restored streams
+        set_rng_state(ckpt["rng"])
+    torn = True  # until the loop ends between batches; a second Ctrl-C mid-batch leaves it torn
     try:
         for batch in (
             collector if counters["episodes"] < cfg.episodes else ()
@@ -321,20 +365,30 @@ def train(cfg: TrainConfig) -> dict:
             )
             if counters["episodes"] >= cfg.episodes or stop.requested:
                 break
+        torn = False
     except KeyboardInterrupt:
         pass
+    except BaseException:
+        collector.shutdown()
+        raise
     finally:
         interrupted = stop.requested
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         bar.close()
-        collector.shutdown()
-        torch.set_num_threads(cfg.torch_threads)  # collectors may change it on shutdown
 
     # ---------------------------------------------------------------- wrap-up
-    if not interrupted and last_eval.get("episode") != counters["episodes"]:
-        last_eval = evaluate()
-    checkpoint()
+    try:
+        if not torn:  # else the last checkpoint stands
+            changed = counters["batches"] != saved_at["batches"]
+            if not interrupted and last_eval.get("episode") != counters["episodes"]:
+                last_eval = evaluate()
+                changed = True
+            if changed:  # an unchanged state is not written again over the previous checkpoint
+                checkpoint()  # before the collector shuts down: the episodes in progress go with it
+    finally:
+        collector.shutdown()
+        torch.set_num_threads(cfg.torch_threads)  # collectors may change it on shutdown
     video = None
     if cfg.logger.video and not interrupted:
         video_env = CooperativeCarryEnv(num_envs=1, seed=cfg.seed + 7, **env_kwargs)

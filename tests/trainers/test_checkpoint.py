@@ -44,3 +44,51 @@ def test_rng_state_round_trip():
     a = torch.rand(3)
     ckpt_lib.set_rng_state(state)
     assert torch.equal(torch.rand(3), a)
+
+
+def test_previous_checkpoint_is_kept_beside_the_latest(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    for episodes in (1, 2, 3):
+        ckpt_lib.save_checkpoint({"counters": {"episodes": episodes}}, path)
+    assert ckpt_lib.load_checkpoint(path)["counters"] == {"episodes": 3}
+    previous = ckpt_lib.load_checkpoint(tmp_path / "checkpoint.prev.pt")
+    assert previous["counters"] == {"episodes": 2}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.prev.pt", "checkpoint.pt"]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty"])
+def test_damaged_latest_falls_back_to_the_previous_one(tmp_path, damage):
+    path = tmp_path / "checkpoint.pt"
+    ckpt_lib.save_checkpoint({"counters": {"episodes": 6}, "w": torch.zeros(1000)}, path)
+    ckpt_lib.save_checkpoint({"counters": {"episodes": 12}, "w": torch.ones(1000)}, path)
+    data = path.read_bytes()
+    path.write_bytes(
+        {"truncated": data[: len(data) // 2], "garbage": b"not a zip", "empty": b""}[damage]
+    )
+    with pytest.raises(ckpt_lib.CheckpointError, match="checkpoint.pt' is corrupt or truncated"):
+        ckpt_lib.load_checkpoint(path)
+    with pytest.warns(ckpt_lib.CheckpointFallbackWarning) as caught:
+        state = ckpt_lib.load_resume_checkpoint(path)
+    assert state["counters"] == {"episodes": 6} and torch.equal(state["w"], torch.zeros(1000))
+    (message,) = [str(w.message) for w in caught]
+    assert "\n" not in message and "checkpoint.prev.pt" in message and "(episode 6)" in message
+
+
+def test_both_checkpoints_damaged_is_an_error_naming_both(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    ckpt_lib.save_checkpoint({"counters": {"episodes": 6}}, path)
+    ckpt_lib.save_checkpoint({"counters": {"episodes": 12}}, path)
+    for p in (path, tmp_path / "checkpoint.prev.pt"):
+        p.write_bytes(p.read_bytes()[:20])
+    with pytest.raises(ckpt_lib.CheckpointError, match="checkpoint.pt.*checkpoint.prev.pt"):
+        ckpt_lib.load_resume_checkpoint(path)
+
+
+def test_resume_without_any_checkpoint_starts_fresh(tmp_path):
+    assert ckpt_lib.load_resume_checkpoint(tmp_path / "checkpoint.pt") is None
+
+
+def test_not_a_checkpoint_is_named(tmp_path):
+    torch.save([1, 2, 3], tmp_path / "checkpoint.pt")
+    with pytest.raises(ckpt_lib.CheckpointError, match="not a marl-manip checkpoint.*list"):
+        ckpt_lib.load_checkpoint(tmp_path / "checkpoint.pt")
