@@ -12,8 +12,9 @@ What is measured, for each game kind and action count ``A``:
   warm-up call; the wall time includes validation and the final verification of every pair.
   ``ours/torch`` is the same call with ``backend="torch"`` (the all-torch path that also runs on
   CUDA). ``LH only`` forces ``method="lemke_howson"`` on every game (no pure shortcut).
-- ``verified``: fraction of games whose returned pair has relative Nash gap <= 1e-6, recomputed
-  here independently of the solver (and equal to ``converged``).
+- ``verified``: fraction of games whose returned pair is a pair of distributions (within
+  ``DIST_TOL``) with relative Nash gap <= ``NASH_TOL``, recomputed here with numpy independently of
+  the solver (:func:`verified`; asserted equal to ``converged``).
 - ``QE``: QuantEcon's numba ``lemke_howson(g, init_pivot=0)`` in a Python loop over the first
   ``--qe-games`` games of the same set, after its JIT warm-up, best of ``--repeats`` loops;
   ``QE prebuilt`` excludes building
@@ -41,7 +42,7 @@ import warnings
 import numpy as np
 import torch
 
-from marl_manip.nash import NASH_TOL, solve_bimatrix
+from marl_manip.nash import DIST_TOL, NASH_TOL, solve_bimatrix
 
 # near_team_f32: the near_team games rounded to float32 (what a Q-network emits); QuantEcon and
 # nashpy get the same rounded values as float64.
@@ -73,6 +74,18 @@ def relative_gap(m1: np.ndarray, m2: np.ndarray, x: np.ndarray, y: np.ndarray) -
     return np.maximum(r1 / rng1, r2 / rng2)
 
 
+def verified(m1: np.ndarray, m2: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """bool [G]: the pair is an equilibrium, checked with numpy independently of the solver: both
+    strategies are finite distributions (entries >= -DIST_TOL, sums within DIST_TOL of 1) and the
+    relative Nash gap is <= NASH_TOL."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    finite = np.isfinite(x).all(-1) & np.isfinite(y).all(-1)
+    dist = finite & (x >= -DIST_TOL).all(-1) & (y >= -DIST_TOL).all(-1)
+    dist &= (np.abs(x.sum(-1) - 1) <= DIST_TOL) & (np.abs(y.sum(-1) - 1) <= DIST_TOL)
+    with np.errstate(invalid="ignore"):
+        return dist & (relative_gap(m1, m2, x, y) <= NASH_TOL)
+
+
 def time_ours(m1, m2, repeats: int, **kw) -> tuple[float, float, float]:
     """(best games/s, median games/s, verified fraction) of solve_bimatrix on the batch."""
     solve_bimatrix(m1[: min(len(m1), 64)], m2[: min(len(m2), 64)], **kw)  # warm-up
@@ -82,11 +95,10 @@ def time_ours(m1, m2, repeats: int, **kw) -> tuple[float, float, float]:
         t = time.perf_counter()
         sol = solve_bimatrix(m1, m2, **kw)
         times.append(time.perf_counter() - t)
-    gap = relative_gap(
+    ok = verified(
         m1.double().numpy(), m2.double().numpy(), sol.pi1.double().numpy(), sol.pi2.double().numpy()
     )
-    ok = (gap <= NASH_TOL) & sol.converged.numpy()
-    assert np.array_equal(gap <= NASH_TOL, sol.converged.numpy()), "converged flag disagrees"
+    assert np.array_equal(ok, sol.converged.numpy()), "converged flag disagrees"
     return len(m1) / min(times), len(m1) / float(np.median(times)), float(ok.mean())
 
 
@@ -110,7 +122,7 @@ def time_quantecon(m1, m2, n: int, repeats: int) -> tuple[float, float, float]:
         solve = min(solve, time.perf_counter() - t)
     x = np.stack([o[0] for o in out])
     y = np.stack([o[1] for o in out])
-    ok = relative_gap(a1, b1, x, y) <= NASH_TOL
+    ok = verified(a1, b1, x, y)
     return n / solve, n / (solve + build), float(ok.mean())
 
 
@@ -151,13 +163,7 @@ def time_nashpy(m1, m2, n: int, timeout: float) -> dict:
         good = (
             x.shape == (a.shape[0],)
             and y.shape == (a.shape[1],)
-            and np.isfinite(x).all()
-            and np.isfinite(y).all()
-            and (x >= -1e-9).all()
-            and (y >= -1e-9).all()
-            and abs(x.sum() - 1) < 1e-6
-            and abs(y.sum() - 1) < 1e-6
-            and relative_gap(a[None], b[None], x[None], y[None])[0] <= NASH_TOL
+            and bool(verified(a[None], b[None], x[None], y[None])[0])
         )
         invalid += not good
     return {

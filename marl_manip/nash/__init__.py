@@ -14,7 +14,8 @@ Public names:
   strategies and values (GT-RL, eq. 7 of the paper).
 - :class:`BimatrixSolution`, :class:`NormalFormSolution`, :class:`PolymatrixSolution` — frozen
   results.
-- Tolerance constants: :data:`NASH_TOL`, :data:`TIE_TOL`, :data:`PIVOT_TOL`, :data:`RATIO_TOL`,
+- Tolerance constants: :data:`NASH_TOL`, :data:`DIST_TOL`, :data:`TIE_TOL`, :data:`PIVOT_TOL`,
+  :data:`RATIO_TOL`,
   :data:`MAX_PIVOTS`.
 """
 
@@ -26,6 +27,7 @@ from .pure import pure_equilibria
 from .result import BimatrixSolution, NormalFormSolution, PolymatrixSolution
 from .solve import solve_bimatrix
 from .tolerances import (
+    DIST_TOL,
     FICTITIOUS_PLAY_ITERS,
     MAX_PIVOTS,
     NASH_TOL,
@@ -47,6 +49,7 @@ __all__ = [
     "NormalFormSolution",
     "pure_equilibria",
     "NASH_TOL",
+    "DIST_TOL",
     "TIE_TOL",
     "PIVOT_TOL",
     "RATIO_TOL",

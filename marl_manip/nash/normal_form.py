@@ -27,9 +27,7 @@ from .result import NormalFormSolution
 from .selection import select_candidates, selection_score, selections_for
 from .solve import solve_bimatrix
 from .tolerances import FICTITIOUS_PLAY_ITERS, NASH_TOL, TIE_TOL
-from .verify import normalize_payoffs
-
-_LETTERS = "abcdefghijklmnopqrstuvwxy"
+from .verify import normalize_payoffs, payoff_vector, profile_gap
 
 
 def _infer_players(shape: torch.Size, n_players: int | None) -> int:
@@ -48,28 +46,6 @@ def _infer_players(shape: torch.Size, n_players: int | None) -> int:
             f"(expected [*B, N, A1, ..., AN]; candidates {options}); pass n_players"
         )
     return options[0]
-
-
-def _payoff_vector(u_i: torch.Tensor, sigmas: list[torch.Tensor], i: int) -> torch.Tensor:
-    """Expected payoff ``[G, A_i]`` of each action of player ``i`` against the others' mixtures.
-
-    Args:
-        u_i: player ``i``'s payoffs ``[G, A1, ..., AN]``.
-        sigmas: the N strategies ``[G, A_j]``.
-    """
-    n = len(sigmas)
-    acts = _LETTERS[:n]
-    others = [j for j in range(n) if j != i]
-    spec = f"z{acts}," + ",".join(f"z{acts[j]}" for j in others) + f"->z{acts[i]}"
-    return torch.einsum(spec, u_i, *[sigmas[j] for j in others])
-
-
-def _regrets(u: torch.Tensor, sigmas: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-player regrets and values ``[G, N]`` of the profile ``sigmas`` in games ``u``."""
-    vec = [_payoff_vector(u[:, i], sigmas, i) for i in range(len(sigmas))]
-    values = torch.stack([(v * s).sum(-1) for v, s in zip(vec, sigmas, strict=True)], -1)
-    best = torch.stack([v.amax(-1) for v in vec], -1)
-    return (best - values).clamp_min(0), values
 
 
 def solve_normal_form(
@@ -151,7 +127,6 @@ def solve_normal_form(
     raw = payoffs.detach().reshape(-1, n, *actions).double()
     g = raw.shape[0]
     norm = torch.stack([normalize_payoffs(raw[:, i], n)[0] for i in range(n)], 1)
-    ranges = torch.stack([normalize_payoffs(raw[:, i], n)[1] for i in range(n)], 1)  # [G, N]
 
     # Pure equilibria: regret of every joint action for every player.
     regret = torch.stack(
@@ -174,7 +149,7 @@ def solve_normal_form(
         best_gap = raw.new_full((k,), float("inf"))
         spent = torch.zeros(k, dtype=torch.long, device=raw.device)
         for t in range(1, max_iter + 1):
-            vec = [_payoff_vector(u[:, i], cur, i) for i in range(n)]
+            vec = [payoff_vector(u[:, i], cur, i) for i in range(n)]
             gap = torch.stack(
                 [v.amax(-1) - (v * s).sum(-1) for v, s in zip(vec, cur, strict=True)], -1
             ).amax(-1)
@@ -193,10 +168,8 @@ def solve_normal_form(
             sigmas[i][todo] = best[i]
         iters[todo] = spent
 
-    reg, _ = _regrets(norm, sigmas)
-    converged = (reg <= tol).all(-1)
-    gap = (reg * ranges).amax(-1)
-    _, values = _regrets(raw, sigmas)
+    # Final verification of the returned profile: distributions, and regrets within tol.
+    values, gap, converged = profile_gap(raw, sigmas, tol)
     strategies = raw.new_zeros(g, n, a_max)
     for i in range(n):
         strategies[:, i, : actions[i]] = sigmas[i]

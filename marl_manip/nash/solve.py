@@ -27,7 +27,7 @@ from .tolerances import (
     SUPPORT_ENUMERATION_MAX_PAIRS,
     TIE_TOL,
 )
-from .verify import bimatrix_gap, bimatrix_regrets, normalize_payoffs
+from .verify import bimatrix_gap, bimatrix_regrets, is_distribution, normalize_payoffs
 
 METHODS: tuple[str, ...] = ("auto", "pure", "lemke_howson", "support_enumeration")
 LABELS: tuple[str, ...] = ("first", "all")
@@ -57,7 +57,7 @@ class _Candidates:
         n1, n2 = self.n1[games].unsqueeze(1), self.n2[games].unsqueeze(1)
         r1, r2 = bimatrix_regrets(n1, n2, pi1, pi2)
         regret = torch.maximum(r1, r2)  # [g, K]
-        valid = regret <= self.tol
+        valid = (regret <= self.tol) & is_distribution(pi1) & is_distribution(pi2)
         v1 = (pi1.unsqueeze(-2) @ self.m1[games].unsqueeze(1) @ pi2.unsqueeze(-1))[..., 0, 0]
         v2 = (pi1.unsqueeze(-2) @ self.m2[games].unsqueeze(1) @ pi2.unsqueeze(-1))[..., 0, 0]
         # Column 0 is the incumbent, so first-max selection keeps it on ties.
@@ -283,6 +283,7 @@ def solve_bimatrix(
         )
         # The kernel verified exactly the returned pair (rounded to float32 for float32 input).
         ok = (out["regret1"] <= tol) & (out["regret2"] <= tol)
+        ok &= is_distribution(out["pi1"]) & is_distribution(out["pi2"])
         v = torch.stack([out["v1"], out["v2"]], -1)
         if every:
             pi1, pi2 = out["pi1"].to(dtype), out["pi2"].to(dtype)

@@ -9,6 +9,10 @@ Values:
 
 - ``NASH_TOL = 1e-6``: a pair is accepted as an equilibrium when its Nash gap (largest regret of the
   two players) is at most ``NASH_TOL`` times the game's payoff range.
+- ``DIST_TOL = 1e-6``: a strategy counts as a probability distribution when every entry is at least
+  ``-DIST_TOL`` and its entries sum to 1 within ``DIST_TOL`` (absolute; computed in float64, so a
+  float32 strategy rounded from an exact one passes). Verification requires it of every returned
+  strategy: regrets alone would accept all-zero "strategies" with gap 0.
 - ``TIE_TOL = 1e-9``: two payoffs closer than ``TIE_TOL`` times the range count as tied when
   building best-response masks for pure equilibria.
 - ``PIVOT_TOL = 1e-10``: a tableau entry must exceed this to be eligible as a Lemke–Howson pivot
@@ -32,6 +36,7 @@ Values:
 from __future__ import annotations
 
 NASH_TOL: float = 1e-6
+DIST_TOL: float = 1e-6
 TIE_TOL: float = 1e-9
 PIVOT_TOL: float = 1e-10
 RATIO_TOL: float = 1e-13
@@ -45,6 +50,7 @@ POLYMATRIX_BR_ROUNDS: int = 20
 
 __all__ = [
     "NASH_TOL",
+    "DIST_TOL",
     "TIE_TOL",
     "PIVOT_TOL",
     "RATIO_TOL",

@@ -72,3 +72,17 @@ def random_games(n, a1, a2, seed):
     m1 = torch.rand(n, a1, a2, generator=gen, dtype=torch.float64)
     m2 = torch.rand(n, a1, a2, generator=gen, dtype=torch.float64)
     return m1, m2
+
+
+def assert_equilibrium(m1, m2, pi1, pi2, tol: float = 1e-6, name: str = "") -> None:
+    """Independent check of returned pairs ``[*B, A]``: both are distributions and each player's
+    regret is at most ``tol`` times that player's payoff range (the package's definition, recomputed
+    here without it)."""
+    assert_distribution(pi1, f"{name} pi1")
+    assert_distribution(pi2, f"{name} pi2")
+    r1, r2 = regrets(m1, m2, pi1, pi2)
+    for r, m, who in ((r1, m1, "player 1"), (r2, m2, "player 2")):
+        flat = m.double().reshape(*m.shape[:-2], -1)
+        rng = flat.amax(-1) - flat.amin(-1)
+        rel = r / torch.where(rng > 0, rng, torch.ones_like(rng))
+        assert (rel <= tol).all(), f"{name} {who}: relative regret up to {rel.max():.3g} > {tol}"

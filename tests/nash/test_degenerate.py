@@ -7,7 +7,7 @@ import torch
 
 from marl_manip.nash import NASH_TOL, solve_bimatrix
 
-from .games import assert_distribution, regrets
+from .games import assert_distribution, assert_equilibrium, regrets
 
 METHODS = ["auto", "pure", "lemke_howson", "support_enumeration"]
 
@@ -32,6 +32,7 @@ def test_continuum_of_equilibria(method):
     sol = solve_bimatrix(m1, m2, method=method)
     r1, r2 = regrets(m1, m2, sol.pi1, sol.pi2)
     assert sol.converged and r1 <= NASH_TOL and r2 <= NASH_TOL, f"{sol.pi1}, {sol.pi2}"
+    assert_equilibrium(m1, m2, sol.pi1, sol.pi2, NASH_TOL, method)
 
 
 @pytest.mark.parametrize("method", ["lemke_howson", "support_enumeration"])
@@ -41,6 +42,7 @@ def test_duplicate_strategies(method):
     m2 = torch.tensor([[0.0, 1.0], [0.0, 1.0], [1.0, 0.0]], dtype=torch.float64)
     sol = solve_bimatrix(m1, m2, method=method)
     assert sol.converged, f"{method}: gap {sol.nash_gap}"
+    assert_equilibrium(m1, m2, sol.pi1, sol.pi2, NASH_TOL, method)
     assert torch.allclose(sol.pi2, torch.tensor([0.5, 0.5], dtype=torch.float64), atol=1e-9)
 
 
@@ -51,3 +53,4 @@ def test_payoffs_with_weak_dominance_and_ties(backend):
     m2 = torch.randint(-1, 2, (200, 6, 4), generator=gen).double()
     sol = solve_bimatrix(m1, m2, method="lemke_howson", backend=backend)
     assert sol.converged.all(), f"{(~sol.converged).sum()} tie-heavy games unverified"
+    assert_equilibrium(m1, m2, sol.pi1, sol.pi2, NASH_TOL, backend)

@@ -14,6 +14,7 @@ from .games import (
     NAIVE_CYCLES_LABEL,
     NAIVE_CYCLES_M1,
     NAIVE_CYCLES_M2,
+    assert_equilibrium,
     random_games,
     regrets,
     von_stengel_degenerate,
@@ -100,6 +101,7 @@ def test_naive_tie_break_cycles_where_lexicographic_rule_terminates():
         assert sol.converged.all() and sol.num_iter.item() < 50, (
             f"{backend}: lexicographic path failed ({sol.num_iter.item()} pivots)"
         )
+        assert_equilibrium(torch.tensor(m1)[None], torch.tensor(m2)[None], sol.pi1, sol.pi2)
 
 
 @pytest.mark.parametrize("backend", ["torch", "numba"])
@@ -114,6 +116,7 @@ def test_von_stengel_degenerate_game_all_labels(backend):
             m1, m2, method="lemke_howson", labels=label, retry=False, backend=backend
         )
         assert sol.converged, f"label {label} not verified, gap {sol.nash_gap}"
+        assert_equilibrium(m1, m2, sol.pi1, sol.pi2, NASH_TOL, f"label {label}")
         hit = any(
             torch.allclose(sol.pi1, k1.double(), atol=1e-9)
             and torch.allclose(sol.pi2, k2.double(), atol=1e-9)
@@ -133,6 +136,7 @@ def test_integer_games_with_many_ties_are_verified():
             )
             frac = sol.converged.double().mean().item()
             assert frac == 1.0, f"{backend} label {label}: only {frac:.3f} verified"
+            assert_equilibrium(m1, m2, sol.pi1, sol.pi2, NASH_TOL, f"{backend} label {label}")
 
 
 def test_pivot_cap_flags_instead_of_returning():
@@ -149,6 +153,7 @@ def test_retry_recovers_games_the_first_label_failed():
     m1, m2 = random_games(64, 5, 5, seed=15)
     sol = solve_bimatrix(m1, m2, method="lemke_howson", max_pivots=2, retry=True)
     assert sol.converged.all(), "retry with more labels / support enumeration must fix 5x5 games"
+    assert_equilibrium(m1, m2, sol.pi1, sol.pi2, NASH_TOL)
 
 
 def test_pivot_leaves_an_exact_unit_column():

@@ -11,7 +11,7 @@ from marl_manip.nash.numba_backend import pure_stage_numba
 from marl_manip.nash.pure import pure_stage_torch
 from marl_manip.nash.verify import normalize_payoffs
 
-from .games import random_games
+from .games import assert_equilibrium, random_games
 
 
 @pytest.mark.parametrize("a1,a2", [(5, 5), (12, 7), (20, 20)])
@@ -36,6 +36,7 @@ def test_fused_numba_path_equals_torch_path(dtype):
     assert torch.equal(a.num_iter, b.num_iter) and torch.equal(a.pure, b.pure)
     assert torch.allclose(a.pi1, b.pi1, atol=1e-6) and torch.allclose(a.pi2, b.pi2, atol=1e-6)
     assert torch.allclose(a.nash_gap, b.nash_gap, atol=1e-6) and a.converged.all()
+    assert_equilibrium(m1, m2, a.pi1, a.pi2)
 
 
 @pytest.fixture
@@ -102,6 +103,7 @@ def test_parallel_numba_kernels_give_identical_results(monkeypatch, two_torch_th
         assert torch.equal(a.pi1, b.pi1) and torch.equal(a.pi2, b.pi2)
         assert torch.equal(a.num_iter, b.num_iter) and torch.equal(a.converged, b.converged)
     assert serial.converged.all()
+    assert_equilibrium(m1, m2, serial.pi1, serial.pi2)
     if kind == "uniform":
         assert (serial.num_iter > 0).any(), "no Lemke-Howson path was exercised"
 
