@@ -1,4 +1,4 @@
-"""`get_episode_state` / `set_episode_state`: an env given another's state steps as that one does."""
+"""`get_episode_state` / `set_episode_state`: an env given another's state steps as that one."""
 
 from __future__ import annotations
 
