@@ -19,6 +19,13 @@ WELD_ATOL = 0.02
 WELD_ATOL_NOISY = 0.06
 REST_QVEL = 0.5  # rad/s: "at rest" after the settle
 STEPS = 5
+# What the servos must achieve in STEPS steps when one arm drives a joint while the other holds
+# the welded object: the joint moves in the commanded direction by at least this fraction of the
+# commanded increment, in each direction (measured, noise off: Sawyer joint 3 0.40 up / 0.32 down,
+# planar3 joint 1 0.60 / 0.55; the held object resists, so full tracking is not expected), and an
+# arm commanded to stay drifts by less than NOOP_DRIFT of it (measured 0.00-0.01).
+TRACKING = {"sawyer": 0.25, "planar3": 0.45}
+NOOP_DRIFT = 0.05
 
 
 def run(env, actions, steps=STEPS):
@@ -41,10 +48,12 @@ def test_servos_move_the_commanded_joint_in_its_direction(robot, joint):
     dq = (env.joints - q0)[:, 0, joint]
     commanded = STEPS * env.config.delta * env.config.dt
     assert dq[0] > dq[2] > dq[1], f"joint {joint} moved {dq.tolist()} for (+, -, no-op)"
-    assert dq[0] - dq[1] > 0.2 * 2 * commanded, (
-        f"+/- commands of {commanded} rad separated joint {joint} "
-        f"by only {float(dq[0] - dq[1]):.3f}"
+    reached = (dq[0] / commanded, -dq[1] / commanded)
+    assert min(reached) >= TRACKING[robot], (
+        f"{robot} joint {joint} reached {reached[0]:.2f} (up) / {reached[1]:.2f} (down) of the "
+        f"commanded {commanded:.3f} rad; the servos must reach {TRACKING[robot]}"
     )
+    assert abs(dq[2]) <= NOOP_DRIFT * commanded, f"no-op arm drifted {float(dq[2]):.4f} rad"
 
 
 def test_dynamic_step_is_finite_and_not_failed():

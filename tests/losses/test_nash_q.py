@@ -6,12 +6,22 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
+from torchrl.data.postprocs import MultiStep
+from torchrl.objectives import ValueEstimators
 
 from marl_manip.losses import NashQLoss
 from marl_manip.modules import JointActionQNet
 from marl_manip.nash import NashValueOperator
 
-from .matrix_game_env import CLIMBING, COORDINATION, PENNIES, PENNIES_VALUES, TabularJointQ
+from .matrix_game_env import (
+    CLIMBING,
+    COORDINATION,
+    PENNIES,
+    PENNIES_VALUES,
+    TabularJointQ,
+    repeated_matrix_game,
+    uniform_random_policy,
+)
 
 B, N_AGENTS, A = 6, 2, 2
 GAMMA = 0.9
@@ -230,3 +240,107 @@ def test_operator_for_the_wrong_number_of_agents_is_refused():
     loss = _loss(operator=NashValueOperator(n_agents=3))
     with pytest.raises(ValueError, match="n_agents=2"):
         loss(_batch())
+
+
+# ---------------------------------------------------------------- TD(1), TD(lambda), n-step targets
+def _trajectory() -> TensorDict:
+    """``[B, T=3]`` of the three games; env 0 is truncated (done, not terminated) at t=1."""
+    data = torch.stack([_batch(seed) for seed in range(3)], dim=1)
+    data["next", "done"][0, 1] = True
+    data["next", "terminated"][0, 1] = False
+    return data
+
+
+def _lambda_return(data: TensorDict, lmbda: float) -> torch.Tensor:
+    """Hand-computed TD(lambda) target ``[B, T, n]`` on the Nash values of the target Q:
+    ``G_t = r_t + gamma (1 - term_t) [(1 - lambda) V(s_{t+1}) + lambda G_{t+1}]``, with
+    ``G_{t+1} := V(s_{t+1})`` where the episode ended (done) or the trajectory does."""
+    r = data["next", "agents", "reward"].squeeze(-1)  # [B, T, n]
+    v = GAME_VALUES[data["next", "state"].argmax(-1)]  # [B, T, n]
+    not_term = (~data["next", "terminated"]).float()  # [B, T, 1]
+    done = data["next", "done"]  # [B, T, 1]
+    g = torch.zeros_like(r)
+    for t in reversed(range(r.shape[1])):
+        if t == r.shape[1] - 1:
+            boot = v[:, t]
+        else:
+            boot = torch.where(done[:, t], v[:, t], (1 - lmbda) * v[:, t] + lmbda * g[:, t + 1])
+        g[:, t] = r[:, t] + GAMMA * not_term[:, t] * boot
+    return g
+
+
+def _trajectory_pred(data: TensorDict, table: torch.Tensor) -> torch.Tensor:
+    q = table[data["state"].argmax(-1)]  # [B, T, n, A, A]
+    a1, a2 = data["agents", "action"].unbind(-1)  # [B, T]
+    b, t = torch.meshgrid(torch.arange(q.shape[0]), torch.arange(q.shape[1]), indexing="ij")
+    return q[b, t, :, a1, a2]  # [B, T, n]
+
+
+@pytest.mark.parametrize(
+    "estimator, lmbda",
+    [(ValueEstimators.TD1, 1.0), (ValueEstimators.TDLambda, 0.5), (ValueEstimators.TDLambda, 1.0)],
+    ids=["td1", "td_lambda_0.5", "td_lambda_1"],
+)
+def test_multi_step_targets_match_hand_computed_returns(estimator, lmbda):
+    loss, data = _loss(), _trajectory()
+    kwargs = {"lmbda": lmbda} if estimator == ValueEstimators.TDLambda else {}
+    loss.make_value_estimator(estimator, gamma=GAMMA, **kwargs)
+    with torch.no_grad():
+        online, _ = _tables(loss)
+        online.add_(0.5)  # online != target; the targets bootstrap on the target's GAMES
+        online_v = online.clone()
+    out = loss(data)
+    err = _trajectory_pred(data, online_v) - _lambda_return(data, lmbda)
+    assert torch.allclose(out["agents", "loss"], err.pow(2).mean((0, 1)), atol=ATOL), (
+        f"{estimator} (lambda={lmbda}) target differs from the hand-computed return"
+    )
+    # The check can tell the estimators apart: TD(0)'s target gives another loss.
+    first = data[:, 0]
+    td0 = _pred(first, online_v) - _target(first, GAME_VALUES[first["next", "state"].argmax(-1)])
+    assert not torch.allclose(err[:, 0], td0)
+
+
+def test_n_step_count_discounts_the_nash_value_by_gamma_to_the_n():
+    data = _batch(terminated=torch.zeros(B, 1, dtype=torch.bool))
+    data.set("steps_to_next_obs", torch.full((B, 1), 3))  # root, as MultiStep writes it
+    loss = _loss()
+    with torch.no_grad():
+        online, _ = _tables(loss)
+        online.add_(0.5)
+        online_v = online.clone()
+    out = loss(data)
+    v_next = GAME_VALUES[data["next", "state"].argmax(-1)]
+    y = data["next", "agents", "reward"].squeeze(-1) + GAMMA**3 * v_next
+    err = _pred(data, online_v) - y
+    assert torch.allclose(out["agents", "loss"], err.pow(2).mean(0), atol=ATOL), (
+        "steps_to_next_obs=3 must discount the Nash bootstrap by gamma**3"
+    )
+
+
+def test_torchrl_multistep_data_bootstraps_on_the_nash_value_n_steps_ahead():
+    env = repeated_matrix_game(COORDINATION, horizon=4, num_envs=3, seed=0)
+    data = env.rollout(4, uniform_random_policy(env, torch.Generator().manual_seed(0)))
+    multistep = MultiStep(gamma=GAMMA, n_steps=2)
+    multistep.reward_keys = (("agents", "reward"),)
+    data = multistep(data).reshape(-1)
+    table = TabularJointQ(env.n_states, env.n_actions, N_AGENTS)
+    with torch.no_grad():
+        table.table.copy_(
+            torch.randn(table.table.shape, generator=torch.Generator().manual_seed(1))
+        )
+    net = TensorDictModule(table, in_keys=["state"], out_keys=[("agents", "joint_action_value")])
+    loss = NashQLoss(net)
+    loss.make_value_estimator(gamma=GAMMA)
+    loss(data)
+    q = table.table.detach()
+    # The Nash values of the target table at the n-step next states, from the solver itself
+    # (the bootstrap is what is checked here; its values are checked against known games above).
+    op = NashValueOperator()
+    v_next = op.solve(q[data["next", "state"].argmax(-1)]).values  # [B', n]
+    steps = data["steps_to_next_obs"].float().reshape(-1, 1)
+    not_term = (~data["next", "terminated"]).float().reshape(-1, 1)
+    y = data["next", "agents", "reward"].squeeze(-1) + GAMMA**steps * not_term * v_next
+    a1, a2 = data["agents", "action"].unbind(-1)
+    pred = q[data["state"].argmax(-1)][torch.arange(len(a1)), :, a1, a2]
+    assert torch.allclose(data["td_error"], (pred - y).pow(2).mean(-1), atol=ATOL)
+    assert (data["steps_to_next_obs"] == 2).any(), "the rollout should hold 2-step transitions"

@@ -47,7 +47,8 @@ def _naive_first_index_lh(m1: np.ndarray, m2: np.ndarray, label: int, max_iter: 
 
 @pytest.mark.parametrize("a1,a2", [(4, 4), (15, 15), (6, 9)])
 def test_matches_quantecon_label_by_label(a1, a2):
-    qe = pytest.importorskip("quantecon.game_theory")
+    import quantecon.game_theory as qe  # dev extra, installed by `make test`: fail loudly if absent
+
     m1, m2 = random_games(40, a1, a2, seed=a1 * 100 + a2)
     labels = torch.arange(40) % (a1 + a2)
     n1, _ = normalize_payoffs(m1, 2)

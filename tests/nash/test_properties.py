@@ -77,7 +77,8 @@ def test_support_enumeration_returns_verified_distributions(seed, a1, a2):
 
 
 def test_agrees_with_nashpy_on_games_with_a_unique_equilibrium():
-    nash = pytest.importorskip("nashpy")
+    import nashpy as nash  # dev extra, installed by `make test`: fail loudly if absent
+
     rng = np.random.default_rng(0)
     checked = 0
     while checked < 30:

@@ -21,9 +21,13 @@ GROUPS = {
 def test_every_group_option_composes(group, option):
     cfg = load_config([f"{group}={option}"])
     node = getattr(cfg, group)
-    assert (
-        node.kind if group == "collector" else getattr(node, "name", option)
-    ) == option or group == "logger"
+    if group == "collector":
+        chosen = node.kind
+    elif group == "logger":  # each logger option lists its own backend first (csv rides along)
+        chosen = node.backends[0]
+    else:
+        chosen = node.name
+    assert chosen == option, f"{group}={option} composed {chosen!r}"
     CarryConfig(**cfg.carry_kwargs())  # the env part is a valid task config
 
 
