@@ -12,15 +12,17 @@ The game layout (``utility [*B, N, A]``, ``pairwise [*B, N, N, A, A]``) is descr
    best response to the uniform profile, every player's optimistic action
    ``argmax_a utility + sum_j max_b pairwise``, then seeded random profiles), players best-respond
    in turn (a player keeps its action when it is within ``TIE_TOL`` of the best) for at most
-   ``br_rounds`` rounds. A profile where nobody moves is a pure equilibrium; the selection rule
-   picks among those reached. Cost ``O(rounds * N^2 * A)`` per start. A pure equilibrium that no
+   ``br_rounds`` rounds; a game stops after the first round in which some start did not move (a
+   pure equilibrium). The selection rule picks among the starts settled by then. Cost
+   ``O(rounds * N^2 * A)`` per start. A pure equilibrium that no
    start reaches is missed: ``exhaustive=False`` in the result says the search was not exact.
 3. **Fictitious play** on the games still without a pure equilibrium (``max_iter`` iterations at
    most, ``FICTITIOUS_PLAY_ITERS = 2000``), each iteration ``O(N^2 * A^2)``. The iterate of
    smallest Nash gap is returned as an ε-equilibrium (or the best pure profile of phase 2 when
    its gap is smaller).
 
-Every returned profile goes through :func:`~marl_manip.nash.polymatrix_game.polymatrix_gap`
+Every returned profile goes through :func:`~marl_manip.nash.polymatrix_game.verify_profiles`
+(:func:`~marl_manip.nash.polymatrix_game.polymatrix_gap` without the repeated input checks)
 (float64, from the payoffs alone): ``nash_gap`` and ``converged`` come from there, never from a
 phase's own bookkeeping.
 """
@@ -35,9 +37,9 @@ import torch
 from ._validation import check_choice, check_positive, check_positive_int
 from .polymatrix_game import (
     check_polymatrix,
-    polymatrix_gap,
     polymatrix_payoff_ranges,
     polymatrix_to_normal_form,
+    verify_profiles,
 )
 from .result import PolymatrixSolution
 from .selection import select_candidates, selection_score, selections_for
@@ -122,25 +124,30 @@ def _best_response_dynamics(
     g, n, a = utility.shape
     profile = _starts(utility, matrix, random_starts)  # [G, S, N]
     s = profile.shape[1]
-    rounds = torch.zeros(g, s, dtype=torch.long, device=utility.device)
-    still = torch.ones(g, s, dtype=torch.bool, device=utility.device)
+    rounds = torch.zeros(g, dtype=torch.long, device=utility.device)
+    settled = torch.zeros(g, dtype=torch.bool, device=utility.device)
     for r in range(1, max_rounds + 1):
-        moved = torch.zeros_like(still)
+        # Only games where no start has settled yet keep iterating (compacted each round).
+        active = torch.nonzero(~settled).squeeze(1)
+        if active.numel() == 0:
+            break
+        sub, block_rows, own = profile[active], matrix[active], utility[active]
+        moved = torch.zeros(active.numel(), s, dtype=torch.bool, device=utility.device)
         for k in range(n):
-            # payoff of each own action against the others' current actions: [G, S, A]
-            onehot = torch.nn.functional.one_hot(profile, a).to(utility.dtype)  # [G, S, N, A]
-            block = matrix[:, k * a : (k + 1) * a]  # [G, A, N*A]
-            vec = utility[:, None, k] + (block @ onehot.reshape(g, s, n * a).mT).mT
-            cur = vec.gather(-1, profile[:, :, k : k + 1]).squeeze(-1)
+            # payoff of each own action against the others' current actions: [G', S, A]
+            onehot = torch.nn.functional.one_hot(sub, a).to(utility.dtype)  # [G', S, N, A]
+            block = block_rows[:, k * a : (k + 1) * a]  # [G', A, N*A]
+            vec = own[:, None, k] + (block @ onehot.reshape(-1, s, n * a).mT).mT
+            cur = vec.gather(-1, sub[:, :, k : k + 1]).squeeze(-1)
             best, arg = vec.max(-1)
             # Keep the current action when it is within tie_tol of the best (no tie cycling).
             move = cur < best - tie_tol
-            profile[:, :, k] = torch.where(move, arg, profile[:, :, k])
+            sub[:, :, k] = torch.where(move, arg, sub[:, :, k])
             moved |= move
-        rounds = torch.where(still, torch.full_like(rounds, r), rounds)
-        still &= moved
-        if not bool(still.any()):
-            break
+        profile[active] = sub
+        rounds[active] = r
+        # A start nobody moved away from during a whole round is a pure equilibrium.
+        settled[active] = (~moved).any(-1)
     pure = torch.nn.functional.one_hot(profile, a).to(utility.dtype)  # [G, S, N, A]
     columns = pure.reshape(g, s, n * a).mT  # [G, N*A, S]: one matmul for all starts
     vec = utility[:, None] + (matrix @ columns).mT.reshape(g, s, n, a)
@@ -152,7 +159,7 @@ def _best_response_dynamics(
     index = torch.where(found, index, regret.argmin(-1))
     pick = index[:, None, None].expand(g, 1, n)
     actions = profile.gather(1, pick).squeeze(1)
-    spent = rounds.amax(-1)
+    spent = rounds
     least = regret.gather(1, index[:, None]).squeeze(1)
     return _PureSearch(actions, found, spent, torch.where(found, torch.zeros_like(least), least))
 
@@ -272,7 +279,7 @@ def solve_polymatrix(
         strategies[todo] = torch.where(better[:, None, None], mixed, strategies[todo])
         num_iter[todo] = torch.where(better, spent, num_iter[todo])
 
-    values, gap, converged = polymatrix_gap(raw_u, raw_p, strategies, tol)
+    values, gap, converged = verify_profiles(raw_u, raw_p, strategies, tol)
     pure = (strategies == 1).any(-1).all(-1) & converged  # a verified pure equilibrium
     return PolymatrixSolution(
         strategies=strategies.to(utility.dtype).reshape(*batch, n, a),

@@ -28,6 +28,7 @@ __all__ = [
     "polymatrix_payoff_vectors",
     "polymatrix_joint_payoff",
     "polymatrix_gap",
+    "verify_profiles",
     "polymatrix_to_normal_form",
 ]
 
@@ -181,8 +182,18 @@ def polymatrix_gap(
             f"strategies must have shape [*B, N, A] = {tuple(utility.shape)}; "
             f"got {tuple(strategies.shape)}"
         )
-    batch = utility.shape[:-2]
-    _check_distributions(strategies, batch)
+    return verify_profiles(utility, pairwise, strategies, tol)
+
+
+def verify_profiles(
+    utility: torch.Tensor, pairwise: torch.Tensor, strategies: torch.Tensor, tol: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`polymatrix_gap` for payoffs already validated by :func:`check_polymatrix`.
+
+    The solver's own call (it checked its input once); the strategies are still checked to be
+    distributions and everything else is recomputed from the payoffs.
+    """
+    _check_distributions(strategies, utility.shape[:-2])
     u, p, s = utility.double(), pairwise.double(), strategies.double()
     vectors = polymatrix_payoff_vectors(u, p, s)  # [*B, N, A]
     values = (vectors * s).sum(-1)  # [*B, N]
