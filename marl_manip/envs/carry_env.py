@@ -128,6 +128,7 @@ class CooperativeCarryEnv(EnvBase):
                 arm_qpos_adr=self._idx["qpos_adr"],
                 arm_actuator_ids=self._idx["actuator_ids"],
                 object_qpos_adr=int(self._idx["object_qpos_adr"]),
+                threads=self.config.physics_threads or len(os.sched_getaffinity(0)),
             )
         n, j = self.task.n_agents, self.task.num_joints
         self.n_agents, self.num_actions = n, self.task.num_actions
@@ -461,6 +462,8 @@ class CooperativeCarryEnv(EnvBase):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self.physics is not None:
+            self.physics.close()
         super().close(raise_if_closed=raise_if_closed)
 
 

@@ -63,6 +63,8 @@ class CarryConfig:
         ang_tol: ... and the posture angle ``<= ang_tol`` (rad).
         horizon: steps before truncation.
         init_noise: initial joints are ``home + U(-init_noise, init_noise)`` per joint (rad).
+        physics_threads: threads stepping the MuJoCo instances in ``"dynamic"`` mode (``None``: the
+            cores this process may use). Results do not depend on it.
     """
 
     n_agents: int = 2
@@ -82,6 +84,7 @@ class CarryConfig:
     ang_tol: float = 0.1
     horizon: int = 100
     init_noise: float = 0.05
+    physics_threads: int | None = None
 
     def __post_init__(self) -> None:
         choices = {
@@ -113,7 +116,8 @@ class CarryConfig:
         for key, value in {"noise_std": self.noise_std, "init_noise": self.init_noise}.items():
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
-        for key, value in {"horizon": self.horizon, "substeps": self.substeps}.items():
+        threads = {} if self.physics_threads is None else {"physics_threads": self.physics_threads}
+        for key, value in {"horizon": self.horizon, "substeps": self.substeps, **threads}.items():
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{key} must be an int >= 1, got {value!r}")
         if self.kappas is not None:

@@ -93,6 +93,8 @@ def test_missing_action_names_the_key(env):
         (dict(horizon=0), r"horizon must be an int >= 1, got 0"),
         (dict(horizon=10.5), r"horizon .* got 10\.5"),
         (dict(substeps=0), r"substeps .* got 0"),
+        (dict(physics_threads=0), r"physics_threads must be an int >= 1, got 0"),
+        (dict(physics_threads=True), r"physics_threads .* got True"),
         (dict(kappas=(0.1, 0.1, 0.1)), r"kappas needs 2 values.*\(0\.1, 0\.1, 0\.1\)"),
         (dict(kappas=(0.1, -0.1)), r"kappa must be > 0.*-0\.1"),
         (dict(action_joints=(0,)), r"action_joints only applies to actions='factored'"),

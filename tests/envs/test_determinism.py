@@ -86,3 +86,31 @@ def test_envs_in_a_batch_differ():
     ro = rollout(CooperativeCarryEnv(num_envs=B, seed=0, target="random"))
     obs = ro[KEYS.observation][:, 0]  # [B, N, obs_dim] at the first step
     assert not torch.equal(obs[0], obs[1]), "two instances of one batch got the same episode"
+
+
+def test_dynamic_rollout_does_not_depend_on_the_thread_count():
+    # Eight instances over 1, 2 or 3 threads (more than this machine's cores is allowed): each
+    # instance is stepped on whichever thread is free, and its numbers must not show it. Horizon 5
+    # puts a partial reset (with its threaded settle) inside the rollout.
+    rollouts = []
+    for threads in (1, 2, 3):
+        env = CooperativeCarryEnv(
+            num_envs=8,
+            seed=4,
+            dynamics="dynamic",
+            robot="planar3",
+            horizon=5,
+            physics_threads=threads,
+        )
+        assert env.physics.threads == threads
+        gen = torch.Generator().manual_seed(0)
+        td, steps = env.reset(), []
+        for _ in range(8):
+            td.set(KEYS.action, torch.randint(env.num_actions, (8, env.n_agents), generator=gen))
+            tr, td = env.step_and_maybe_reset(td)
+            steps.append(tr.select(*COMPARED, KEYS.state).clone())
+        rollouts.append(torch.stack(steps, 1))
+        env.close()
+    assert rollouts[0]["next", KEYS.done].any(), "no episode ended: the reset path went untested"
+    for threads, other in zip((2, 3), rollouts[1:], strict=True):
+        assert (other == rollouts[0]).all(), f"{threads} threads changed the rollout"

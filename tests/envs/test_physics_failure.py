@@ -26,15 +26,24 @@ def step(env, td, actions):
     return tr, step_mdp(tr)
 
 
-@pytest.fixture(params=[np.nan, 1e12], ids=["nan-qvel", "huge-qvel"])
+@pytest.fixture(
+    params=[(np.nan, 1), (1e12, 1), (np.nan, 2), (1e12, 2)],
+    ids=["nan-qvel-1thread", "huge-qvel-1thread", "nan-qvel-2threads", "huge-qvel-2threads"],
+)
 def diverged(request):
     """An env whose instance ``BAD`` diverged on the last step: ``(env, transition, next_root,
-    joints_before)``."""
+    joints_before)``; its physics stepped on one thread or on a pool of two."""
+    bad_qvel, threads = request.param
     env = CooperativeCarryEnv(
-        num_envs=B, seed=0, dynamics="dynamic", robot="planar3", target="random"
+        num_envs=B,
+        seed=0,
+        dynamics="dynamic",
+        robot="planar3",
+        target="random",
+        physics_threads=threads,
     )
     _, td = step(env, env.reset(), noop(env))
-    env.physics.datas[BAD].qvel[:] = request.param
+    env.physics.datas[BAD].qvel[:] = bad_qvel
     q_before = env.joints
     actions = torch.tensor([[1, 0]]).expand(B, 2).clone()  # agent 0 drives its first joint
     tr, td = step(env, td, actions)
