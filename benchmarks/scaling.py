@@ -1,14 +1,27 @@
-"""How DA-RL and GT-RL scale with the number of arms: success after a fixed budget, learner time,
-memory.
+"""How the learners scale with the number of arms: learner cost per update, and learning runs.
 
-    python benchmarks/scaling.py [--arms 2 3 4] [--episodes 2000] [--seed 0]
+    python benchmarks/scaling.py [--arms 2 3 4 6] [--algos da_rl gt_rl:full gt_rl:pairwise vdn qmix]
+        [--seeds 0 1 2] [--episodes 5000] [--train] [--runs runs/scaling] [--quick] [--out-dir DIR]
 
-For each (algo, N): a training run of ``--episodes`` episodes on N Sawyers (kinematic, default task;
-a run is ``marl-manip train`` in its own process, so its peak memory is its own), then one learner
-update (forward, backward, Adam) timed in this process at batch 256 on transitions of that task.
-GT-RL's joint-action head has ``15^N`` outputs per agent; where that exceeds the head's limit
-(``MAX_JOINT_ACTIONS``) the run is refused and the refusal is reported. Writes
-``benchmarks/results/scaling.json`` and ``docs/scaling.png``.
+Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/results``) by
+``write_results``:
+
+- **Learner cost**, measured here for every (algo, N) cell: each learner is built on N Sawyers
+  (kinematic, default task), fed the same ``--batch`` transitions of that task, and timed for
+  ``--updates`` updates (forward, backward, Adam), the algorithms interleaved update by update so
+  that a machine whose load drifts slows all of them alike. ``learner_ms`` is the median,
+  ``learner_ratio_vs_da_rl`` its ratio to DA-RL's median at the same N in the same process.
+  GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused where
+  that exceeds ``MAX_JOINT_ACTIONS``, the refusal recorded) and ``gt_rl:pairwise``
+  (``algo.joint_q=pairwise``).
+- **Learning runs**: a cell (algo, N, seed) is read from ``<runs>/<cell>_s<seed>_e<episodes>/``
+  (``summary.json``, ``eval.csv``) where a ``marl-manip train`` run left one (the largest budget
+  found is used and reported); with ``--train`` missing ones are run first, each in its own process
+  (so its peak RSS is its own) with the command recorded in the row. A cell without a run is
+  reported as ``"trained": false``: nothing is filled in for it.
+
+``--quick`` (for tests): N in {2, 3}, batch 16, 3 updates, no runs, unless overridden.
+Writes ``docs/scaling.png`` unless ``--no-plot``.
 """
 
 from __future__ import annotations
@@ -23,130 +36,169 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from marl_manip.envs import CooperativeCarryEnv
-from marl_manip.trainers.algorithms import build_algorithm
-from marl_manip.trainers.config import load_config
-from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import write_results  # noqa: E402
+
+from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
+from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
+from marl_manip.trainers.config import load_config  # noqa: E402
+from marl_manip.trainers.run_logger import first_episode_reaching, read_csv  # noqa: E402
+
+ALGOS = ("da_rl", "gt_rl:full", "gt_rl:pairwise", "vdn", "qmix")
+ENV_FOR_ARMS = {2: "sawyer2_kinematic", 3: "sawyer3_kinematic"}
 
 
-def learner_ms(overrides: list[str], updates: int = 20) -> tuple[float, int, float | None]:
-    """Median ms per update at batch 256, parameter count, and the stage games' pure fraction."""
-    cfg = load_config(overrides)
-    env = CooperativeCarryEnv(num_envs=256, seed=0, **cfg.carry_kwargs())
-    alg = build_algorithm(cfg, env)
-    batch = env.rollout(1, alg.policy, break_when_any_done=False)[:, 0]  # [256] transitions
-    optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
-    times, pure = [], None
-    for i in range(updates + 3):
-        start = time.perf_counter()
-        out = alg.loss(batch.clone())
-        optimizer.zero_grad()
-        out["loss"].backward()
-        optimizer.step()
-        if i >= 3:
-            times.append(time.perf_counter() - start)
-        if ("nash", "pure_frac") in out.keys(True, True):
-            pure = float(out["nash", "pure_frac"])
-    params = sum(p.numel() for p in alg.loss.parameters())
+def cell_overrides(algo: str, n: int, seed: int) -> list[str]:
+    """The ``marl-manip train`` overrides of one cell."""
+    name, _, representation = algo.partition(":")
+    env = ENV_FOR_ARMS.get(n, f"sawyer{n}_kinematic")
+    out = [f"algo={name}", f"env={env}", f"env.n_agents={n}", f"seed={seed}"]
+    if representation:
+        out.append(f"algo.joint_q={representation}")
+    return out
+
+
+def cell_name(algo: str, n: int) -> str:
+    return f"{algo.replace(':', '_')}_n{n}"
+
+
+def learner_costs(algos: list[str], n: int, batch_size: int, updates: int) -> dict[str, dict]:
+    """Per algo: median ms per update (interleaved), parameter count, or the refusal."""
+    torch.manual_seed(0)
+    learners, rows = {}, {}
+    # One task and one set of transitions for every learner (the algos differ only in algo.*).
+    env = CooperativeCarryEnv(
+        num_envs=batch_size, seed=0, **load_config(cell_overrides("da_rl", n, 0)).carry_kwargs()
+    )
+    batch = None
+    for algo in algos:
+        cfg = load_config(cell_overrides(algo, n, 0))
+        try:
+            alg = build_algorithm(cfg, env)
+        except ValueError as err:  # the full joint table refused
+            rows[algo] = {"refused": str(err).splitlines()[0]}
+            continue
+        if batch is None:
+            batch = env.rollout(1, alg.policy, break_when_any_done=False)[:, 0]  # [batch]
+        optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
+        learners[algo] = (alg.loss, optimizer)
+        rows[algo] = {
+            "parameters": int(sum(p.numel() for p in alg.loss.parameters())),
+            "times_ms": [],
+        }
     env.close()
-    return 1e3 * float(np.median(times)), params, pure
+    for i in range(updates + 1):  # the first round warms up and is not kept
+        for algo, (loss, optimizer) in learners.items():
+            start = time.perf_counter()
+            out = loss(batch.clone())
+            optimizer.zero_grad()
+            out["loss"].backward()
+            optimizer.step()
+            if i:
+                rows[algo]["times_ms"].append(1e3 * (time.perf_counter() - start))
+            if ("nash", "converged_frac") in out.keys(True, True):
+                rows[algo]["nash_converged_frac"] = float(out["nash", "converged_frac"])
+                rows[algo]["nash_pure_frac"] = float(out["nash", "pure_frac"])
+    for algo in learners:
+        rows[algo]["learner_ms"] = float(np.median(rows[algo]["times_ms"]))
+    base = rows.get("da_rl", {}).get("learner_ms")
+    for algo in learners:
+        if base:
+            rows[algo]["learner_ratio_vs_da_rl"] = rows[algo]["learner_ms"] / base
+    return rows
 
 
-def main() -> None:
+def find_run(runs: Path, algo: str, n: int, seed: int) -> Path | None:
+    """The finished run of a cell with the largest budget, if any."""
+    found = []
+    for path in runs.glob(f"{cell_name(algo, n)}_s{seed}_e*"):
+        if (path / "summary.json").exists():
+            found.append((int(path.name.rsplit("_e", 1)[1]), path))
+    return max(found)[1] if found else None
+
+
+def train_command(algo: str, n: int, seed: int, episodes: int, run_dir: Path) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "marl_manip.cli",
+        "train",
+        *cell_overrides(algo, n, seed),
+        f"episodes={episodes}",
+        "logger=csv",
+        "logger.video=false",
+        "progress=false",
+        f"run_dir={run_dir}",
+    ]
+
+
+def run_row(run_dir: Path) -> dict:
+    """What a finished ``marl-manip train`` run left: success, episodes to 80/90 %, RSS."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    evals = read_csv(run_dir / "eval.csv")
+    return {
+        "trained": True,
+        "run_dir": str(run_dir),
+        "episodes": summary["episodes"],
+        "final_success": summary["final_success"],
+        "best_success": max(r["success_ratio"] for r in evals),
+        "episodes_to_80": first_episode_reaching(evals, 0.8),
+        "episodes_to_90": first_episode_reaching(evals, 0.9),
+        "wall_clock_s": round(summary["wall_clock_s"], 1),
+        "peak_rss_mb": round(summary["peak_rss_mb"], 1),
+    }
+
+
+def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--arms", type=int, nargs="+", default=[2, 3, 4])
-    parser.add_argument("--algos", nargs="+", default=["da_rl", "gt_rl"])
-    parser.add_argument("--episodes", type=int, default=2000)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--arms", type=int, nargs="+")
+    parser.add_argument("--algos", nargs="+", choices=ALGOS)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--episodes", type=int, default=5000, help="budget of runs --train makes")
+    parser.add_argument("--train", action="store_true", help="run the missing learning runs")
     parser.add_argument("--runs", default="runs/scaling")
-    parser.add_argument("--out", default="benchmarks/results/scaling.json")
-    parser.add_argument("--plot", default="docs/scaling.png")
-    args = parser.parse_args()
+    parser.add_argument("--batch", type=int, help="learner batch (default 256; quick 16)")
+    parser.add_argument("--updates", type=int, help="timed updates (default 20; quick 3)")
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out-dir", default=None)
+    parser.add_argument("--no-plot", action="store_true")
+    args = parser.parse_args(argv)
+    arms = args.arms or ([2, 3] if args.quick else [2, 3, 4, 6])
+    algos = args.algos or list(ALGOS)
+    batch = args.batch or (16 if args.quick else 256)
+    updates = args.updates or (3 if args.quick else 20)
     torch.set_num_threads(1)
+    runs = Path(args.runs)
+
     rows = []
-    for n in args.arms:
-        for algo in args.algos:
-            base = [
-                f"algo={algo}",
-                f"env.n_agents={n}",
-                f"env.name=sawyer{n}_kinematic",
-                f"seed={args.seed}",
-            ]
-            row = {
-                "algo": algo,
-                "n_agents": n,
-                "joint_actions_per_agent": 15**n if algo == "gt_rl" else 15,
-            }
-            try:
-                row["learner_ms"], row["parameters"], row["pure_frac"] = learner_ms(base)
-            except ValueError as err:  # GT-RL's joint head refused
-                row["refused"] = str(err).splitlines()[0]
+    for n in arms:
+        costs = learner_costs(algos, n, batch, updates)
+        for algo in algos:
+            for seed in args.seeds:
+                row = {"algo": algo, "n_agents": n, "seed": seed, **costs[algo]}
+                row.pop("times_ms", None)
+                run_dir = find_run(runs, algo, n, seed)
+                if run_dir is None and args.train and "refused" not in row:
+                    target = runs / f"{cell_name(algo, n)}_s{seed}_e{args.episodes}"
+                    cmd = train_command(algo, n, seed, args.episodes, target)
+                    proc = subprocess.run(cmd, capture_output=True, text=True)
+                    if proc.returncode != 0:
+                        row["train_error"] = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+                    else:
+                        run_dir = target
+                row.update(run_row(run_dir) if run_dir is not None else {"trained": False})
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-                continue
-            run_dir = Path(args.runs) / f"{algo}_n{n}"
-            cmd = [
-                sys.executable,
-                "-m",
-                "marl_manip.cli",
-                "train",
-                *base,
-                f"episodes={args.episodes}",
-                "logger=csv",
-                "logger.video=false",
-                "progress=false",
-                f"run_dir={run_dir}",
-                "resume=true",
-            ]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                row["error"] = (
-                    proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed"
-                )
-            else:
-                summary = json.loads((run_dir / "summary.json").read_text())
-                evals = read_csv(run_dir / "eval.csv")
-                row.update(
-                    final_success=summary["final_success"],
-                    best_success=max(r["success_ratio"] for r in evals),
-                    episodes_to_80=first_episode_reaching(evals, 0.8),
-                    wall_clock_s=round(summary["wall_clock_s"], 1),
-                    peak_rss_mb=round(summary["peak_rss_mb"], 1),
-                )
-            rows.append(row)
-            print(json.dumps(row), flush=True)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {
-                "command": "python benchmarks/scaling.py " + " ".join(sys.argv[1:]),
-                "episodes": args.episodes,
-                "seed": args.seed,
-                "rows": rows,
-            },
-            indent=1,
-        )
+    path = write_results(
+        "scaling",
+        rows,
+        out_dir=args.out_dir,
+        settings={"batch": batch, "updates": updates, "arms": arms, "algos": algos},
     )
-    _plot(rows, Path(args.plot))
-    print(
-        "| algo | arms | joint actions/agent | final success | episodes to 80% "
-        "| learner ms/update | params | peak RSS MB |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        if "refused" in r:
-            print(
-                f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} "
-                f"| refused: {r['refused']} | | | | |"
-            )
-            continue
-        print(
-            f"| {r['algo']} | {r['n_agents']} | {r['joint_actions_per_agent']:,} "
-            f"| {r.get('final_success', 'n/a')} | "
-            f"{r.get('episodes_to_80')} | {r['learner_ms']:.1f} | {r['parameters']:,} "
-            f"| {r.get('peak_rss_mb')} |"
-        )
+    if not args.no_plot:
+        _plot(rows, Path("docs/scaling.png"))
+    print(f"wrote {path}")
+    return path
 
 
 def _plot(rows: list[dict], path: Path) -> None:
@@ -156,16 +208,21 @@ def _plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.5), dpi=120)
-    for algo in sorted({r["algo"] for r in rows}):
-        ok = [r for r in rows if r["algo"] == algo and "final_success" in r]
-        ax1.plot([r["n_agents"] for r in ok], [r["final_success"] for r in ok], "o-", label=algo)
-        timed = [r for r in rows if r["algo"] == algo and "learner_ms" in r]
-        ax2.plot([r["n_agents"] for r in timed], [r["learner_ms"] for r in timed], "o-", label=algo)
+    for algo in dict.fromkeys(r["algo"] for r in rows):
+        timed = {
+            r["n_agents"]: r["learner_ms"] for r in rows if r["algo"] == algo and "learner_ms" in r
+        }
+        ax2.plot(list(timed), list(timed.values()), "o-", label=algo)
+        ran = [r for r in rows if r["algo"] == algo and r.get("trained")]
+        if ran:
+            ax1.plot(
+                [r["n_agents"] for r in ran], [r["final_success"] for r in ran], "o", label=algo
+            )
     ax1.set(xlabel="arms", ylabel="greedy success after budget", ylim=(-0.02, 1.02))
-    ax2.set(xlabel="arms", ylabel="learner ms / update (batch 256)", yscale="log")
+    ax2.set(xlabel="arms", ylabel="learner ms / update", yscale="log")
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
-        ax.legend()
+        ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -1,0 +1,77 @@
+"""benchmarks/scaling.py --quick: the results file comes from the script, with measured times."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _load_script():
+    path = ROOT / "benchmarks" / "scaling.py"
+    spec = importlib.util.spec_from_file_location("scaling_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("scaling_benchmark", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def quick_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scaling")
+    runs = out / "runs"
+    scaling = _load_script()
+    # One finished "run" of a cell, as marl-manip train leaves it: the script must read it.
+    run = runs / "da_rl_n2_s0_e40"
+    run.mkdir(parents=True)
+    summary = {"episodes": 40, "final_success": 0.5, "wall_clock_s": 3.0, "peak_rss_mb": 9.0}
+    (run / "summary.json").write_text(json.dumps(summary))
+    (run / "eval.csv").write_text(
+        "episode,frames,success_ratio,system_return\n0,0,0.0,-1\n20,2,0.85,-1\n40,4,0.5,-1\n"
+    )
+    argv = ["--quick", "--arms", "2", "4", "--algos", "da_rl", "gt_rl:full", "gt_rl:pairwise"]
+    path = scaling.main(
+        [*argv, "--seeds", "0", "--runs", str(runs), "--out-dir", str(out), "--no-plot"]
+    )
+    return json.loads(path.read_text())
+
+
+def test_file_has_the_common_header_and_every_cell(quick_results):
+    assert {"name", "command", "date", "machine", "results"} <= set(quick_results)
+    assert quick_results["name"] == "scaling" and quick_results["command"].startswith("python ")
+    assert quick_results["settings"] == {
+        "batch": 16,
+        "updates": 3,
+        "arms": [2, 4],
+        "algos": ["da_rl", "gt_rl:full", "gt_rl:pairwise"],
+    }
+    cells = {(r["algo"], r["n_agents"]) for r in quick_results["results"]}
+    assert cells == {(a, n) for a in ("da_rl", "gt_rl:full", "gt_rl:pairwise") for n in (2, 4)}
+
+
+def test_learner_times_are_measured_and_ratios_follow_from_them(quick_results):
+    rows = {(r["algo"], r["n_agents"]): r for r in quick_results["results"]}
+    for n in (2, 4):
+        base = rows["da_rl", n]["learner_ms"]
+        assert base > 0 and rows["da_rl", n]["learner_ratio_vs_da_rl"] == 1.0
+        pair = rows["gt_rl:pairwise", n]
+        assert pair["learner_ratio_vs_da_rl"] == pytest.approx(pair["learner_ms"] / base)
+        assert 0.0 <= pair["nash_converged_frac"] <= 1.0
+    assert "refused" in rows["gt_rl:full", 4] and "learner_ms" not in rows["gt_rl:full", 4]
+    assert rows["gt_rl:full", 2]["parameters"] > rows["da_rl", 2]["parameters"]
+    assert "learner_ms_note" not in json.dumps(quick_results)
+
+
+def test_runs_are_read_from_their_files_and_missing_ones_are_marked(quick_results):
+    rows = {(r["algo"], r["n_agents"]): r for r in quick_results["results"]}
+    ran = rows["da_rl", 2]
+    assert ran["trained"] and ran["episodes"] == 40 and ran["final_success"] == 0.5
+    assert ran["episodes_to_80"] == 20 and ran["episodes_to_90"] is None
+    assert ran["best_success"] == 0.85 and ran["peak_rss_mb"] == 9.0
+    assert rows["gt_rl:pairwise", 4] | {"trained": False} == rows["gt_rl:pairwise", 4]
+    assert "final_success" not in rows["gt_rl:pairwise", 4]
