@@ -1,28 +1,41 @@
-"""Env steps per second of CooperativeCarryEnv against the physics floor, measured in the same run.
+"""Env steps per second of CooperativeCarryEnv against bare MuJoCo loops, measured in the same run.
 
-The floor is a bare Python loop over the same number of ``MjData`` calling ``mujoco.mj_kinematics``
-(kinematic mode) or ``mujoco.mj_step`` ``substeps`` times (dynamic mode), nothing else. A second
-floor, "floor+io", also writes the joints and reads the end effectors as any step must. The ratio
-env/floor is reported (1.0 = the env costs nothing beyond the physics).
+Kinematic mode (torch forward kinematics on ``--device``) is compared with a bare single-threaded
+Python loop calling ``mujoco.mj_kinematics`` on as many ``MjData``; dynamic mode (MuJoCo stepped
+by ``mujoco.rollout`` on ``physics_threads`` threads) with a bare single-threaded loop calling
+``mujoco.mj_step(model, data, substeps)``. Nothing else runs in the baselines: ratio = env / bare
+(1.0 = the env costs nothing beyond the physics, above 1 = faster than the bare loop). Env and
+bare loop alternate three times and the medians are kept, so drifts of the machine's speed hit
+both. Writes ``benchmarks/results/env_throughput.json`` (with the load average before and after).
 
-    python benchmarks/env_throughput.py            # full table
-    python benchmarks/env_throughput.py --quick    # smoke run
+    python benchmarks/env_throughput.py                  # full table (torch 1 thread)
+    python benchmarks/env_throughput.py --quick          # smoke run
+    python benchmarks/env_throughput.py --device cuda --kinematic-sizes 4096,16384 \\
+        --dynamic-sizes 64 --physics-threads 1,16
 """
 
 from __future__ import annotations
 
 import argparse
-import platform
+import os
+import sys
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import torch
 
-from marl_manip.envs import CooperativeCarryEnv
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import write_results  # noqa: E402
+
+from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
+
+NAME = "env_throughput"
 
 
 def _rate(fn, batch: int, min_time: float) -> float:
+    """Env steps per second of ``fn`` (one call = ``batch`` steps), over at least ``min_time``."""
     fn()  # warm-up
     n, start = 0, time.perf_counter()
     while (elapsed := time.perf_counter() - start) < min_time:
@@ -31,96 +44,176 @@ def _rate(fn, batch: int, min_time: float) -> float:
     return batch * n / elapsed
 
 
-def measure(dynamics: str, num_envs: int, min_time: float) -> dict:
-    env = CooperativeCarryEnv(num_envs=num_envs, dynamics=dynamics, seed=0)
+def _interleaved(fns: dict, batch: int, min_time: float, between=None) -> dict:
+    rates = {name: [] for name in fns}
+    for _ in range(3):
+        for name, fn in fns.items():
+            rates[name].append(_rate(fn, batch, min_time))
+            if between is not None:
+                between()
+    return {name: float(np.median(r)) for name, r in rates.items()}
+
+
+def _env_and_actions(num_envs: int, device: str, **kw):
+    env = CooperativeCarryEnv(num_envs=num_envs, seed=0, device=device, **kw)
     td = env.reset()
     gen = torch.Generator().manual_seed(0)
     actions = torch.randint(0, env.num_actions, (num_envs, env.n_agents), generator=gen)
-    td.set(("agents", "action"), actions)
-    model = env.physics.model
-    datas = [mujoco.MjData(model) for _ in range(num_envs)]
-    for src, dst in zip(env.physics.datas, datas, strict=True):
-        dst.qpos[:], dst.ctrl[:] = src.qpos, src.ctrl
-    substeps = env.config.substeps
-    qadr, sites = env._idx["qpos_adr"], env._idx["ee_site_ids"]
-    q = np.array([d.qpos[qadr] for d in datas])
-    ee = np.zeros((num_envs, len(sites), 3))
+    td.set(("agents", "action"), actions.to(env.device or "cpu"))
+    return env, td
 
-    if dynamics == "kinematic":
 
-        def floor():
-            for d in datas:
-                mujoco.mj_kinematics(model, d)
+def measure_kinematic(num_envs: int, device: str, datas: list | None, min_time: float) -> dict:
+    env, td = _env_and_actions(num_envs, device)
+    fns = {"env": lambda: env.step(td)}
+    if datas is not None:
+        model, instances = env.model, datas[:num_envs]
 
-        def floor_io():
-            for i, d in enumerate(datas):
-                d.qpos[qadr] = q[i]
-                mujoco.mj_kinematics(model, d)
-                ee[i] = d.site_xpos[sites]
-    else:
+        def bare():
+            for data in instances:
+                mujoco.mj_kinematics(model, data)
 
-        def floor():
-            for d in datas:
-                for _ in range(substeps):
-                    mujoco.mj_step(model, d)
-
-        def floor_io():
-            for i, d in enumerate(datas):
-                d.ctrl[:] = q[i]
-                for _ in range(substeps):
-                    mujoco.mj_step(model, d)
-                ee[i] = d.site_xpos[sites]
-
-    def env_step():
-        env.step(td)
-
-    # Interleave to share any drift of the machine's speed between the three.
-    rates = {"env": [], "floor": [], "floor_io": []}
-    for _ in range(3):
-        rates["floor"].append(_rate(floor, num_envs, min_time))
-        rates["floor_io"].append(_rate(floor_io, num_envs, min_time))
-        rates["env"].append(_rate(env_step, num_envs, min_time))
-        if (
-            dynamics == "dynamic"
-        ):  # keep the episodes alive: a long dynamic run ends them by horizon
-            env.reset()
-    med = {k: float(np.median(v)) for k, v in rates.items()}
+        fns["bare"] = bare
+    sync = torch.cuda.synchronize if device.startswith("cuda") else None
+    if sync is not None:
+        step = fns["env"]
+        fns["env"] = lambda: (step(), sync())
+    rates = _interleaved(fns, num_envs, min_time)
     env.close()
+    bare = rates.get("bare")
     return {
-        "dynamics": dynamics,
+        "dynamics": "kinematic",
         "num_envs": num_envs,
-        **med,
-        "ratio": med["env"] / med["floor"],
-        "ratio_io": med["env"] / med["floor_io"],
+        "physics_threads": None,
+        "env_steps_per_s": rates["env"],
+        "bare_steps_per_s": bare,
+        "ratio": rates["env"] / bare if bare else None,
     }
 
 
+def measure_dynamic(num_envs: int, threads: list[int], device: str, min_time: float) -> list:
+    envs = {
+        t: _env_and_actions(num_envs, device, dynamics="dynamic", physics_threads=t)
+        for t in threads
+    }
+    env0 = envs[threads[0]][0]
+    model, substeps = env0.model, env0.config.substeps
+    datas = [mujoco.MjData(model) for _ in range(num_envs)]
+    for src, dst in zip(env0.physics.datas, datas, strict=True):
+        dst.qpos[:], dst.qvel[:], dst.ctrl[:] = src.qpos, src.qvel, src.ctrl
+
+    def bare():
+        for data in datas:
+            mujoco.mj_step(model, data, substeps)
+
+    fns = {"bare": bare, **{t: (lambda e=e, d=d: e.step(d)) for t, (e, d) in envs.items()}}
+
+    def reset_all():  # keep the episodes alive and the arms in their workspace
+        for env, _ in envs.values():
+            env.reset()
+        for src, dst in zip(env0.physics.datas, datas, strict=True):
+            dst.qpos[:], dst.qvel[:], dst.ctrl[:] = src.qpos, src.qvel, src.ctrl
+
+    rates = _interleaved(fns, num_envs, min_time, between=reset_all)
+    for env, _ in envs.values():
+        env.close()
+    return [
+        {
+            "dynamics": "dynamic",
+            "num_envs": num_envs,
+            "physics_threads": t,
+            "env_steps_per_s": rates[t],
+            "bare_steps_per_s": rates["bare"],
+            "ratio": rates[t] / rates["bare"],
+        }
+        for t in threads
+    ]
+
+
+def markdown(rows: list) -> str:
+    """The results as the table BENCHMARKS.md shows."""
+    lines = [
+        "| dynamics | num_envs | physics threads | env steps/s | bare loop steps/s | env / bare |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        bare = f"{r['bare_steps_per_s']:,.0f}" if r["bare_steps_per_s"] else "-"
+        ratio = f"{r['ratio']:.2f}" if r["ratio"] else "-"
+        threads = r["physics_threads"] or "-"
+        lines.append(
+            f"| {r['dynamics']} | {r['num_envs']:,} | {threads} | {r['env_steps_per_s']:,.0f} "
+            f"| {bare} | {ratio} |"
+        )
+    return "\n".join(lines)
+
+
+def _sizes(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v]
+
+
 def main() -> None:
+    cores = len(os.sched_getaffinity(0))
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short smoke run")
+    parser.add_argument(
+        "--out-dir", default=None, help="results folder (default benchmarks/results)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--device", default="cpu", help="the env's torch device")
+    parser.add_argument("--kinematic-sizes", type=_sizes, default=None)
+    parser.add_argument("--dynamic-sizes", type=_sizes, default=None)
+    parser.add_argument(
+        "--physics-threads", type=_sizes, default=None, help=f"dynamic mode (default 1,{cores})"
+    )
+    parser.add_argument(
+        "--bare-max-envs",
+        type=int,
+        default=4096,
+        help="largest batch given a bare mj_kinematics baseline (an MjData per instance)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    sizes = (1, 16) if args.quick else (1, 16, 64, 256)
-    min_time = 0.05 if args.quick else 0.5
-    print(
-        f"# env_throughput ({platform.processor() or platform.machine()}, "
-        f"torch threads={args.threads})"
+    kinematic = args.kinematic_sizes or ([16, 64] if args.quick else [64, 256, 1024, 4096])
+    dynamic = args.dynamic_sizes or ([4] if args.quick else [16, 64])
+    threads = args.physics_threads or sorted({1, max(cores, 2)})
+    min_time = 0.02 if args.quick else 0.5
+    load_before = os.getloadavg()
+
+    rows = []
+    proto = CooperativeCarryEnv(num_envs=1, seed=0)
+    bare_n = min(max(kinematic), args.bare_max_envs)
+    datas = [mujoco.MjData(proto.model) for _ in range(bare_n)]
+    for data in datas:
+        data.qpos[:] = proto.task.home_qpos.reshape(-1).numpy()
+    for num_envs in kinematic:
+        r = measure_kinematic(
+            num_envs, args.device, datas if num_envs <= bare_n else None, min_time
+        )
+        rows.append(r)
+        print(markdown([r]).splitlines()[-1], flush=True)
+    del datas
+    for num_envs in dynamic:
+        for r in measure_dynamic(num_envs, threads, args.device, min_time):
+            rows.append(r)
+            print(markdown([r]).splitlines()[-1], flush=True)
+    load_after = os.getloadavg()
+    path = write_results(
+        NAME,
+        rows,
+        device=args.device,
+        out_dir=args.out_dir,
+        settings={
+            "quick": args.quick,
+            "torch_threads": args.threads,
+            "min_time_s": min_time,
+            "substeps": proto.config.substeps,
+            "robot": proto.config.robot,
+            "n_agents": proto.config.n_agents,
+        },
+        load_avg={"before": load_before, "after": load_after},
     )
-    print(
-        "| dynamics | num_envs | env steps/s | floor steps/s | floor+io steps/s | env/floor "
-        "| env/(floor+io) |"
-    )
-    print("|---|---|---|---|---|---|---|")
-    for dynamics in ("kinematic", "dynamic"):
-        for num_envs in sizes:
-            r = measure(dynamics, num_envs, min_time)
-            print(
-                f"| {dynamics} | {num_envs} | {r['env']:,.0f} | {r['floor']:,.0f} "
-                f"| {r['floor_io']:,.0f} "
-                f"| {r['ratio']:.2f} | {r['ratio_io']:.2f} |",
-                flush=True,
-            )
+    print(markdown(rows))
+    print(f"load average before {load_before}, after {load_after}; wrote {path}")
 
 
 if __name__ == "__main__":
