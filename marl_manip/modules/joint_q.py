@@ -7,7 +7,8 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
-from torchrl.modules import MultiAgentMLP
+
+from marl_manip.modules.agent_mlp import AgentMLP
 
 # Largest joint-action count |A_1| x ... x |A_N| a joint-Q head may have by default. The head's
 # last layer holds num_cells x (joint actions) weights per agent and the N-player stage game
@@ -33,7 +34,10 @@ class JointActionQNet(nn.Module):
 
     Maps ``obs [*B, n_agents, obs_dim]`` to ``Q [*B, n_agents, A_1, ..., A_N]`` where
     ``Q[..., k, a_1, ..., a_N]`` is :math:`Q^k(s, a^1, \ldots, a^N)`, through TorchRL's
-    :class:`~torchrl.modules.MultiAgentMLP` with ``prod(A_i)`` outputs per agent.
+    :class:`~marl_manip.modules.AgentMLP` (TorchRL's ``MultiAgentMLP``) with ``prod(A_i)`` outputs
+    per agent. Axis ``1 + i`` of agent ``k``'s table is agent ``i``'s action, so agent ``k`` must
+    know that it is ``k``: a shared network appends the one-hot agent index to its input itself
+    (``agent_index``), and the default learns on envs whose observations do not identify the agent.
 
     Args:
         obs_dim: per-agent observation size.
@@ -41,9 +45,11 @@ class JointActionQNet(nn.Module):
         n_agents: number of agents ``N``.
 
     Keyword Args:
-        share_params: one MLP shared by all agents (``True``, default; the observation should then
-            carry the agent index) or independent parameters per agent (``False``).
+        share_params: one MLP shared by all agents (``True``, default) or independent parameters
+            per agent (``False``).
         centralized: each agent's MLP reads all agents' observations. Defaults to ``False``.
+        agent_index: append the one-hot agent index to each agent's input; defaults to
+            ``share_params`` (see :class:`~marl_manip.modules.AgentMLP`).
         depth: hidden layers. Defaults to 2.
         num_cells: hidden width. Defaults to 256.
         activation_class: defaults to :class:`torch.nn.ReLU`.
@@ -70,6 +76,7 @@ class JointActionQNet(nn.Module):
         *,
         share_params: bool = True,
         centralized: bool = False,
+        agent_index: bool | None = None,
         depth: int = 2,
         num_cells: int = 256,
         activation_class: type[nn.Module] = nn.ReLU,
@@ -88,12 +95,13 @@ class JointActionQNet(nn.Module):
                 f"(n_agents={n_agents})."
             )
         self.n_agents, self.n_actions = n_agents, n_actions
-        self.mlp = MultiAgentMLP(
-            n_agent_inputs=obs_dim,
-            n_agent_outputs=joint_action_count(n_actions, max_joint_actions),
-            n_agents=n_agents,
+        self.mlp = AgentMLP(
+            obs_dim,
+            joint_action_count(n_actions, max_joint_actions),
+            n_agents,
             centralized=centralized,
             share_params=share_params,
+            agent_index=agent_index,
             depth=depth,
             num_cells=num_cells,
             activation_class=activation_class,

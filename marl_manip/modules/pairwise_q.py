@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torchrl.modules import MultiAgentMLP
+
+from marl_manip.modules.agent_mlp import AgentMLP
 
 __all__ = ["PairwiseQNet", "pairwise_output_count"]
 
@@ -33,8 +34,9 @@ class PairwiseQNet(nn.Module):
     r"""Per-agent utilities and pairwise payoff tables from per-agent observations.
 
     Maps ``obs [*B, n_agents, obs_dim]`` to ``(utility [*B, n_agents, A],
-    pairwise [*B, n_agents, n_agents, A, A])`` through TorchRL's
-    :class:`~torchrl.modules.MultiAgentMLP` with ``A + (N-1) A^2`` outputs per agent.
+    pairwise [*B, n_agents, n_agents, A, A])`` through :class:`~marl_manip.modules.AgentMLP`
+    (TorchRL's ``MultiAgentMLP``; a shared one appends the agent index itself) with
+    ``A + (N-1) A^2`` outputs per agent.
     ``pairwise[..., k, j, a, b]`` is :math:`f^{kj}(s, a, b)`; the diagonal blocks ``k == j`` are
     zero. The layout is the one :func:`~marl_manip.nash.solve_polymatrix` reads.
 
@@ -44,9 +46,10 @@ class PairwiseQNet(nn.Module):
         n_agents: number of agents ``N >= 2``.
 
     Keyword Args:
-        share_params: one MLP for all agents (default ``True``; the observation should then carry
-            the agent identity) or one per agent.
+        share_params: one MLP for all agents (default ``True``) or one per agent.
         centralized: each agent's MLP reads all observations. Defaults to ``False``.
+        agent_index: append the one-hot agent index to each agent's input; defaults to
+            ``share_params`` (see :class:`~marl_manip.modules.AgentMLP`).
         depth: hidden layers. Defaults to 2.
         num_cells: hidden width(s). Defaults to 256.
         activation_class: defaults to :class:`torch.nn.ReLU`.
@@ -74,6 +77,7 @@ class PairwiseQNet(nn.Module):
         *,
         share_params: bool = True,
         centralized: bool = False,
+        agent_index: bool | None = None,
         depth: int = 2,
         num_cells: int | list[int] = 256,
         activation_class: type[nn.Module] = nn.ReLU,
@@ -85,12 +89,13 @@ class PairwiseQNet(nn.Module):
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
             raise ValueError(f"n_actions={n_actions!r}; expected an int >= 1 (same for all).")
         self.n_agents, self.n_actions = n_agents, n_actions
-        self.mlp = MultiAgentMLP(
-            n_agent_inputs=obs_dim,
-            n_agent_outputs=pairwise_output_count(n_actions, n_agents),
-            n_agents=n_agents,
+        self.mlp = AgentMLP(
+            obs_dim,
+            pairwise_output_count(n_actions, n_agents),
+            n_agents,
             centralized=centralized,
             share_params=share_params,
+            agent_index=agent_index,
             depth=depth,
             num_cells=num_cells,
             activation_class=activation_class,

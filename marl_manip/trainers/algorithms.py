@@ -5,7 +5,7 @@
 algo             value network                        loss
 ===============  ===================================  ==============================================
 ``da_rl``        per-agent Q ``[*B, N, A]``           :class:`~marl_manip.losses.IndependentQLoss`
-                 (MultiAgentMLP)
+                 (AgentMLP)
 ``gt_rl``        joint Q ``[*B, N, A, ..., A]``       :class:`~marl_manip.losses.NashQLoss`
                  (``algo.joint_q=full``)
 ``gt_rl``        utility ``[*B, N, A]`` + pairwise    :class:`~marl_manip.losses.PairwiseNashQLoss`
@@ -34,7 +34,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
-from torchrl.modules import MLP, EGreedyModule, MultiAgentMLP, QMixer, QValueModule, VDNMixer
+from torchrl.modules import MLP, EGreedyModule, QMixer, QValueModule, VDNMixer
 from torchrl.objectives import (
     DQNLoss,
     HardUpdate,
@@ -46,7 +46,13 @@ from torchrl.objectives import (
 
 from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
-from marl_manip.modules import EquilibriumPolicy, JointActionQNet, PairwiseQNet, PolymatrixPolicy
+from marl_manip.modules import (
+    AgentMLP,
+    EquilibriumPolicy,
+    JointActionQNet,
+    PairwiseQNet,
+    PolymatrixPolicy,
+)
 from marl_manip.nash import NashValueOperator, solve_polymatrix
 from marl_manip.trainers.config import TrainConfig
 
@@ -100,11 +106,11 @@ class JointActionDecoder(nn.Module):
 
 def _per_agent_q(cfg: TrainConfig, env: CooperativeCarryEnv) -> TensorDictModule:
     obs_dim = env.observation_spec[OBS].shape[-1]
-    mlp = MultiAgentMLP(
-        n_agent_inputs=obs_dim,
-        n_agent_outputs=env.num_actions,
-        n_agents=env.n_agents,
-        centralized=False,
+    # A shared network gets the agent index itself (AgentMLP), whatever the env's observation holds.
+    mlp = AgentMLP(
+        obs_dim,
+        env.num_actions,
+        env.n_agents,
         share_params=cfg.algo.share_params,
         depth=len(cfg.algo.hidden),
         num_cells=list(cfg.algo.hidden),

@@ -126,12 +126,28 @@ class AlgoConfig:
 
 @dataclass
 class CollectorConfig:
-    """``kind``: sync (one process), multiprocess (``num_workers`` processes) or ray."""
+    """``kind``: sync (one process), multiprocess (``num_workers`` processes) or ray.
+
+    ``kind=ray`` runs ``num_workers`` collector actors, each reserving ``ray_num_cpus`` CPUs and
+    ``ray_num_gpus`` GPUs; the learner stays in the launching process. ``ray_address=None`` starts
+    a local 2-CPU Ray; ``"auto"`` or ``"host:port"`` joins an existing cluster (``ray start``).
+    """
 
     kind: str = "sync"
     frames_per_batch: int = 320
     num_workers: int = 2
     init_random_frames: int = 1_280  # a multiple of frames_per_batch (TorchRL rounds up to one)
+    ray_address: str | None = None
+    ray_num_cpus: float = 1.0
+    ray_num_gpus: float = 0.0
+
+    def ray_kwargs(self) -> dict:
+        """The ``ray_init_kwargs`` and ``ray_remote_config`` arguments of ``make_collector``."""
+        init = None  # make_collector's local default
+        if self.ray_address is not None:
+            init = {"address": self.ray_address, "log_to_driver": False}
+        remote = {"num_cpus": self.ray_num_cpus, "num_gpus": self.ray_num_gpus}
+        return {"ray_init_kwargs": init, "ray_remote_config": remote}
 
 
 @dataclass
@@ -246,6 +262,17 @@ class TrainConfig:
             "collector.frames_per_batch",
             c.frames_per_batch,
             f"a multiple of env.num_envs={e.num_envs}",
+        )
+        for key, value in {
+            "collector.ray_num_cpus": c.ray_num_cpus,
+            "collector.ray_num_gpus": c.ray_num_gpus,
+        }.items():
+            _check(math.isfinite(value) and value >= 0, key, value, "a finite number >= 0")
+        _check(
+            c.ray_address is None or c.ray_address.strip() != "",
+            "collector.ray_address",
+            c.ray_address,
+            "null (start a local Ray), 'auto' or 'host:port' of a running cluster",
         )
         bad = [b for b in self.logger.backends if b not in LOGGER_BACKENDS]
         _check(

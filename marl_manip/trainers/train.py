@@ -203,6 +203,7 @@ def train(cfg: TrainConfig) -> dict:
         if ckpt and not restore_collection
         else cfg.collector.init_random_frames,
         seed=env_seed,
+        **cfg.collector.ray_kwargs(),
     )
     proto_env.close()
     tracker = EpisodeTracker()

@@ -18,18 +18,27 @@ def test_heterogeneous_action_counts():
     assert net(torch.randn(6, 3, 4)).shape == (6, 3, 2, 3, 4), "[*B, n, A1, A2, A3] expected"
 
 
-@pytest.mark.parametrize("share_params", [True, False])
-def test_parameter_sharing_option(share_params):
+@pytest.mark.parametrize(
+    "share_params, agent_index, coincide",
+    [(True, None, False), (True, False, True), (False, None, False)],
+    ids=["shared-with-index", "shared-without-index", "separate"],
+)
+def test_agents_with_equal_observations_get_their_own_tables(share_params, agent_index, coincide):
     torch.manual_seed(0)
     net = JointActionQNet(
-        obs_dim=3, n_actions=2, n_agents=2, num_cells=8, share_params=share_params
+        obs_dim=3,
+        n_actions=2,
+        n_agents=2,
+        num_cells=8,
+        share_params=share_params,
+        agent_index=agent_index,
     )
     obs = torch.randn(4, 1, 3).expand(4, 2, 3)  # both agents see the same observation
     q = net(obs)
     same = torch.allclose(q[:, 0], q[:, 1])
-    assert same == share_params, (
-        f"share_params={share_params}: agents' outputs on equal inputs "
-        f"{'differ' if not same else 'coincide'}"
+    assert same == coincide, (
+        f"share_params={share_params}, agent_index={agent_index}: agents' tables on equal "
+        f"inputs {'coincide' if same else 'differ'}"
     )
 
 

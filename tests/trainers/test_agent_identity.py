@@ -1,0 +1,45 @@
+"""Every shared-parameter network the trainer builds tells the agents apart by itself.
+
+The carry env's observation ends with a one-hot agent index; the networks must not rely on it
+(other envs have none), so these tests give both agents the same observation, index included.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from marl_manip.envs import CooperativeCarryEnv
+from marl_manip.trainers.algorithms import build_algorithm
+from marl_manip.trainers.config import load_config
+
+from .conftest import TINY
+
+OBS = ("agents", "observation")
+# algo -> (overrides, the per-agent output the shared network writes)
+VALUES = {
+    "da_rl": (["algo=da_rl"], ("agents", "action_value")),
+    "vdn": (["algo=vdn"], ("agents", "action_value")),
+    "qmix": (["algo=qmix"], ("agents", "action_value")),
+    "gt_rl": (["algo=gt_rl", "algo.joint_q=full"], ("agents", "joint_action_value")),
+    "gt_rl_pairwise": (["algo=gt_rl", "algo.joint_q=pairwise"], ("agents", "utility")),
+}
+
+
+@pytest.mark.parametrize("algo", sorted(VALUES))
+def test_shared_networks_give_agents_with_equal_observations_their_own_values(algo):
+    torch.manual_seed(0)
+    overrides, key = VALUES[algo]
+    cfg = load_config([*TINY, *overrides])
+    assert cfg.algo.share_params, "the default should share parameters"
+    env = CooperativeCarryEnv(num_envs=cfg.env.num_envs, seed=0, **cfg.carry_kwargs())
+    alg = build_algorithm(cfg, env)
+    td = env.reset()
+    td[OBS] = td[OBS][:, :1].expand_as(td[OBS]).clone()  # agent 1 sees exactly what agent 0 sees
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        values = alg.policy(td)[key]
+    assert not torch.allclose(values[:, 0], values[:, 1]), (
+        f"{algo}: both agents got the same {key[-1]} from the same observation; "
+        "the shared network does not know which agent it computes for"
+    )
