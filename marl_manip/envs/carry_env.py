@@ -66,6 +66,7 @@ class CarryKeys:
 
 
 KEYS = CarryKeys()
+_INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION  # a physics instance's full state (resume)
 _SETTLE_TIME = 0.2  # s of simulated time after a dynamic reset (servos hold the initial joints)
 
 
@@ -347,21 +348,20 @@ class CooperativeCarryEnv(EnvBase):
     # ------------------------------------------------------------------ episode state (resume)
     def get_episode_state(self) -> dict[str, torch.Tensor]:
         """Everything the next ``step``/``reset`` depends on, as CPU tensors: the episode state
-        ``[B, ...]``, the generator's state and each physics instance's full integration state
-        (``mj_getState``, ``mjSTATE_INTEGRATION``). :meth:`set_episode_state` on an env of the same
-        config and ``num_envs`` makes its following steps repeat this env's, bit for bit."""
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        model = self.physics.model
-        physics = np.zeros((self.batch_size[0], mujoco.mj_stateSize(model, spec)))
-        for i, data in enumerate(self.physics.datas):
-            mujoco.mj_getState(model, data, physics[i], spec)
+        ``[B, ...]``, the generator's state and, in dynamic mode, each physics instance's full
+        integration state (``mj_getState``, ``mjSTATE_INTEGRATION``; ``[B, 0]`` in kinematic mode,
+        whose state is the joints). :meth:`set_episode_state` on an env of the same config and
+        ``num_envs`` makes its following steps repeat this env's, bit for bit."""
+        physics = np.zeros((self.batch_size[0], self._physics_state_size()))
+        if self.physics is not None:
+            for i, data in enumerate(self.physics.datas):
+                mujoco.mj_getState(self.model, data, physics[i], _INTEGRATION)
+        own = {
+            name: getattr(self, f"_{name}").to("cpu", copy=True)
+            for name in ("q", "command", "targets", "steps", "failed", "ee")
+        }
         return {
-            "q": self._q.clone(),
-            "command": self._command.clone(),
-            "targets": self._targets.clone(),
-            "steps": self._steps.clone(),
-            "failed": self._failed.clone(),
-            "ee": self._ee.clone(),
+            **own,
             "generator": self._generator.get_state(),
             "physics": torch.from_numpy(physics),
         }
@@ -372,26 +372,24 @@ class CooperativeCarryEnv(EnvBase):
         Raises:
             ValueError: a state from an env of another batch size or scene (the shapes differ).
         """
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        model = self.physics.model
-        expected = (self.batch_size[0], mujoco.mj_stateSize(model, spec))
+        expected = (self.batch_size[0], self._physics_state_size())
         if tuple(state["physics"].shape) != expected or state["q"].shape != self._q.shape:
             raise ValueError(
                 f"episode state of shape q {tuple(state['q'].shape)}, physics "
                 f"{tuple(state['physics'].shape)} does not fit this env; expected q "
                 f"{tuple(self._q.shape)}, physics {expected}"
             )
-        self._q = state["q"].clone()
-        self._command = state["command"].clone()
-        self._targets = state["targets"].clone()
-        self._steps = state["steps"].clone()
-        self._failed = state["failed"].clone()
-        self._ee.copy_(state["ee"])  # in place: it shares the physics buffer
+        for name in ("q", "command", "targets", "steps", "failed", "ee"):
+            getattr(self, f"_{name}").copy_(state[name])
         self._generator.set_state(state["generator"])
-        physics = state["physics"].numpy()
-        for i, data in enumerate(self.physics.datas):
-            mujoco.mj_setState(model, data, physics[i], spec)
-            mujoco.mj_kinematics(model, data)  # positions only: leaves the integration state as is
+        if self.physics is not None:
+            physics = state["physics"].numpy()
+            for i, data in enumerate(self.physics.datas):
+                mujoco.mj_setState(self.model, data, physics[i], _INTEGRATION)
+                mujoco.mj_kinematics(self.model, data)  # positions only: the state stays as is
+
+    def _physics_state_size(self) -> int:
+        return 0 if self.physics is None else mujoco.mj_stateSize(self.model, _INTEGRATION)
 
     # ------------------------------------------------------------------ privileged views
     @property
