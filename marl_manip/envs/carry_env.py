@@ -256,13 +256,14 @@ class CooperativeCarryEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # The episode state is updated in place: EnvBase.__setattr__ is costly per step.
         actions = self._check_actions(tensordict.get(KEYS.action, None))
         if self.physics is None:
-            self._q = self.task.next_joints(self._q, actions, self._generator)
+            self._q.copy_(self.task.next_joints(self._q, actions, self._generator))
         else:
             # The servo reference integrates the increments (as a joint position controller does);
             # the state is the measured joints.
-            self._command = self.task.next_joints(self._command, actions, self._generator)
+            self._command.copy_(self.task.next_joints(self._command, actions, self._generator))
             failed = self.physics.step_servos(
                 self._command.view(self.batch_size[0], -1).cpu().numpy(),
                 self.config.substeps,
@@ -273,8 +274,8 @@ class CooperativeCarryEnv(EnvBase):
             # A diverged instance keeps its last valid state and its episode is cut there
             # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
             # from a finite state.
-            self._q = torch.where(self._failed[:, None, None], self._q, q)
-        self._ee = self._fk(self._q)
+            self._q.copy_(torch.where(self._failed[:, None, None], self._q, q))
+        self._ee.copy_(self._fk(self._q))
         self._steps += 1
         rewards, success = self.task.evaluate(self._ee, self._targets)
         success = success & ~self._failed
@@ -329,9 +330,10 @@ class CooperativeCarryEnv(EnvBase):
         else:
             group["reward"] = rewards.to(torch.float32).unsqueeze(-1)
             system = group["reward"].sum(1)
-        out = TensorDict(
+        # Every entry is built here, on the env's device, with the right shape: skip the checks.
+        out = TensorDict._new_unsafe(
             {
-                KEYS.group: TensorDict(group, batch_size=(b, n)),
+                KEYS.group: TensorDict._new_unsafe(group, batch_size=(b, n), device=self.device),
                 KEYS.state: state,
                 KEYS.system_reward: system,
                 KEYS.success: success.unsqueeze(-1),

@@ -166,6 +166,7 @@ class CooperativeCarry(composer.Task):
         self.scene = scene or build_carry_scene(config.robot, config.n_agents, config.dynamics)
         n, j = self.scene.n_agents, self.scene.num_joints
         self.increments = increment_table(config.actions, j, config.action_joints)  # [A, J]
+        self._moves = self.increments * (config.delta * config.dt)  # [A, J] rad per step
         self.home_qpos = torch.as_tensor(self.scene.home_qpos)  # [N, J]
         rng = torch.as_tensor(self.scene.joint_range)  # [N, J, 2]
         self.joint_low, self.joint_high = rng[..., 0], rng[..., 1]
@@ -222,7 +223,15 @@ class CooperativeCarry(composer.Task):
     def to(self, device: torch.device | str) -> CooperativeCarry:
         """Move the tensors of the batched task logic to ``device`` (in place; returns ``self``).
         The methods below then compute there, given inputs and a ``torch.Generator`` there."""
-        for name in ("increments", "home_qpos", "joint_low", "joint_high", "home_end_effectors"):
+        names = (
+            "increments",
+            "_moves",
+            "home_qpos",
+            "joint_low",
+            "joint_high",
+            "home_end_effectors",
+        )
+        for name in names:
             setattr(self, name, getattr(self, name).to(device))
         self._kappas, self._fixed_target = self._kappas.to(device), self._fixed_target.to(device)
         return self
@@ -275,7 +284,7 @@ class CooperativeCarry(composer.Task):
             ``[B, N, J]`` float64.
         """
         cfg = self.config
-        q = q + self.increments[actions] * (cfg.delta * cfg.dt)
+        q = q + self._moves[actions]
         if cfg.noise_std > 0:
             noise = torch.randn(q.shape, generator=generator, dtype=q.dtype, device=q.device)
             q = q + cfg.noise_std * noise
