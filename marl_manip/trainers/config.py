@@ -24,6 +24,7 @@ from omegaconf import MISSING, OmegaConf
 
 __all__ = [
     "ALGOS",
+    "ConfigError",
     "LOGGER_BACKENDS",
     "AlgoConfig",
     "CollectorConfig",
@@ -32,7 +33,9 @@ __all__ = [
     "ReplayConfig",
     "RewardConfig",
     "TrainConfig",
+    "config_error",
     "load_config",
+    "merge_config",
     "register_configs",
 ]
 
@@ -40,9 +43,16 @@ ALGOS = ("da_rl", "gt_rl", "central_dqn", "vdn", "qmix")
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
 
 
+class ConfigError(ValueError):
+    """A config the run cannot use: an unknown key or group option, a value of the wrong type or out
+    of range, an override that does not parse. The message is one line naming the key (or the
+    override) and what was expected; the underlying hydra/omegaconf error, if any, is its
+    ``__cause__``."""
+
+
 def _check(condition: bool, key: str, value, expected: str) -> None:
     if not condition:
-        raise ValueError(f"config value {key}={value!r} is invalid; expected {expected}")
+        raise ConfigError(f"config value {key}={value!r} is invalid; expected {expected}")
 
 
 def _positive(key: str, value) -> None:
@@ -189,6 +199,9 @@ class TrainConfig:
     checkpoint_every_episodes: int = 500
     run_dir: str = "runs/${algo.name}_${reward.name}_${env.name}_s${seed}"
     resume: bool = False
+    # A checkpoint whose network and target-network weights start this run (optimiser, replay,
+    # exploration and counters start fresh); a resumed run's own checkpoint takes precedence.
+    init_from: str | None = None
     device: str = "cpu"
     torch_threads: int = 1
     progress: bool = True
@@ -284,6 +297,12 @@ class TrainConfig:
             self.logger.wandb_mode,
             "'offline', 'online' or 'disabled'",
         )
+        from marl_manip.envs.carry_task import CarryConfig  # the task's own checks, now not later
+
+        try:
+            CarryConfig(**self.carry_kwargs())
+        except ValueError as exc:
+            raise ConfigError(f"config env/reward is invalid: {exc}") from exc
 
     def carry_kwargs(self) -> dict:
         """Keyword arguments of :class:`~marl_manip.envs.CooperativeCarryEnv` (no ``num_envs``)."""
@@ -316,6 +335,67 @@ def register_configs() -> ConfigStore:
     return cs
 
 
+def config_error(exc: Exception) -> ConfigError:
+    """The one-line :class:`ConfigError` for a hydra/omegaconf error ``exc`` (an unknown key or
+    group option, a wrong type, a missing value, an override that does not parse)."""
+    import difflib
+    import re
+
+    from hydra.errors import MissingConfigException, OverrideParseException
+    from omegaconf.errors import (
+        ConfigAttributeError,
+        ConfigKeyError,
+        MissingMandatoryValue,
+        OmegaConfBaseException,
+        ValidationError,
+    )
+
+    first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file:
+        group, _, option = exc.missing_cfg_file.partition("/")
+        options = [o for o in exc.options or () if o != "base"]
+        return ConfigError(f"unknown option {group}={option}; expected one of {options}")
+    if isinstance(exc, OverrideParseException):
+        reason = str(exc).strip().splitlines()[1:2]
+        return ConfigError(
+            f"{first_line.replace('Error parsing', 'cannot parse')}"
+            f"{f' ({reason[0]})' if reason else ''}; expected key=value, e.g. algo.lr=0.001"
+        )
+    cause = exc
+    while cause is not None and not (
+        isinstance(cause, OmegaConfBaseException) and getattr(cause, "full_key", None)
+    ):
+        cause = cause.__cause__
+    if cause is None:
+        return ConfigError(first_line)
+    key, msg = cause.full_key, str(cause.msg).strip().splitlines()[0]
+    if isinstance(cause, ConfigKeyError | ConfigAttributeError):
+        schema = getattr(cause, "object_type", None)
+        prefix, _, name = key.rpartition(".")
+        valid = (
+            [f.name for f in dataclasses.fields(schema)] if dataclasses.is_dataclass(schema) else []
+        )
+        close = [
+            f"{prefix}.{c}" if prefix else c for c in difflib.get_close_matches(name, valid, 1)
+        ]
+        where = f"the keys of {prefix} are" if prefix else "expected one of"
+        return ConfigError(
+            f"unknown config key {key!r}"
+            + (f" (did you mean {close[0]!r}?)" if close else "")
+            + (f"; {where}: {', '.join(valid)}" if valid else "")
+        )
+    if isinstance(cause, MissingMandatoryValue):
+        return ConfigError(f"config value {key} is missing; expected {key}=...")
+    if isinstance(cause, ValidationError):
+        found = re.match(r"Value '(.*)' of type '\w+' could not be converted to (\w+)", msg)
+        if found:
+            kind = {"Integer": "an int", "Float": "a float", "Boolean": "true or false"}.get(
+                found[2], f"a {found[2].lower()}"
+            )
+            return ConfigError(f"config value {key}={found[1]!r} is invalid; expected {kind}")
+    return ConfigError(f"config value {key} is invalid: {msg}")
+
+
 def load_config(
     overrides: list[str] | tuple[str, ...] = (), config_name: str = "config"
 ) -> TrainConfig:
@@ -324,15 +404,40 @@ def load_config(
     :class:`TrainConfig`.
 
     Raises:
-        hydra.errors.ConfigCompositionException / omegaconf.errors.ValidationError: an unknown key
-            or group option, or a value of the wrong type (the message names it).
-        ValueError: a value out of range (the message names the key).
+        ConfigError: an unknown key or group option, a value of the wrong type or out of range, an
+            override that does not parse (one line naming it; the hydra error is its cause).
     """
     from hydra import compose, initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
 
     register_configs()
     GlobalHydra.instance().clear()
-    with initialize_config_module(config_module="marl_manip.configs", version_base="1.3"):
-        cfg = compose(config_name=config_name, overrides=list(overrides))
-    return OmegaConf.to_object(cfg)
+    try:
+        with initialize_config_module(config_module="marl_manip.configs", version_base="1.3"):
+            cfg = compose(config_name=config_name, overrides=list(overrides))
+        return OmegaConf.to_object(cfg)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise config_error(exc) from exc
+
+
+def merge_config(saved: dict, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
+    """A run's saved config (``dataclasses.asdict`` of a :class:`TrainConfig`, as checkpoints store
+    it) with dotted ``key=value`` overrides (``["env.dynamics=dynamic"]``) applied and validated.
+
+    Raises:
+        ConfigError: as :func:`load_config`.
+    """
+    from omegaconf.errors import OmegaConfBaseException
+
+    for pair in overrides:
+        if "=" not in pair:
+            raise ConfigError(f"cannot parse override {pair!r}; expected key=value")
+    try:
+        merged = OmegaConf.merge(
+            OmegaConf.structured(TrainConfig), saved, OmegaConf.from_dotlist(list(overrides))
+        )
+        return OmegaConf.to_object(merged)
+    except OmegaConfBaseException as exc:
+        raise config_error(exc) from exc

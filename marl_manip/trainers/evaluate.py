@@ -1,28 +1,73 @@
-"""Evaluate or render a trained policy from its checkpoint."""
+"""Evaluate or render a trained policy from its checkpoint, in its own env or with env overrides.
+
+``overrides`` (``["env.dynamics=dynamic"]``) change the task a checkpoint is evaluated on, key by
+key over the config it was trained with: a kinematic-trained policy evaluated in physics is
+``evaluate_checkpoint(path, overrides=["env.dynamics=dynamic"])``. Only ``env.*`` and ``reward.*``
+keys may change (the networks are the checkpoint's); a change that alters the observation or action
+shapes (``env.n_agents``, ``env.target``, ``env.actions``) fails when the weights are loaded.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
 from marl_manip.trainers.algorithms import Algorithm, build_algorithm
-from marl_manip.trainers.checkpoint import load_checkpoint
-from marl_manip.trainers.config import TrainConfig, register_configs
+from marl_manip.trainers.checkpoint import CHECKPOINT_NAME, load_checkpoint
+from marl_manip.trainers.config import ConfigError, TrainConfig, merge_config, register_configs
+from marl_manip.trainers.weights import check_compatible, network_weights
 
-__all__ = ["load_trained", "evaluate_checkpoint", "render_checkpoint"]
+__all__ = [
+    "EVAL_OVERRIDE_GROUPS",
+    "checkpoint_path",
+    "load_trained",
+    "evaluate_checkpoint",
+    "render_checkpoint",
+]
+
+EVAL_OVERRIDE_GROUPS = ("env", "reward")  # the config groups an evaluation may change
 
 
-def load_trained(checkpoint: str | Path) -> tuple[TrainConfig, Algorithm]:
-    """The run's config and its algorithm with the trained weights (policy ready to act)."""
+def checkpoint_path(checkpoint: str | Path) -> Path:
+    """``checkpoint`` itself, or for a run directory its latest checkpoint."""
+    path = Path(checkpoint)
+    return path / CHECKPOINT_NAME if path.is_dir() else path
+
+
+def load_trained(
+    checkpoint: str | Path, overrides: list[str] | tuple[str, ...] = ()
+) -> tuple[TrainConfig, Algorithm]:
+    """The run's config (with ``overrides`` applied) and its algorithm with the trained weights
+    (policy ready to act). ``checkpoint``: a checkpoint file or a run directory (its latest).
+
+    Raises:
+        FileNotFoundError: no checkpoint at ``checkpoint``.
+        ConfigError: an override outside :data:`EVAL_OVERRIDE_GROUPS`, an unknown key, a bad value,
+            or an override that changes the networks' shapes.
+    """
     register_configs()
+    for pair in overrides:
+        if pair.partition("=")[0].partition(".")[0] not in EVAL_OVERRIDE_GROUPS:
+            raise ConfigError(
+                f"cannot override {pair!r} when evaluating a checkpoint; expected env.KEY=VALUE "
+                "or reward.KEY=VALUE (the networks are the checkpoint's)"
+            )
+    checkpoint = checkpoint_path(checkpoint)
     state = load_checkpoint(checkpoint)
-    cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), state["config"]))
+    cfg = merge_config(state["config"], overrides)
     env = CooperativeCarryEnv(num_envs=1, **cfg.carry_kwargs())
     alg = build_algorithm(cfg, env)
+    check_compatible(
+        network_weights(state["loss"]),
+        network_weights(alg.loss.state_dict()),
+        str(checkpoint),
+        state["config"],
+        dataclasses.asdict(cfg),
+    )
     alg.loss.load_state_dict(state["loss"])
     alg.policy.load_state_dict(state["policy"])
     env.close()
@@ -30,31 +75,44 @@ def load_trained(checkpoint: str | Path) -> tuple[TrainConfig, Algorithm]:
 
 
 def evaluate_checkpoint(
-    checkpoint: str | Path, episodes: int = 100, seed: int = 12_345, video: str | Path | None = None
+    checkpoint: str | Path,
+    episodes: int = 100,
+    seed: int = 12_345,
+    video: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
 ) -> dict:
-    """Greedy success ratio (and mean system return) over ``episodes`` fresh episodes."""
+    """Greedy success ratio (and mean system return) over ``episodes`` fresh episodes, in the env
+    the checkpoint was trained in with ``overrides`` applied (the result lists them)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    cfg, alg = load_trained(checkpoint)
+    cfg, alg = load_trained(checkpoint, overrides)
     env = CooperativeCarryEnv(num_envs=episodes, seed=seed, **cfg.carry_kwargs())
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         out = episode_outcomes(env, alg.policy)
     env.close()
     result = {
-        "checkpoint": str(checkpoint),
+        "checkpoint": str(checkpoint_path(checkpoint)),
+        "overrides": list(overrides),
+        "dynamics": cfg.env.dynamics,
         "episodes": episodes,
         "success_ratio": float(out["success"].float().mean()),
         "system_return": float(out["system_return"].mean()),
         "mean_length": float(out["length"].float().mean()),
     }
     if video is not None:
-        result["video"] = str(render_checkpoint(checkpoint, video, seed=seed))
+        result["video"] = str(render_checkpoint(checkpoint, video, seed=seed, overrides=overrides))
     return result
 
 
-def render_checkpoint(checkpoint: str | Path, out: str | Path, seed: int = 0) -> Path:
-    """One greedy episode of the trained policy, written to ``out`` (``.mp4`` or ``.gif``)."""
-    cfg, alg = load_trained(checkpoint)
+def render_checkpoint(
+    checkpoint: str | Path,
+    out: str | Path,
+    seed: int = 0,
+    overrides: list[str] | tuple[str, ...] = (),
+) -> Path:
+    """One greedy episode of the trained policy (env ``overrides`` as in
+    :func:`evaluate_checkpoint`), written to ``out`` (``.mp4`` or ``.gif``)."""
+    cfg, alg = load_trained(checkpoint, overrides)
     env = CooperativeCarryEnv(num_envs=1, seed=seed, **cfg.carry_kwargs())
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         path = record_rollout(env, out, alg.policy)

@@ -16,8 +16,11 @@ from importlib import resources
 from pathlib import Path
 
 from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
-__all__ = ["SweepConfig", "SweepRun", "load_sweep", "sweep_runs", "run_sweep"]
+from marl_manip.trainers.config import ConfigError, config_error, load_config
+
+__all__ = ["SweepConfig", "SweepRun", "check_sweep", "load_sweep", "sweep_runs", "run_sweep"]
 
 
 @dataclass
@@ -48,12 +51,9 @@ class SweepRun:
     seed: int
     run_dir: Path
 
-    def command(self, overrides: list[str]) -> list[str]:
+    def train_overrides(self, overrides: list[str]) -> list[str]:
+        """The ``marl-manip train`` arguments of this run, the sweep's ``overrides`` last."""
         return [
-            sys.executable,
-            "-m",
-            "marl_manip.cli",
-            "train",
             f"algo={self.algo}",
             f"reward={self.reward}",
             f"seed={self.seed}",
@@ -63,12 +63,20 @@ class SweepRun:
             *overrides,
         ]
 
+    def command(self, overrides: list[str]) -> list[str]:
+        return [sys.executable, "-m", "marl_manip.cli", "train", *self.train_overrides(overrides)]
+
 
 def load_sweep(
     config_name: str = "default", overrides: list[str] | tuple[str, ...] = ()
 ) -> SweepConfig:
     """Load ``configs/sweep/<config_name>.yaml`` onto :class:`SweepConfig` with ``key=value``
-    overrides (unknown keys raise, naming the key)."""
+    overrides.
+
+    Raises:
+        FileNotFoundError: no sweep config of that name (the message lists them).
+        ConfigError: an unknown key or a value of the wrong type (one line naming it).
+    """
     path = resources.files("marl_manip.configs").joinpath("sweep", f"{config_name}.yaml")
     if not path.is_file():
         available = sorted(
@@ -77,11 +85,18 @@ def load_sweep(
             if p.name.endswith(".yaml")
         )
         raise FileNotFoundError(f"no sweep config {config_name!r}; available: {available}")
-    schema = OmegaConf.structured(SweepConfig)
-    cfg = OmegaConf.merge(
-        schema, OmegaConf.load(str(path)), OmegaConf.from_dotlist(list(overrides))
-    )
-    return OmegaConf.to_object(cfg)
+    for pair in overrides:
+        if "=" not in pair:
+            raise ConfigError(f"cannot parse sweep override {pair!r}; expected key=value")
+    try:
+        cfg = OmegaConf.merge(
+            OmegaConf.structured(SweepConfig),
+            OmegaConf.load(str(path)),
+            OmegaConf.from_dotlist(list(overrides)),
+        )
+        return OmegaConf.to_object(cfg)
+    except OmegaConfBaseException as exc:
+        raise config_error(exc) from exc
 
 
 def sweep_runs(cfg: SweepConfig) -> list[SweepRun]:
@@ -93,8 +108,27 @@ def sweep_runs(cfg: SweepConfig) -> list[SweepRun]:
     return [SweepRun(a, r, s, root / f"{a}_{r}" / f"s{s}") for s in cfg.seeds for a, r in combos]
 
 
+def check_sweep(cfg: SweepConfig) -> None:
+    """Compose the training config of every ``(algo, reward)`` of the sweep, so that a bad override
+    fails here, once, instead of in every run's log.
+
+    Raises:
+        ConfigError: naming the configuration and the key.
+    """
+    checked = set()
+    for run in sweep_runs(cfg):
+        if (run.algo, run.reward) not in checked:
+            checked.add((run.algo, run.reward))
+            try:
+                load_config(run.train_overrides(cfg.overrides))
+            except ConfigError as exc:
+                raise ConfigError(f"sweep run {run.algo}/{run.reward}: {exc}") from exc
+
+
 def run_sweep(cfg: SweepConfig) -> list[dict]:
-    """Run (or resume) every unfinished run; returns ``{run, returncode}`` per run started."""
+    """Run (or resume) every unfinished run, after :func:`check_sweep`; returns
+    ``{run, returncode}`` per run started."""
+    check_sweep(cfg)
     pending = [run for run in sweep_runs(cfg) if not (run.run_dir / "summary.json").is_file()]
 
     def launch(run: SweepRun) -> dict:

@@ -32,6 +32,7 @@ from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollou
 from marl_manip.trainers.algorithms import build_algorithm
 from marl_manip.trainers.checkpoint import (
     CHECKPOINT_NAME,
+    load_checkpoint,
     load_resume_checkpoint,
     rng_state,
     save_checkpoint,
@@ -39,6 +40,7 @@ from marl_manip.trainers.checkpoint import (
 )
 from marl_manip.trainers.config import TrainConfig
 from marl_manip.trainers.run_logger import RunLogger, read_csv
+from marl_manip.trainers.weights import init_weights
 
 __all__ = ["train", "EpisodeTracker"]
 
@@ -190,6 +192,8 @@ def train(cfg: TrainConfig) -> dict:
             alg.target_updater.counter = ckpt["target_updater"]["counter"]
         if "eval_env" in ckpt:
             eval_env.set_episode_state(ckpt["eval_env"])
+    elif cfg.init_from:  # network + target weights only; optimiser, replay, counters start fresh
+        init_weights(alg.loss, load_checkpoint(cfg.init_from), cfg, origin=cfg.init_from)
     logger = RunLogger(
         cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None
     )
@@ -407,6 +411,7 @@ def train(cfg: TrainConfig) -> dict:
         "updates": counters["updates"],
         "final_success": last_eval["success_ratio"],
         "interrupted": interrupted,
+        "init_from": None if ckpt else cfg.init_from,  # whose network weights this run started from
         "video": str(video) if video else None,
         "wall_clock_s": prior_wall + time.perf_counter() - start,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # Linux: KiB

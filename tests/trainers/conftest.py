@@ -29,3 +29,12 @@ def tiny_overrides(tmp_path):
         return [*TINY, f"run_dir={tmp_path / 'run'}", *extra]
 
     return make
+
+
+@pytest.fixture(scope="session")
+def tiny_trained_run(tmp_path_factory) -> dict:
+    """The summary of one finished tiny DA-RL run (its checkpoint, run directory), shared."""
+    from marl_manip.trainers.config import load_config
+    from marl_manip.trainers.train import train
+
+    return train(load_config([*TINY, f"run_dir={tmp_path_factory.mktemp('trained') / 'run'}"]))

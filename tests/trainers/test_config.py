@@ -6,7 +6,7 @@ import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
 from marl_manip.envs import CarryConfig
-from marl_manip.trainers.config import ALGOS, load_config
+from marl_manip.trainers.config import ALGOS, ConfigError, load_config
 
 GROUPS = {
     "algo": ALGOS,
@@ -67,26 +67,40 @@ def test_overrides_reach_the_config():
 @pytest.mark.parametrize(
     "override,needle",
     [
-        ("algo.lrr=0.1", "lrr"),
-        ("nonsense=1", "nonsense"),
-        ("env.robott=sawyer", "robott"),
+        (
+            "algo.lrr=0.1",
+            "unknown config key 'algo.lrr' (did you mean 'algo.lr'?); the keys of algo",
+        ),
+        ("nonsense=1", "unknown config key 'nonsense'; expected one of: algo, env,"),
+        ("env.robott=sawyer", "unknown config key 'env.robott' (did you mean 'env.robot'?)"),
     ],
 )
-def test_unknown_key_fails_naming_it(override, needle):
-    with pytest.raises(ConfigCompositionException) as err:
+def test_unknown_key_fails_in_one_line_naming_it(override, needle):
+    with pytest.raises(ConfigError) as err:
         load_config([override])
-    assert needle in (str(err.value) + str(err.value.__cause__)), str(err.value)
+    assert needle in str(err.value) and "\n" not in str(err.value), str(err.value)
+    assert isinstance(err.value.__cause__, ConfigCompositionException)  # hydra's error kept
 
 
 def test_wrong_type_fails_naming_the_key():
-    with pytest.raises(ConfigCompositionException) as err:
+    with pytest.raises(
+        ConfigError, match="^config value algo.lr='fast' is invalid; expected a float$"
+    ):
         load_config(["algo.lr=fast"])
-    assert "algo.lr" in str(err.value)
 
 
-def test_unknown_group_option_fails():
-    with pytest.raises(MissingConfigException, match="algo/ppo"):
+def test_unknown_group_option_fails_listing_the_options():
+    with pytest.raises(ConfigError) as err:
         load_config(["algo=ppo"])
+    assert str(err.value) == (
+        "unknown option algo=ppo; expected one of ['central_dqn', 'da_rl', 'gt_rl', 'qmix', 'vdn']"
+    )
+    assert isinstance(err.value.__cause__, MissingConfigException)
+
+
+def test_unparsable_override_fails_naming_it():
+    with pytest.raises(ConfigError, match="cannot parse override 'algo.lr'.*expected key=value"):
+        load_config(["algo.lr"])
 
 
 @pytest.mark.parametrize(
@@ -98,14 +112,10 @@ def test_unknown_group_option_fails():
         ("collector.frames_per_batch=17", "collector.frames_per_batch"),
         ("logger.backends=[wandb,mlflow]", "logger.backends"),
         ("episodes=0", "episodes"),
+        ("env.robot=ur5", "unknown robot 'ur5'; expected one of"),
     ],
 )
 def test_bad_values_fail_naming_the_key(override, needle):
-    with pytest.raises(ValueError, match=needle):
+    with pytest.raises(ConfigError, match=needle):
         load_config([override])
-
-
-def test_bad_env_value_fails_when_the_task_is_built():
-    cfg = load_config(["env.robot=ur5"])
-    with pytest.raises(ValueError, match="ur5"):
-        CarryConfig(**cfg.carry_kwargs())
+    assert issubclass(ConfigError, ValueError)  # callers catching ValueError keep working

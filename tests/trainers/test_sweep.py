@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from omegaconf.errors import ConfigKeyError
 
+from marl_manip.trainers.config import ConfigError
 from marl_manip.trainers.plotting import aggregate_curves, find_runs
 from marl_manip.trainers.sweep import SweepConfig, load_sweep, run_sweep, sweep_runs
 
@@ -29,7 +29,9 @@ def test_paper_sweep_is_the_papers_grid():
 
 
 def test_unknown_sweep_key_fails_naming_it():
-    with pytest.raises(ConfigKeyError, match="seedz"):
+    with pytest.raises(
+        ConfigError, match="unknown config key 'seedz' \\(did you mean 'seeds'\\?\\)"
+    ):
         load_sweep("default", ["seedz=[1]"])
 
 
