@@ -1,6 +1,6 @@
 """Collect the paper sweep's runs into ``benchmarks/results/paper_reproduction.json`` and figures.
 
-    marl-manip sweep --config-name paper                     # the runs (resumable)
+    marl-manip sweep config=paper                            # the runs (resumable)
     python benchmarks/paper_reproduction.py [--runs runs/paper] [--out benchmarks/results] \
         [--docs docs]
 
@@ -22,7 +22,7 @@ from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_curve
 from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
 
 PAPER_ALGOS = ("da_rl", "gt_rl")
-COMMAND = "marl-manip sweep --config-name paper && python benchmarks/paper_reproduction.py"
+COMMAND = "marl-manip sweep config=paper && python benchmarks/paper_reproduction.py"
 
 
 def run_entry(run: Path) -> dict | None:

@@ -1,7 +1,7 @@
 # The paper's experiment (Ding et al., Figures 2 and 3): DA-RL and GT-RL x RS-1 and RS-2 x 10 seeds
 # x 8,000 episodes on the two-Sawyer kinematic task, plus the baselines on RS-1.
-#   marl-manip sweep --config-name paper              # all of it (resumes unfinished runs)
-#   marl-manip sweep --config-name paper seeds=[0,1,2] parallel=2
+#   marl-manip sweep config=paper                     # all of it (resumes unfinished runs)
+#   marl-manip sweep config=paper seeds=[0,1,2] parallel=2
 algos: [da_rl, gt_rl]
 rewards: [rs1, rs2]
 seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
