@@ -49,9 +49,11 @@ def user_error(exc: BaseException) -> str | None:
 
     if isinstance(exc, ConfigError | UsageError):
         return _one_line(str(exc))
-    checkpoint = sys.modules.get("marl_manip.trainers.checkpoint")  # loaded if one was read
-    if checkpoint is not None and isinstance(exc, getattr(checkpoint, "CheckpointError", ())):
-        return _one_line(str(exc))
+    if "marl_manip.trainers.checkpoint" in sys.modules:  # loaded (torch) only if one was read
+        from marl_manip.trainers.checkpoint import CheckpointError
+
+        if isinstance(exc, CheckpointError):
+            return _one_line(str(exc))
     if isinstance(exc, OSError) and (
         exc.filename is not None or isinstance(exc, FileNotFoundError)
     ):

@@ -105,6 +105,14 @@ def test_a_run_directory_that_cannot_be_written_is_one_line(capsys, tmp_path):
     )
 
 
+def test_an_unreadable_checkpoint_is_one_line(capsys, tmp_path):
+    broken = tmp_path / "checkpoint.pt"
+    broken.write_bytes(b"PK\x03\x04 truncated")
+    code, _, err = _run(capsys, "eval", str(broken))
+    assert code == EXIT_USAGE and err.count("\n") == 1, err
+    assert err.startswith(f"marl-manip eval: error: checkpoint '{broken}' is corrupt or truncated")
+
+
 def test_traceback_on_request(monkeypatch):
     with pytest.raises(ConfigError, match="algo.lr"):
         main(["--traceback", "train", "algo.lr=-1"])
