@@ -412,10 +412,12 @@ class _KeysHelp(argparse.Action):
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """Our own warnings (e.g. a checkpoint fallback) in one line; others as Python prints them."""
+    """Our own warnings (e.g. a checkpoint fallback) in one line; libraries' deprecation notices
+    (meant for developers) hidden; other warnings as Python prints them. ``--traceback`` shows all
+    of them as Python does."""
     if category.__module__.startswith("marl_manip"):
-        print(f"marl-manip: warning: {message}", file=sys.stderr)
-    else:
+        print(f"marl-manip: warning: {_one_line(str(message))}", file=sys.stderr)
+    elif not issubclass(category, DeprecationWarning | PendingDeprecationWarning | FutureWarning):
         _PYTHON_SHOWWARNING(message, category, filename, lineno, file, line)
 
 

@@ -180,3 +180,15 @@ def test_key_values_are_typed_by_the_function_signature():
         ConfigError, match="config value episodes='7.5' is invalid; expected an int"
     ):
         parse_key_values(_target, ["checkpoint=a", "episodes=7.5"])
+
+
+def test_warnings_our_own_in_one_line_library_deprecations_hidden(capsys):
+    from marl_manip.cli import _show_warning
+    from marl_manip.trainers.checkpoint import CheckpointFallbackWarning
+
+    _show_warning("checkpoint 'x' is corrupt;\n resuming", CheckpointFallbackWarning, "t.py", 3)
+    _show_warning("old API", DeprecationWarning, "lib.py", 1)
+    _show_warning("odd input", UserWarning, "lib.py", 7)
+    err = capsys.readouterr().err
+    assert err.startswith("marl-manip: warning: checkpoint 'x' is corrupt; resuming\n")
+    assert "old API" not in err and "lib.py:7: UserWarning: odd input" in err
