@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -43,10 +45,8 @@ def test_init_weights_copies_online_and_target_weights_only(source):
     for key in copied:
         assert torch.equal(own[key], saved[key]), key
     # online and target really are different tensors in the source, so both were copied
-    assert not torch.equal(
-        saved["value_network_params.module.0.module.params.0.weight"],
-        saved["target_value_network_params.module.0.module.params.0.weight"],
-    )
+    first_layer = next(k for k in copied if k.startswith("value_") and k.endswith("0.weight"))
+    assert not torch.equal(saved[first_layer], saved[f"target_{first_layer}"])
     # the new run's settings and exploration state stay its own
     assert float(own["_value_estimator.gamma"]) == 0.5
     assert float(alg.exploration.eps) == pytest.approx(0.9)
@@ -66,10 +66,7 @@ def test_a_network_of_other_widths_fails_in_one_line_naming_the_setting(source):
         init_weights(alg.loss, load_checkpoint(source["checkpoint"]), cfg, source["checkpoint"])
     message = str(err.value)
     assert "\n" not in message and "does not fit this run's networks" in message
-    assert (
-        "e.g. value_network_params.module.0.module.params.0.bias is [32] there, [16] here"
-        in message
-    )
+    assert re.search(r"e\.g\. value_network_params\.\S+ is \[32\] there, \[16\] here", message)
     assert "algo.hidden=[32, 32] -> [16]" in message
     env.close()
 
