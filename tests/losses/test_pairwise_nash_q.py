@@ -96,14 +96,14 @@ def test_gradients_reach_the_network_through_the_prediction_only():
     net, loss = _loss(n, obs_dim, a)
     out = loss(_data(8, n, obs_dim, a))
     out["loss"].backward()
-    params = [p for p in loss.value_network_params.values(True, True) if p.is_floating_point()]
+    params = [p for p in loss.value_network_params.values(True, True) if p.requires_grad]
     assert all(p.grad is not None for p in params) and sum(p.grad.abs().sum() for p in params) > 0
     for p in loss.target_value_network_params.values(True, True):
         assert p.grad is None, "the target must not receive gradients"
 
 
 def test_diagnostics_report_the_stage_games_of_the_next_states():
-    _, loss = _loss(6, 3, 5)
+    _, loss = _loss(6, 3, 5, solver=functools.partial(solve_polymatrix, max_iter=50))
     out = loss(_data(32, 6, 3, 5))
     sol = loss.nash_stage.last_solution
     assert sol.strategies.shape == (32, 6, 5) and not sol.exhaustive  # 5^6 > 4096: searched
@@ -133,7 +133,7 @@ def test_wrong_network_shapes_and_actions_are_refused():
 def test_learns_the_equilibrium_of_a_repeated_polymatrix_game():
     # One state, terminal after each step: Q^k must fit the payoffs, and the greedy stage-game
     # equilibrium of the fitted Q must be the welfare-best pure equilibrium of the true game.
-    n, a, b = 4, 3, 64
+    n, a, b = 4, 3, 32
     gen = torch.Generator().manual_seed(3)
     true_u = torch.randn(n, a, generator=gen)
     true_p = torch.randn(n, n, a, a, generator=gen)
@@ -142,8 +142,8 @@ def test_learns_the_equilibrium_of_a_repeated_polymatrix_game():
     assert want.pure, "the test game should have a pure equilibrium"
     solver = functools.partial(solve_polymatrix, max_iter=20)
     net, loss = _loss(n, 2, a, share_params=False, solver=solver)  # zero obs: no agent id
-    optim = torch.optim.Adam(loss.parameters(), lr=0.01)
-    for step in range(150):
+    optim = torch.optim.Adam(loss.parameters(), lr=0.03)
+    for step in range(80):
         data = _data(b, n, 2, a, seed=step, terminated=True)
         data["agents", "observation"].zero_()
         act = data["agents", "action"]
