@@ -203,7 +203,7 @@ def main() -> None:
     try:
         from marl_manip.nash import numba_backend
 
-        threads = numba_backend._threads(max(args.batches))
+        threads = numba_backend.launch_threads(max(args.batches))
         kernels = (
             "serial"
             if threads == 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 
 from ._validation import (
@@ -102,6 +104,207 @@ def _support_enumeration_fits(a1: int, a2: int, limit: int) -> bool:
     return max(a1, a2) <= limit and (2**a1 - 1) * (2**a2 - 1) <= SUPPORT_ENUMERATION_MAX_PAIRS
 
 
+class _Profiles(NamedTuple):
+    """Strategies and their verification for a flat batch of games ``[G]``."""
+
+    pi1: torch.Tensor  # [G, A1], the payoffs' dtype
+    pi2: torch.Tensor  # [G, A2]
+    values: torch.Tensor  # [G, 2], float64
+    gap: torch.Tensor  # [G], float64, payoff units
+    converged: torch.Tensor  # bool[G]
+    num_iter: torch.Tensor  # int64[G]
+
+    def take(self, games: torch.Tensor) -> _Profiles:
+        """The profiles of ``games`` (int64 indices)."""
+        return _Profiles(*(field[games] for field in self))
+
+    def merge(self, games: torch.Tensor, part: _Profiles) -> _Profiles:
+        """These profiles with those of ``games`` (sorted unique indices) replaced by ``part``.
+
+        Writes in place, except when ``games`` is every game: then ``part`` itself is returned.
+        """
+        if games.numel() == self.pi1.shape[0]:
+            return part
+        for field, value in zip(self, part, strict=True):
+            field[games] = value
+        return self
+
+
+def _check_labels(labels: object, a1: int, a2: int) -> None:
+    if isinstance(labels, bool) or not (
+        labels in LABELS or (isinstance(labels, int) and 0 <= labels < a1 + a2)
+    ):
+        raise ValueError(
+            f"labels must be one of {LABELS} or an int in [0, {a1 + a2}), got {labels!r}"
+        )
+
+
+def _resolve_backend(backend: str, device: torch.device) -> str:
+    if backend == "auto":
+        return "numba" if (device.type == "cpu" and _NUMBA_AVAILABLE) else "torch"
+    if backend == "numba" and device.type != "cpu":
+        raise ValueError(f"backend='numba' needs CPU tensors, got device {device}")
+    return backend
+
+
+def _pure_stage(flat1, flat2, m1, m2, backend, tie_tol, selection, tol) -> dict:
+    """One pass over the payoffs ``flat1, flat2 [G, A1, A2]``: ranges, NaN/inf check and the
+    pure-equilibrium stage (the dict of :func:`~marl_manip.nash.pure.pure_stage_torch`).
+
+    ``m1``, ``m2`` are the caller's payoffs, quoted by the NaN/inf error.
+    """
+    stage = (pure_stage_numba if backend == "numba" else pure_stage_torch)(
+        flat1, flat2, tie_tol, selection, tol
+    )
+    if flat1.shape[0] and bool(stage["bad"].any()):
+        check_finite(m1, "m1", 2)
+        check_finite(m2, "m2", 2)
+        _redo_flagged_games(stage, flat1, flat2, tie_tol, selection, tol)
+    return stage
+
+
+def _redo_flagged_games(stage: dict, flat1, flat2, tie_tol, selection, tol) -> None:
+    """Finite payoffs that the stage flagged (an overflowing sum or range): redo them exactly
+    with the torch stage, in place in ``stage``."""
+    flagged = torch.nonzero(stage["bad"]).squeeze(1)
+    exact = pure_stage_torch(flat1[flagged], flat2[flagged], tie_tol, selection, tol)
+    if bool(exact["bad"].any()):
+        raise ValueError("payoff range overflows (max - min is infinite); rescale the payoffs")
+    for key, value in exact.items():
+        stage[key][flagged] = value
+
+
+def _least_regret_profiles(flat1, flat2, stage: dict, games, dtype, tol) -> _Profiles:
+    """For ``method="pure"`` games without a pure equilibrium: the joint action of least
+    relative regret, verified (so ``converged=False``)."""
+    a1, a2 = flat1.shape[1:]
+    payoff1, payoff2 = flat1[games].double(), flat2[games].double()
+    rng1, rng2 = stage["rng1"][games], stage["rng2"][games]
+    one = torch.ones_like(rng1)
+    col_best = payoff1.amax(-2, keepdim=True)  # player 1's best payoff against each column
+    row_best = payoff2.amax(-1, keepdim=True)  # player 2's best payoff against each row
+    regret = torch.maximum(
+        (col_best - payoff1) / torch.where(rng1 > 0, rng1, one)[:, None, None],
+        (row_best - payoff2) / torch.where(rng2 > 0, rng2, one)[:, None, None],
+    )
+    index = regret.reshape(games.numel(), -1).argmin(-1)
+    row, col = index // a2, index % a2
+    ar = torch.arange(games.numel(), device=games.device)
+    least = pure_profiles(
+        index,
+        torch.ones_like(games, dtype=torch.bool),
+        {
+            "rng1": rng1,
+            "rng2": rng2,
+            "regret1": col_best[ar, 0, col] - payoff1[ar, row, col],
+            "regret2": row_best[ar, row, 0] - payoff2[ar, row, col],
+            "v1": payoff1[ar, row, col],
+            "v2": payoff2[ar, row, col],
+        },
+        (a1, a2),
+        dtype,
+        tol,
+    )
+    num_iter = torch.zeros(games.numel(), dtype=torch.long, device=games.device)
+    return _Profiles(**{key: least[key] for key in PROFILE_KEYS}, num_iter=num_iter)
+
+
+def _fused_numba_pass(flat1, flat2, games, label: int, lh_options: dict, dtype, tol) -> _Profiles:
+    """Fused CPU path for ``games``: normalise, one Lemke–Howson path from ``label``, verify.
+
+    The kernel verifies exactly the returned pair (rounded to float32 for float32 payoffs).
+    """
+    every = games.numel() == flat1.shape[0]  # no gather needed
+    out = solve_lemke_howson_numba(
+        flat1 if every else flat1[games],
+        flat2 if every else flat2[games],
+        label,
+        lh_options["max_pivots"],
+        lh_options["pivot_tol"],
+        lh_options["ratio_tol"],
+        round32=dtype == torch.float32,
+    )
+    converged = (out["regret1"] <= tol) & (out["regret2"] <= tol)
+    converged &= is_distribution(out["pi1"]) & is_distribution(out["pi2"])
+    return _Profiles(
+        pi1=out["pi1"].to(dtype),
+        pi2=out["pi2"].to(dtype),
+        values=torch.stack([out["v1"], out["v2"]], -1),
+        gap=out["gap"],
+        converged=converged,
+        num_iter=out["num_iter"],
+    )
+
+
+def _mixed_retries(
+    flat1,
+    flat2,
+    games,
+    start: _Profiles | None,
+    method: str,
+    labels,
+    selection: str,
+    tol: float,
+    retry: bool,
+    lh_options: dict,
+    dtype,
+) -> _Profiles:
+    """The mixed solvers on ``games``, best verified pair kept (:class:`_Candidates`).
+
+    ``start``: the fused pass's (failed) profiles of these games, or None when it did not run.
+    Support enumeration for ``method="support_enumeration"``; otherwise Lemke–Howson from
+    ``labels`` (unless ``start`` already did it), then with ``retry`` all labels for the games
+    still failing, then support enumeration when the game is small enough. The returned pair is
+    verified in its output dtype.
+    """
+    payoff1, payoff2 = flat1[games].double(), flat2[games].double()
+    normalized1, _ = normalize_payoffs(payoff1, 2)
+    normalized2, _ = normalize_payoffs(payoff2, 2)
+    a1, a2 = payoff1.shape[1:]
+    cands = _Candidates(payoff1, payoff2, normalized1, normalized2, selection, tol)
+    local = torch.arange(games.numel(), device=games.device)
+    if start is not None:
+        cands.offer(local, start.pi1.double()[:, None], start.pi2.double()[:, None])
+        cands.iters += start.num_iter
+    if method == "support_enumeration":
+        enum1, enum2, _, _ = support_enumeration_flat(
+            payoff1, payoff2, normalized1, normalized2, selection, tol
+        )
+        cands.offer(local, enum1[:, None], enum2[:, None])
+    else:
+        if start is None:
+            _run_lemke_howson(cands, local, 0 if labels == "first" else labels, lh_options)
+        if retry and labels != "all":
+            _run_lemke_howson(cands, cands.failing(), "all", lh_options)
+        fits = _support_enumeration_fits(a1, a2, FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS)
+        unsolved = cands.failing()
+        if retry and fits and unsolved.numel():
+            enum1, enum2, _, _ = support_enumeration_flat(
+                payoff1[unsolved],
+                payoff2[unsolved],
+                normalized1[unsolved],
+                normalized2[unsolved],
+                selection,
+                tol,
+            )
+            cands.offer(unsolved, enum1[:, None], enum2[:, None])
+    pi1 = cands.pi1.to(dtype)
+    pi2 = cands.pi2.to(dtype)
+    # Final verification of exactly the pair that is returned (in its output dtype).
+    values, gap, converged = bimatrix_gap(payoff1, payoff2, pi1, pi2, tol)
+    return _Profiles(pi1, pi2, values, gap, converged, cands.iters)
+
+
+def _pure_flags(found: torch.Tensor, profiles: _Profiles, mixed_games: torch.Tensor):
+    """``bool[G]``: a pure pair returned. Games the mixed solvers saw are recomputed (a mixed
+    solver may also return a pure pair)."""
+    pure = found.clone()
+    if mixed_games.numel():
+        pi1, pi2 = profiles.pi1[mixed_games], profiles.pi2[mixed_games]
+        pure[mixed_games] = (pi1 == 1).any(-1) & (pi2 == 1).any(-1)
+    return pure
+
+
 def solve_bimatrix(
     m1: torch.Tensor,
     m2: torch.Tensor,
@@ -190,164 +393,60 @@ def solve_bimatrix(
     ratio_tol = check_positive(ratio_tol, "ratio_tol")
     max_pivots = check_positive_int(max_pivots, "max_pivots")
     *batch, a1, a2 = m1.shape
-    if isinstance(labels, bool) or not (
-        labels in LABELS or (isinstance(labels, int) and 0 <= labels < a1 + a2)
-    ):
-        raise ValueError(
-            f"labels must be one of {LABELS} or an int in [0, {a1 + a2}), got {labels!r}"
-        )
-    if backend == "auto":
-        backend = "numba" if (m1.device.type == "cpu" and _NUMBA_AVAILABLE) else "torch"
-    if backend == "numba" and m1.device.type != "cpu":
-        raise ValueError(f"backend='numba' needs CPU tensors, got device {m1.device}")
-    dtype, device = m1.dtype, m1.device
-    x1 = m1.detach().reshape(-1, a1, a2)
-    x2 = m2.detach().reshape(-1, a1, a2)
-    g = x1.shape[0]
-
-    # One pass over the payoffs: ranges, NaN/inf check and the pure-equilibrium stage.
-    stage = (pure_stage_numba if backend == "numba" else pure_stage_torch)(
-        x1, x2, tie_tol, selection, tol
+    _check_labels(labels, a1, a2)
+    backend = _resolve_backend(backend, m1.device)
+    lh_options = dict(
+        max_pivots=max_pivots, pivot_tol=pivot_tol, ratio_tol=ratio_tol, backend=backend
     )
-    if g and bool(stage["bad"].any()):
-        check_finite(m1, "m1", 2)
-        check_finite(m2, "m2", 2)
-        # Finite payoffs that the stage flagged (an overflowing sum or range): redo them exactly.
-        redo = torch.nonzero(stage["bad"]).squeeze(1)
-        exact = pure_stage_torch(x1[redo], x2[redo], tie_tol, selection, tol)
-        if bool(exact["bad"].any()):
-            raise ValueError("payoff range overflows (max - min is infinite); rescale the payoffs")
-        for key, value in exact.items():
-            stage[key][redo] = value
-    rng1, rng2 = stage["rng1"], stage["rng2"]
+    dtype = m1.dtype
+    flat1 = m1.detach().reshape(-1, a1, a2)
+    flat2 = m2.detach().reshape(-1, a1, a2)
+    num_games = flat1.shape[0]
 
+    stage = _pure_stage(flat1, flat2, m1, m2, backend, tie_tol, selection, tol)
     # The pure stage's strategies and verification, overwritten below for the mixed games.
-    pi1, pi2, values, gap, converged = (stage[key] for key in PROFILE_KEYS)
-    num_iter = torch.zeros(g, dtype=torch.long, device=device)
+    profiles = _Profiles(
+        **{key: stage[key] for key in PROFILE_KEYS},
+        num_iter=torch.zeros(num_games, dtype=torch.long, device=m1.device),
+    )
     found = stage["found"]
-    mixed = torch.arange(g, device=device)  # games left for the mixed solvers
-    if method in ("auto", "pure") and g:
+    mixed_games = torch.arange(num_games, device=m1.device)  # games for the mixed solvers
+    if method in ("auto", "pure") and num_games:
         if method == "pure" and not bool(found.all()):
-            # No pure equilibrium: the joint action of least relative regret.
-            miss = torch.nonzero(~found).squeeze(1)
-            y1, y2 = x1[miss].double(), x2[miss].double()
-            one = torch.ones_like(rng1[miss])
-            cb = y1.amax(-2, keepdim=True)
-            rb = y2.amax(-1, keepdim=True)
-            regret = torch.maximum(
-                (cb - y1) / torch.where(rng1[miss] > 0, rng1[miss], one)[:, None, None],
-                (rb - y2) / torch.where(rng2[miss] > 0, rng2[miss], one)[:, None, None],
-            )
-            k = regret.reshape(miss.numel(), -1).argmin(-1)
-            r, c = k // a2, k % a2
-            ar = torch.arange(miss.numel(), device=device)
-            least = pure_profiles(
-                k,
-                torch.ones_like(miss, dtype=torch.bool),
-                {
-                    "rng1": rng1[miss],
-                    "rng2": rng2[miss],
-                    "regret1": cb[ar, 0, c] - y1[ar, r, c],
-                    "regret2": rb[ar, r, 0] - y2[ar, r, c],
-                    "v1": y1[ar, r, c],
-                    "v2": y2[ar, r, c],
-                },
-                (a1, a2),
-                dtype,
-                tol,
-            )
-            pi1[miss], pi2[miss], values[miss], gap[miss], converged[miss] = (
-                least[key] for key in PROFILE_KEYS
-            )
+            missing = torch.nonzero(~found).squeeze(1)
+            least = _least_regret_profiles(flat1, flat2, stage, missing, dtype, tol)
+            profiles = profiles.merge(missing, least)
             found = torch.ones_like(found)
-        mixed = torch.nonzero(~found).squeeze(1)
+        mixed_games = torch.nonzero(~found).squeeze(1)
 
-    by_mixed_solvers = mixed
-    fast = (
+    remaining = mixed_games  # games without a verified pair yet
+    fused = (
         backend == "numba"
         and method in ("auto", "lemke_howson")
         and labels != "all"
-        and mixed.numel() > 0
+        and mixed_games.numel() > 0
     )
-    if fast:
-        # Fused CPU path: normalise, one Lemke–Howson path, verify; failures go to the retries.
-        every = mixed.numel() == g  # method="lemke_howson": no gather/scatter needed
-        out = solve_lemke_howson_numba(
-            x1 if every else x1[mixed],
-            x2 if every else x2[mixed],
-            0 if labels == "first" else labels,
-            max_pivots,
-            pivot_tol,
-            ratio_tol,
-            round32=dtype == torch.float32,
+    if fused:
+        label = 0 if labels == "first" else labels
+        part = _fused_numba_pass(flat1, flat2, mixed_games, label, lh_options, dtype, tol)
+        profiles = profiles.merge(mixed_games, part)
+        remaining = remaining[~profiles.converged[remaining]] if retry else remaining[:0]
+    if method != "pure" and remaining.numel():
+        start = profiles.take(remaining) if fused else None
+        part = _mixed_retries(
+            flat1, flat2, remaining, start, method, labels, selection, tol, retry, lh_options, dtype
         )
-        # The kernel verified exactly the returned pair (rounded to float32 for float32 input).
-        ok = (out["regret1"] <= tol) & (out["regret2"] <= tol)
-        ok &= is_distribution(out["pi1"]) & is_distribution(out["pi2"])
-        v = torch.stack([out["v1"], out["v2"]], -1)
-        if every:
-            pi1, pi2 = out["pi1"].to(dtype), out["pi2"].to(dtype)
-            num_iter, values, gap, converged = out["num_iter"], v, out["gap"], ok
-        else:
-            pi1[mixed], pi2[mixed] = out["pi1"].to(dtype), out["pi2"].to(dtype)
-            num_iter[mixed], values[mixed], gap[mixed], converged[mixed] = (
-                out["num_iter"],
-                v,
-                out["gap"],
-                ok,
-            )
-        mixed = mixed[~converged[mixed]] if retry else mixed[:0]
+        profiles = profiles.merge(remaining, part)
 
-    if method != "pure" and mixed.numel():
-        w1 = x1[mixed].double()
-        w2 = x2[mixed].double()
-        n1, _ = normalize_payoffs(w1, 2)
-        n2, _ = normalize_payoffs(w2, 2)
-        cands = _Candidates(w1, w2, n1, n2, selection, tol)
-        local = torch.arange(mixed.numel(), device=device)
-        if fast:  # retry of the fused path: start from its (failed) pairs
-            cands.offer(local, pi1[mixed].double()[:, None], pi2[mixed].double()[:, None])
-            cands.iters += num_iter[mixed]
-        if method == "support_enumeration":
-            s1, s2, _, _ = support_enumeration_flat(w1, w2, n1, n2, selection, tol)
-            cands.offer(local, s1[:, None], s2[:, None])
-        else:
-            lh_kwargs = dict(
-                max_pivots=max_pivots, pivot_tol=pivot_tol, ratio_tol=ratio_tol, backend=backend
-            )
-            if not fast:
-                _run_lemke_howson(cands, local, 0 if labels == "first" else labels, lh_kwargs)
-            if retry and labels != "all":
-                _run_lemke_howson(cands, cands.failing(), "all", lh_kwargs)
-            fits = _support_enumeration_fits(a1, a2, FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS)
-            todo = cands.failing()
-            if retry and fits and todo.numel():
-                s1, s2, _, _ = support_enumeration_flat(
-                    w1[todo], w2[todo], n1[todo], n2[todo], selection, tol
-                )
-                cands.offer(todo, s1[:, None], s2[:, None])
-        q1 = cands.pi1.to(dtype)
-        q2 = cands.pi2.to(dtype)
-        # Final verification of exactly the pair that is returned (in its output dtype).
-        v, gp, ok = bimatrix_gap(w1, w2, q1, q2, tol)
-        pi1[mixed], pi2[mixed] = q1, q2
-        values[mixed], gap[mixed], converged[mixed] = v, gp, ok
-        num_iter[mixed] = cands.iters
-
-    # Games the mixed solvers saw (all of them for "lemke_howson"/"support_enumeration") are
-    # recomputed; a mixed solver may also return a pure pair.
-    pure = found.clone()
-    if by_mixed_solvers.numel():
-        q1, q2 = pi1[by_mixed_solvers], pi2[by_mixed_solvers]
-        pure[by_mixed_solvers] = (q1 == 1).any(-1) & (q2 == 1).any(-1)
+    pure = _pure_flags(found, profiles, mixed_games)
     return BimatrixSolution(
-        pi1=pi1.reshape(*batch, a1),
-        pi2=pi2.reshape(*batch, a2),
-        values=values.to(dtype).reshape(*batch, 2),
-        nash_gap=gap.to(dtype).reshape(batch),
-        converged=converged.reshape(batch),
+        pi1=profiles.pi1.reshape(*batch, a1),
+        pi2=profiles.pi2.reshape(*batch, a2),
+        values=profiles.values.to(dtype).reshape(*batch, 2),
+        nash_gap=profiles.gap.to(dtype).reshape(batch),
+        converged=profiles.converged.reshape(batch),
         pure=pure.reshape(batch),
-        num_iter=num_iter.reshape(batch),
+        num_iter=profiles.num_iter.reshape(batch),
         method=method,
         tol=tol,
         tie_tol=tie_tol,

@@ -50,14 +50,14 @@ def two_torch_threads():
 def test_large_calls_use_torch_threads(monkeypatch, two_torch_threads):
     from marl_manip.nash import numba_backend
 
-    assert numba_backend._threads(numba_backend.PARALLEL_MIN_GAMES - 1) == 1
+    assert numba_backend.launch_threads(numba_backend.PARALLEL_MIN_GAMES - 1) == 1
     expected = min(2, numba_backend.numba.config.NUMBA_NUM_THREADS)
-    assert numba_backend._threads(numba_backend.PARALLEL_MIN_GAMES) == expected
+    assert numba_backend.launch_threads(numba_backend.PARALLEL_MIN_GAMES) == expected
     monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", None)
-    assert numba_backend._threads(10**9) == 1
+    assert numba_backend.launch_threads(10**9) == 1
     torch.set_num_threads(1)
     monkeypatch.setattr(numba_backend, "PARALLEL_MIN_GAMES", 1)
-    assert numba_backend._threads(10**9) == 1, "one torch thread keeps the kernels serial"
+    assert numba_backend.launch_threads(10**9) == 1, "one torch thread keeps the kernels serial"
 
 
 def test_parallel_launch_restores_thread_counts(monkeypatch, two_torch_threads):
@@ -75,13 +75,13 @@ def test_parallel_launch_restores_thread_counts(monkeypatch, two_torch_threads):
 
 def test_parallel_kernels_have_their_own_disk_cache_entries():
     # numba keys its disk cache by function name and line: a parallel compilation sharing the
-    # serial one's entry would silently load the serial code (it did, before _parallel_twin).
-    from marl_manip.nash import numba_backend as nb
+    # serial one's entry would silently load the serial code (it did, before parallel_twin).
+    from marl_manip.nash import numba_kernels as nb
 
     for serial, parallel in [
-        (nb._lh_batch, nb._lh_batch_parallel),
-        (nb._pure_batch, nb._pure_batch_parallel),
-        (nb._solve_batch, nb._solve_batch_parallel),
+        (nb.lh_batch, nb.lh_batch_parallel),
+        (nb.pure_batch, nb.pure_batch_parallel),
+        (nb.solve_batch, nb.solve_batch_parallel),
     ]:
         assert serial._cache._cache_file._index_name != parallel._cache._cache_file._index_name
         assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
