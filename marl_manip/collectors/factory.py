@@ -55,6 +55,8 @@ from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
+from marl_manip.checks import check_int
+
 __all__ = [
     "COLLECTOR_KINDS",
     "DEFAULT_RAY_INIT_KWARGS",
@@ -208,17 +210,17 @@ def make_collector(
         raise TypeError(
             f"policy must be a tensordict.nn.TensorDictModuleBase, got {type(policy).__name__}"
         )
-    _check_int("frames_per_batch", frames_per_batch, minimum=1)
-    _check_int("num_workers", num_workers, minimum=1)
-    _check_int("init_random_frames", init_random_frames, minimum=0)
-    _check_int("total_frames", total_frames, minimum=-1)
+    check_int("frames_per_batch", frames_per_batch, minimum=1)
+    check_int("num_workers", num_workers, minimum=1)
+    check_int("init_random_frames", init_random_frames, minimum=0)
+    check_int("total_frames", total_frames, minimum=-1)
     if total_frames == 0 or (total_frames > 0 and total_frames % frames_per_batch):
         raise ValueError(
             f"total_frames must be -1 (endless) or a positive multiple of frames_per_batch="
             f"{frames_per_batch}, got {total_frames}"
         )
     if seed is not None:
-        _check_int("seed", seed, minimum=0)
+        check_int("seed", seed, minimum=0)
 
     workers = 1 if kind == "sync" else num_workers
     seeds = worker_seeds(seed, workers) if seed is not None else [None] * workers
@@ -285,13 +287,6 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
     )
     collector.update_policy_weights_()  # the actors start from the driver's current weights
     return collector
-
-
-def _check_int(name: str, value, *, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
 
 
 def _env_batch_numel(env: EnvBase) -> int:

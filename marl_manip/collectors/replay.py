@@ -33,6 +33,8 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
+from marl_manip.checks import check_int
+
 __all__ = [
     "REPLAY_SAMPLERS",
     "REPLAY_STORAGES",
@@ -147,14 +149,14 @@ def make_replay_buffer(
         >>> bool((rb2.sample()["index"] == rb.sample()["index"]).all())
         True
     """
-    _check_int("capacity", capacity, minimum=1)
-    _check_int("batch_size", batch_size, minimum=1)
+    check_int("capacity", capacity, minimum=1)
+    check_int("batch_size", batch_size, minimum=1)
     if batch_size > capacity:
         raise ValueError(f"batch_size={batch_size} must be <= capacity={capacity}")
     if prefetch is not None:
-        _check_int("prefetch", prefetch, minimum=1)
+        check_int("prefetch", prefetch, minimum=1)
     if seed is not None:
-        _check_int("seed", seed, minimum=0)
+        check_int("seed", seed, minimum=0)
     if storage not in REPLAY_STORAGES:
         raise ValueError(f"storage must be one of {REPLAY_STORAGES}, got {storage!r}")
     if sampler not in REPLAY_SAMPLERS:
@@ -200,10 +202,3 @@ def _prioritized_sampler(capacity: int, alpha: float, beta: float) -> Prioritize
         if "is not available" not in str(err):
             raise
         raise RuntimeError(_NO_EXTENSION.format(torch=torch.__version__, reason=str(err))) from err
-
-
-def _check_int(name: str, value, *, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")

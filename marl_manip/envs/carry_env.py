@@ -40,6 +40,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from marl_manip.checks import is_int
 from marl_manip.envs.batched_physics import BatchedPhysics
 from marl_manip.envs.carry_task import CarryConfig, CooperativeCarry
 from marl_manip.envs.kinematics import ForwardKinematics
@@ -108,7 +109,7 @@ class CooperativeCarryEnv(EnvBase):
         seed: int | None = None,
         **config_kwargs,
     ) -> None:
-        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+        if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         self.config = _make_config(config, config_kwargs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))

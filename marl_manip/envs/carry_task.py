@@ -18,6 +18,7 @@ from dm_control import composer
 from dm_control.composer.observation import observable
 from dm_env import specs
 
+from marl_manip.checks import is_int
 from marl_manip.envs import rewards as rewards_lib
 from marl_manip.envs.action_sets import ACTION_SETS, increment_table
 from marl_manip.envs.robots import ARM_KINDS
@@ -97,11 +98,7 @@ class CarryConfig:
         for key, (value, valid) in choices.items():
             if value not in valid:
                 raise ValueError(f"unknown {key} {value!r}; expected one of {valid}")
-        if (
-            not isinstance(self.n_agents, int)
-            or isinstance(self.n_agents, bool)
-            or self.n_agents < 2
-        ):
+        if not is_int(self.n_agents) or self.n_agents < 2:
             raise ValueError(f"n_agents must be an int >= 2, got {self.n_agents!r}")
         positive = {
             "delta": self.delta,
@@ -118,7 +115,7 @@ class CarryConfig:
                 raise ValueError(f"{key} must be a finite number >= 0, got {value!r}")
         threads = {} if self.physics_threads is None else {"physics_threads": self.physics_threads}
         for key, value in {"horizon": self.horizon, "substeps": self.substeps, **threads}.items():
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            if not is_int(value) or value < 1:
                 raise ValueError(f"{key} must be an int >= 1, got {value!r}")
         if self.kappas is not None:
             if len(self.kappas) != self.n_agents:
@@ -303,10 +300,9 @@ class CooperativeCarry(composer.Task):
         cfg = self.config
         dist = rewards_lib.l1_distance(ee, targets)  # [B, N]
         angle = rewards_lib.object_rotation_angle(ee, targets)  # [B]
-        if cfg.reward == "rs1":
-            rewards = rewards_lib.rs1_from_terms(dist, angle, self._kappas)
-        else:
-            rewards = rewards_lib.rs2_from_terms(dist, angle, cfg.kappa)
+        rewards = rewards_lib.rewards_from_terms(
+            cfg.reward, dist, angle, kappa=cfg.kappa, kappas=self._kappas
+        )
         success = (dist <= cfg.pos_tol).all(-1) & (angle <= cfg.ang_tol)
         return rewards, success
 
@@ -367,10 +363,8 @@ class CooperativeCarry(composer.Task):
         action = torch.as_tensor(np.asarray(action, dtype=np.int64)).reshape(1, self.n_agents)
         if (action < 0).any() or (action >= self.num_actions).any():
             raise ValueError(f"actions must be in [0, {self.num_actions}), got {action.tolist()}")
-        if self.config.dynamics == "kinematic":
-            self._command = self.next_joints(self._command, action, self._generator)
-        else:
-            self._command = self.next_joints(self._command, action, self._generator)
+        self._command = self.next_joints(self._command, action, self._generator)
+        if self.config.dynamics == "dynamic":
             physics.data.ctrl[self._indices["actuator_ids"]] = self._command.reshape(-1).numpy()
 
     def after_step(self, physics, random_state) -> None:

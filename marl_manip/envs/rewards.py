@@ -44,7 +44,9 @@ __all__ = [
     "rs2",
     "rs1_from_terms",
     "rs2_from_terms",
+    "check_kappa",
     "check_kappas",
+    "rewards_from_terms",
     "carry_rewards",
     "system_reward",
 ]
@@ -166,8 +168,7 @@ def rs2(p: torch.Tensor, p_target: torch.Tensor, kappa: float) -> torch.Tensor:
     Returns:
         rewards ``[*B, N]``; for ``N == 2`` exactly ``(-d1 - d2, -kappa * a)``.
     """
-    if not kappa > 0:
-        raise ValueError(f"kappa must be > 0, got {kappa}")
+    check_kappa(kappa)
     return rs2_from_terms(l1_distance(p, p_target), object_rotation_angle(p, p_target), kappa)
 
 
@@ -183,6 +184,24 @@ def rs2_from_terms(dist: torch.Tensor, angle: torch.Tensor, kappa: float) -> tor
     return torch.cat([-dist.sum(-1, keepdim=True), posture], -1)
 
 
+def rewards_from_terms(
+    structure: str,
+    dist: torch.Tensor,
+    angle: torch.Tensor,
+    *,
+    kappa: float,
+    kappas: torch.Tensor | None,
+) -> torch.Tensor:
+    """Per-robot rewards ``[*B, N]`` of the named structure from its terms: distances
+    ``dist [*B, N]`` and posture angle ``angle [*B]``; RS-1 weighs the angle by ``kappas [N]``
+    (checked, e.g. by :func:`check_kappas`), RS-2 by ``kappa``."""
+    if structure == "rs1":
+        return rs1_from_terms(dist, angle, kappas)
+    if structure == "rs2":
+        return rs2_from_terms(dist, angle, kappa)
+    raise ValueError(f"unknown reward structure {structure!r}; expected one of {REWARD_STRUCTURES}")
+
+
 def carry_rewards(
     structure: str,
     p: torch.Tensor,
@@ -196,17 +215,25 @@ def carry_rewards(
     For RS-1, ``kappas`` defaults to ``kappa / N`` each, so that ``sum_k kappa_k = kappa`` as in the
     paper.
     """
+    weights = None
     if structure == "rs1":
         n = p.shape[-2]
-        return rs1(p, p_target, kappas if kappas is not None else [kappa / n] * n)
-    if structure == "rs2":
-        return rs2(p, p_target, kappa)
-    raise ValueError(f"unknown reward structure {structure!r}; expected one of {REWARD_STRUCTURES}")
+        weights = check_kappas(kappas if kappas is not None else [kappa / n] * n, n).to(p)
+    elif structure == "rs2":
+        check_kappa(kappa)
+    dist, angle = l1_distance(p, p_target), object_rotation_angle(p, p_target)
+    return rewards_from_terms(structure, dist, angle, kappa=kappa, kappas=weights)
 
 
 def system_reward(rewards: torch.Tensor) -> torch.Tensor:
     """The system-wide reward ``sum_k r^k`` (``[*B, N] -> [*B]``), Figure 2's y-axis."""
     return rewards.sum(-1)
+
+
+def check_kappa(kappa: float) -> None:
+    """Raises ``ValueError`` unless the RS-2 posture weight ``kappa`` is positive."""
+    if not kappa > 0:
+        raise ValueError(f"kappa must be > 0, got {kappa}")
 
 
 def check_kappas(kappas, n: int) -> torch.Tensor:

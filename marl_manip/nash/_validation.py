@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import torch
 
+from marl_manip.checks import check_int
+
 _FLOAT_DTYPES = (torch.float32, torch.float64)
 
 
@@ -92,9 +94,5 @@ def check_positive(value: object, name: str) -> float:
 
 
 def check_positive_int(value: object, name: str) -> int:
-    """Raise unless ``value`` is an int >= 1."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    if value < 1:
-        raise ValueError(f"{name} must be >= 1, got {value}")
-    return value
+    """Raise unless ``value`` is an int (not a bool) >= 1 (:func:`marl_manip.checks.check_int`)."""
+    return check_int(name, value, minimum=1)

@@ -34,6 +34,8 @@ from typing import NamedTuple
 
 import torch
 
+from marl_manip.checks import is_int
+
 from ._validation import check_choice, check_positive, check_positive_int
 from .polymatrix_game import (
     check_polymatrix,
@@ -244,7 +246,7 @@ def solve_polymatrix(
     max_iter = check_positive_int(max_iter, "max_iter")
     enumerate_max = check_positive_int(enumerate_max, "enumerate_max")
     br_rounds = check_positive_int(br_rounds, "br_rounds")
-    if isinstance(random_starts, bool) or not isinstance(random_starts, int) or random_starts < 0:
+    if not is_int(random_starts) or random_starts < 0:
         raise ValueError(f"random_starts must be an int >= 0, got {random_starts!r}")
     batch = utility.shape[:-2]
     g = math.prod(batch)  # explicit size: the batch may be empty

@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import torch
 
+from marl_manip.checks import is_int
+
 from ._validation import (
     check_bimatrix,
     check_choice,
@@ -131,9 +133,7 @@ class _Profiles(NamedTuple):
 
 
 def _check_labels(labels: object, a1: int, a2: int) -> None:
-    if isinstance(labels, bool) or not (
-        labels in LABELS or (isinstance(labels, int) and 0 <= labels < a1 + a2)
-    ):
+    if not (labels in LABELS or (is_int(labels) and 0 <= labels < a1 + a2)):
         raise ValueError(
             f"labels must be one of {LABELS} or an int in [0, {a1 + a2}), got {labels!r}"
         )

@@ -17,10 +17,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
+
+from marl_manip.checks import is_int
+from marl_manip.envs import CarryConfig
 
 __all__ = [
     "ALGOS",
@@ -64,27 +69,42 @@ def _positive(key: str, value) -> None:
     )
 
 
-@dataclass
-class EnvConfig:
-    """The task (:class:`~marl_manip.envs.CarryConfig` fields) and the number of parallel
-    instances."""
+#: :class:`~marl_manip.envs.CarryConfig` fields held by :class:`RewardConfig`, not ``EnvConfig``.
+_REWARD_FIELDS = ("reward", "kappa", "kappas")
 
-    name: str = "sawyer2_kinematic"
-    num_envs: int = 16
-    n_agents: int = 2
-    robot: str = "sawyer"
-    dynamics: str = "kinematic"
-    actions: str = "single_joint"
-    action_joints: list[int] | None = None
-    delta: float = 1.0
-    dt: float = 0.04
-    noise_std: float = 0.002
-    substeps: int = 20
-    target: str = "fixed"
-    horizon: int = 100
-    init_noise: float = 0.05
-    pos_tol: float = 0.05
-    ang_tol: float = 0.1
+
+def _structured_type(annotation):
+    """The annotation OmegaConf can hold: a tuple ``tuple[X, ...]`` (optional or not) is a list."""
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType) and type(None) in args:
+        (inner,) = (arg for arg in args if arg is not type(None))
+        return _structured_type(inner) | None
+    if typing.get_origin(annotation) is tuple:
+        return list[args[0]]
+    return annotation
+
+
+def _env_config_fields() -> list[tuple]:
+    """``name``, ``num_envs``, then every CarryConfig field but the reward's, with its default."""
+    hints = typing.get_type_hints(CarryConfig)
+    fields = [
+        ("name", str, field(default="sawyer2_kinematic")),
+        ("num_envs", int, field(default=16)),
+    ]
+    for task_field in dataclasses.fields(CarryConfig):
+        if task_field.name not in _REWARD_FIELDS:
+            annotation = _structured_type(hints[task_field.name])
+            fields.append((task_field.name, annotation, field(default=task_field.default)))
+    return fields
+
+
+EnvConfig = dataclasses.make_dataclass("EnvConfig", _env_config_fields())
+EnvConfig.__module__ = __name__  # importable by name (pickling, hydra's ConfigStore)
+EnvConfig.__doc__ = """The task and the number of parallel instances.
+
+``name`` (the env option) and ``num_envs``, then every :class:`~marl_manip.envs.CarryConfig` field
+except the reward's (``reward``, ``kappa``, ``kappas`` are :class:`RewardConfig`), with
+CarryConfig's defaults; tuples are lists here (``action_joints``)."""
 
 
 @dataclass
@@ -92,9 +112,9 @@ class RewardConfig:
     """RS-1 (eq. 1) or RS-2 (eq. 2); ``kappa = kappa_1 + kappa_2`` (RS-1 splits it evenly unless
     ``kappas`` is given)."""
 
-    name: str = "rs1"
-    kappa: float = 0.2
-    kappas: list[float] | None = None
+    name: str = CarryConfig.reward
+    kappa: float = CarryConfig.kappa
+    kappas: list[float] | None = CarryConfig.kappas
 
 
 @dataclass
@@ -263,7 +283,7 @@ class TrainConfig:
             "checkpoint_every_episodes": self.checkpoint_every_episodes,
             "torch_threads": self.torch_threads,
         }.items():
-            _check(isinstance(value, int) and value >= 1, key, value, "an int >= 1")
+            _check(is_int(value) and value >= 1, key, value, "an int >= 1")
         _check(
             all(h >= 1 for h in a.hidden) and len(a.hidden) > 0,
             "algo.hidden",
