@@ -21,7 +21,8 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   reported as ``"trained": false``: nothing is filled in for it.
 
 ``--quick`` (for tests): N in {2, 3}, batch 16, 3 updates, no runs, unless overridden.
-Writes ``docs/scaling.png`` unless ``--no-plot``.
+Writes ``docs/scaling.png`` unless ``--no-plot``; ``--table FILE`` prints the BENCHMARKS.md table of
+a results file.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from results_io import write_results  # noqa: E402
+from results_io import read_results, write_results  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
 from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
@@ -162,7 +163,11 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out-dir", default=None)
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--table", metavar="RESULTS", help="print the table of a results file")
     args = parser.parse_args(argv)
+    if args.table:
+        print(markdown_table(read_results(args.table)["results"]))
+        return Path(args.table)
     arms = args.arms or ([2, 3] if args.quick else [2, 3, 4, 6])
     algos = args.algos or list(ALGOS)
     batch = args.batch or (16 if args.quick else 256)
@@ -197,8 +202,37 @@ def main(argv: list[str] | None = None) -> Path:
     )
     if not args.no_plot:
         _plot(rows, Path("docs/scaling.png"))
+    print(markdown_table(rows))
     print(f"wrote {path}")
     return path
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The BENCHMARKS.md table of a results file's rows (one line per cell and seed)."""
+    lines = [
+        "| algo | arms | seed | learner ms / update | × DA-RL | params | episodes | final success "
+        "| episodes to 80% / 90% | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "refused" in r:
+            cost = f"refused: {r['refused'][:60]}… | – | –"
+        else:
+            ratio = r.get("learner_ratio_vs_da_rl")
+            cost = (
+                f"{r['learner_ms']:.1f} | {'–' if ratio is None else f'{ratio:.1f}'} "
+                f"| {r['parameters']:,}"
+            )
+        if r.get("trained"):
+            run = (
+                f"{r['episodes']} | {r['final_success']:.2f} | "
+                f"{r['episodes_to_80'] or 'never'} / {r['episodes_to_90'] or 'never'} "
+                f"| {r['peak_rss_mb']:.0f}"
+            )
+        else:
+            run = "not run | – | – | –"
+        lines.append(f"| {r['algo']} | {r['n_agents']} | {r['seed']} | {cost} | {run} |")
+    return "\n".join(lines)
 
 
 def _plot(rows: list[dict], path: Path) -> None:

@@ -75,3 +75,14 @@ def test_runs_are_read_from_their_files_and_missing_ones_are_marked(quick_result
     assert ran["best_success"] == 0.85 and ran["peak_rss_mb"] == 9.0
     assert rows["gt_rl:pairwise", 4] | {"trained": False} == rows["gt_rl:pairwise", 4]
     assert "final_success" not in rows["gt_rl:pairwise", 4]
+
+
+def test_table_prints_every_row_of_the_file(quick_results, tmp_path, capsys):
+    path = tmp_path / "scaling.json"
+    path.write_text(json.dumps(quick_results))
+    _load_script().main(["--table", str(path)])
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert len(lines) == 1 + len(quick_results["results"])
+    assert any(
+        "| da_rl | 2 | 0 |" in line and "| 40 | 0.50 | 20 / never |" in line for line in lines
+    )
