@@ -98,9 +98,12 @@ class ForwardKinematics:
         def constant(array: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(array, dtype=dtype).to(self.device)
 
-        self._tip = constant(tip)  # [N, 3 * terms, 1]
-        self._weights = constant(stacked[:-1, ..., :3])  # [L - 1, N, 3 * terms, 3]
-        self._bias = constant(stacked[:-1, ..., 3:])  # [L - 1, N, 3 * terms, 1]
+        # Per link, split once here (indexing costs a dispatch per call): weights [N, 3 * terms, 3],
+        # bias [N, 3 * terms, 1]; the last link acts on the constant site point: its terms
+        # [N, 3, 1] each.
+        self._weights = list(constant(stacked[:-1, ..., :3]).unbind(0))
+        self._bias = list(constant(stacked[:-1, ..., 3:]).unbind(0))
+        self._tip = constant(tip).split(3, dim=1)
         self._terms = terms
         self._columns = torch.as_tensor(columns).to(self.device)  # [L, N]: q[..., k, column]
         self._identity_columns = bool((columns == np.arange(length)[:, None]).all())
@@ -119,16 +122,17 @@ class ForwardKinematics:
         if not self._identity_columns:
             q = torch.gather(q, 0, self._columns[..., None].expand(-1, -1, q.shape[-1]))
         q = q.unsqueeze(-2)  # [L, N, 1, M]
-        sin, omc = q.sin(), 1.0 - q.cos()
+        angles = q.unbind(0) if self._terms == 4 else ()
+        sin, omc = q.sin().unbind(0), (1.0 - q.cos()).unbind(0)
         # Tip first: v = A v + sin S v + (1 - cos) C v [+ q P v], three rows per term.
-        u, v = self._tip, None
-        for link in range(q.shape[0] - 1, -1, -1):
-            if link < q.shape[0] - 1:
-                u = torch.baddbmm(self._bias[link], self._weights[link], v)  # [N, 3 * terms, M]
-            v = torch.addcmul(u[:, 0:3], sin[link], u[:, 3:6])
-            v.addcmul_(omc[link], u[:, 6:9])
-            if self._terms == 4:
-                v.addcmul_(q[link], u[:, 9:12])
+        terms, last, v = self._tip, len(sin) - 1, None
+        for link in range(last, -1, -1):
+            if link < last:  # u = (A v, S v, C v[, P v]) [N, 3 * terms, M]
+                terms = torch.baddbmm(self._bias[link], self._weights[link], v).split(3, dim=1)
+            v = torch.addcmul(terms[0], sin[link], terms[1])
+            v.addcmul_(omc[link], terms[2])
+            if angles:
+                v.addcmul_(angles[link], terms[3])
         return v.permute(2, 0, 1).reshape(*batch, self.n_sites, 3)
 
 
