@@ -250,9 +250,11 @@ def solve_polymatrix(
         raise ValueError(f"random_starts must be an int >= 0, got {random_starts!r}")
     batch = utility.shape[:-2]
     g = math.prod(batch)  # explicit size: the batch may be empty
-    raw_u = utility.detach().reshape(g, n, a).double()
+    # The search runs in the input dtype (float32 halves the memory traffic of the learner's
+    # games); the returned profile is verified in float64 from the payoffs.
+    raw_u = utility.detach().reshape(g, n, a)
     keep = ~torch.eye(n, dtype=torch.bool, device=utility.device)
-    raw_p = pairwise.detach().reshape(g, n, n, a, a).double() * keep[:, :, None, None]
+    raw_p = pairwise.detach().reshape(g, n, n, a, a) * keep[:, :, None, None].to(utility.dtype)
     norm_u, norm_p = _normalized(raw_u, raw_p)
 
     exhaustive = a**n <= enumerate_max
@@ -278,6 +280,8 @@ def solve_polymatrix(
             norm_u[todo], _block_matrix(norm_p[todo]), tol, max_iter
         )
         better = mixed_gap < search.regret[todo]  # else keep the least-regret pure profile
+        mixed = mixed.double()
+        mixed = mixed / mixed.sum(-1, keepdim=True)  # float32 iterates drift off the simplex
         strategies[todo] = torch.where(better[:, None, None], mixed, strategies[todo])
         num_iter[todo] = torch.where(better, spent, num_iter[todo])
 

@@ -235,3 +235,14 @@ def test_gap_refuses_profiles_that_are_not_distributions():
         polymatrix_gap(utility, pairwise, negative, 1e-6)
     with pytest.raises(ValueError, match="strategies must have shape"):
         polymatrix_gap(utility, pairwise, good[:, :2], 1e-6)
+
+
+def test_float32_search_finds_the_float64_equilibria():
+    for n, a, team in ((3, 4, False), (6, 15, True)):  # enumeration, then best responses
+        utility, pairwise = _random_games(32, n, a, seed=10, team=team)
+        wide = solve_polymatrix(utility, pairwise, max_iter=100)
+        narrow = solve_polymatrix(utility.float(), pairwise.float(), max_iter=100)
+        p = wide.pure & narrow.pure
+        assert p.float().mean() > 0.5 and torch.equal(wide.pure, narrow.pure), (n, a)
+        assert torch.equal(wide.strategies[p].float(), narrow.strategies[p]), (n, a)
+        assert torch.allclose(wide.values.float(), narrow.values, atol=1e-4), (n, a)
