@@ -10,6 +10,7 @@ both. Writes ``benchmarks/results/env_throughput.json`` (with the load average b
 
     python benchmarks/env_throughput.py                  # full table (torch 1 thread)
     python benchmarks/env_throughput.py --quick          # smoke run
+    python benchmarks/env_throughput.py --table benchmarks/results/env_throughput.json
     python benchmarks/env_throughput.py --device cuda --kinematic-sizes 4096,16384 \\
         --dynamic-sizes 64 --physics-threads 1,16
 """
@@ -27,7 +28,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from results_io import write_results  # noqa: E402
+from results_io import read_results, write_results  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
 
@@ -171,7 +172,11 @@ def main() -> None:
         default=4096,
         help="largest batch given a bare mj_kinematics baseline (an MjData per instance)",
     )
+    parser.add_argument("--table", default=None, help="print a results file's table and exit")
     args = parser.parse_args()
+    if args.table:
+        print(markdown(read_results(args.table)["results"]))
+        return
     torch.set_num_threads(args.threads)
     kinematic = args.kinematic_sizes or ([16, 64] if args.quick else [64, 256, 1024, 4096])
     dynamic = args.dynamic_sizes or ([4] if args.quick else [16, 64])
