@@ -16,9 +16,10 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   (``algo.joint_q=pairwise``).
 - **Learning runs**: a cell (algo, N, seed) is read from ``<runs>/<cell>_s<seed>_e<episodes>/``
   (``summary.json``, ``eval.csv``) where a ``marl-manip train`` run left one (the largest budget
-  found is used and reported); with ``--train`` missing ones are run first, each in its own process
-  (so its peak RSS is its own) with the command recorded in the row. A cell without a run is
-  reported as ``"trained": false``: nothing is filled in for it.
+  found is used and reported, with its directory); with ``--train`` a missing ``--episodes`` run
+  is made first, in its own process (so its peak RSS is its own), by ``marl-manip train`` with
+  :func:`cell_overrides`. A cell without a run is reported as ``"trained": false``: nothing is
+  filled in for it.
 
 ``--quick`` (for tests): N in {2, 3}, batch 16, 3 updates, no runs, unless overridden.
 Writes ``docs/scaling.png`` unless ``--no-plot``; ``--table FILE`` prints the BENCHMARKS.md table of
@@ -182,9 +183,9 @@ def main(argv: list[str] | None = None) -> Path:
             for seed in args.seeds:
                 row = {"algo": algo, "n_agents": n, "seed": seed, **costs[algo]}
                 row.pop("times_ms", None)
+                target = runs / f"{cell_name(algo, n)}_s{seed}_e{args.episodes}"
                 run_dir = find_run(runs, algo, n, seed)
-                if run_dir is None and args.train and "refused" not in row:
-                    target = runs / f"{cell_name(algo, n)}_s{seed}_e{args.episodes}"
+                if args.train and "refused" not in row and not (target / "summary.json").exists():
                     cmd = train_command(algo, n, seed, args.episodes, target)
                     proc = subprocess.run(cmd, capture_output=True, text=True)
                     if proc.returncode != 0:
