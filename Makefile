@@ -29,7 +29,7 @@ train: $(STAMP)
 LINT_PATHS := marl_manip tests benchmarks $(wildcard examples)
 
 test: $(STAMP)
-	$(VENV)/bin/ruff check marl_manip tests benchmarks
+	$(VENV)/bin/ruff check $(LINT_PATHS)
 	$(VENV)/bin/ruff format --check $(LINT_PATHS)
 	$(PY) -m pytest -q
 
@@ -40,7 +40,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check marl_manip tests benchmarks
+	$(VENV)/bin/ruff check $(LINT_PATHS)
 	$(VENV)/bin/ruff format --check $(LINT_PATHS)
 
 clean:

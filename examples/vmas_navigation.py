@@ -1,0 +1,209 @@
+"""DA-RL or GT-RL on VMAS ``navigation`` with TorchRL's collector, replay buffer and target updater.
+
+Two agents in a batch of VMAS worlds each drive to their own goal and are paid for their own
+progress toward it (``shared_rew=False``, shaping factor 10). Every agent observes all goals in
+agent order (``observe_all_goals=True``), so which goal is its own is written nowhere in its
+observation: only its index tells. DA-RL learns one Q per agent with
+:class:`~marl_manip.losses.IndependentQLoss`; GT-RL learns each agent's joint-action Q with
+:class:`~marl_manip.losses.NashQLoss` and acts on the stage game's Nash equilibrium
+(:class:`~marl_manip.modules.EquilibriumPolicy`). Both networks share their parameters across
+agents and, at their defaults, append the agent index themselves.
+
+    python examples/vmas_navigation.py --algo gt_rl
+    python examples/vmas_navigation.py --algo da_rl --seed 1 --frames 40000
+
+Writes ``docs/examples/vmas_navigation_<algo>.png`` (greedy return against frames, beside a
+uniform-random policy's) and prints the final greedy and random returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs.libs.vmas import VmasEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import EGreedyModule, QValueModule
+from torchrl.objectives import SoftUpdate, ValueEstimators
+
+from marl_manip.losses import IndependentQLoss, NashQLoss
+from marl_manip.modules import AgentMLP, EquilibriumPolicy, JointActionQNet
+
+OBS, ACTION = ("agents", "observation"), ("agents", "action")
+REWARD = ("next", "agents", "reward")
+ACTION_VALUE, JOINT_Q = ("agents", "action_value"), ("agents", "joint_action_value")
+FIGURES = Path(__file__).resolve().parents[1] / "docs" / "examples"
+
+
+@dataclasses.dataclass
+class Args:
+    algo: str = "gt_rl"  # da_rl (IndependentQLoss) | gt_rl (NashQLoss)
+    seed: int = 0
+    frames: int = 8_000  # total environment steps (all worlds together)
+    num_envs: int = 32  # VMAS worlds stepped as one batch
+    max_steps: int = 25  # episode length
+    frames_per_batch: int = 160
+    updates_per_batch: int = 8
+    batch_size: int = 128
+    lr: float = 3e-3
+    gamma: float = 0.5  # the shaped reward is dense: a short horizon learns fastest
+    tau: float = 0.05  # soft target update rate
+    eps_end: float = 0.05
+    explore_fraction: float = 0.5  # epsilon goes 1 -> eps_end over this fraction of the frames
+    num_cells: int = 64
+    eval_every: int = 10  # batches between greedy evaluations
+    eval_envs: int = 64
+    plot: bool = True  # write the curve to docs/examples/
+
+
+def make_env(args: Args, num_envs: int, seed: int) -> VmasEnv:
+    return VmasEnv(
+        "navigation",
+        num_envs=num_envs,
+        continuous_actions=False,
+        max_steps=args.max_steps,
+        seed=seed,
+        n_agents=2,
+        shared_rew=False,
+        observe_all_goals=True,
+        collisions=False,
+        pos_shaping_factor=10.0,
+    )
+
+
+def mean_return(env: VmasEnv, policy, steps: int) -> float:
+    """Episode return per agent, averaged over the env batch (``policy=None``: uniform random)."""
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(steps, policy, break_when_any_done=False)
+    return rollout[REWARD].sum(-3).mean().item()  # [B, T, N, 1] -> sum over T
+
+
+def train(args: Args) -> dict:
+    if args.algo not in ("da_rl", "gt_rl"):
+        raise ValueError(f"--algo must be 'da_rl' or 'gt_rl', got {args.algo!r}")
+
+    # Seeding
+    torch.manual_seed(args.seed)
+
+    # Envs: one batch for collecting, one for greedy evaluation (its own seed)
+    env = make_env(args, args.num_envs, args.seed)
+    eval_env = make_env(args, args.eval_envs, args.seed + 1)
+    spec = env.full_action_spec_unbatched
+    n_agents, obs_dim = env.observation_spec[OBS].shape[-2:]  # [*B, n_agents, obs_dim]
+    n_actions = spec[ACTION].space.n
+
+    # Policy and loss
+    if args.algo == "da_rl":
+        net = AgentMLP(obs_dim, n_actions, n_agents, num_cells=args.num_cells)
+        qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION_VALUE])
+        greedy = TensorDictSequential(
+            qnet,
+            QValueModule(
+                action_space=None,
+                spec=spec,
+                action_value_key=ACTION_VALUE,
+                out_keys=[ACTION, ACTION_VALUE, ("agents", "chosen_action_value")],
+            ),
+        )
+        loss = IndependentQLoss(qnet, delay_value=True)
+    else:
+        net = JointActionQNet(obs_dim, n_actions, n_agents, num_cells=args.num_cells)
+        qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
+        greedy = TensorDictSequential(qnet, EquilibriumPolicy(n_agents=n_agents))
+        loss = NashQLoss(qnet, delay_value=True)
+    explore = EGreedyModule(
+        spec,
+        eps_init=1.0,
+        eps_end=args.eps_end,
+        annealing_num_steps=int(args.frames * args.explore_fraction),
+        action_key=ACTION,
+    )
+    policy = TensorDictSequential(greedy, explore)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=args.gamma)
+    target_updater = SoftUpdate(loss, tau=args.tau)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=args.lr)
+
+    # Collector and replay buffer
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=args.frames_per_batch,
+        total_frames=args.frames,
+        auto_register_policy_transforms=False,
+    )
+    buffer = ReplayBuffer(storage=LazyTensorStorage(args.frames), batch_size=args.batch_size)
+
+    # Loop: collect, store, update, anneal epsilon, push weights, evaluate now and then
+    random_return = mean_return(eval_env, None, args.max_steps)
+    curve = [(0, mean_return(eval_env, greedy, args.max_steps))]
+    frames, start = 0, time.perf_counter()
+    for i, batch in enumerate(collector, start=1):
+        frames += batch.numel()
+        buffer.extend(batch.reshape(-1))
+        for _ in range(args.updates_per_batch):
+            out = loss(buffer.sample())
+            optimizer.zero_grad()
+            out["loss"].backward()
+            optimizer.step()
+            target_updater.step()
+        explore.step(batch.numel())
+        collector.update_policy_weights_()
+        if i % args.eval_every == 0 or frames >= args.frames:
+            curve.append((frames, mean_return(eval_env, greedy, args.max_steps)))
+            print(
+                f"frames {frames:6d}  greedy return {curve[-1][1]:+.3f}  "
+                f"(random {random_return:+.3f})  loss {out['loss'].item():.4f}  "
+                f"{time.perf_counter() - start:.0f}s",
+                flush=True,
+            )
+    collector.shutdown()  # closes env too
+    eval_env.close()
+
+    result = {"greedy_return": curve[-1][1], "random_return": random_return, "curve": curve}
+    if args.plot:
+        plot_curve(result, f"VMAS navigation, {args.algo} (seed {args.seed})", args.algo)
+    return result
+
+
+def plot_curve(result: dict, title: str, algo: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames, returns = zip(*result["curve"], strict=True)
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot(frames, returns, marker="o", label=f"{algo} greedy")
+    ax.axhline(result["random_return"], color="gray", linestyle="--", label="uniform random")
+    ax.set(xlabel="frames", ylabel="return per agent", title=title)
+    ax.legend()
+    fig.tight_layout()
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    path = FIGURES / f"{Path(__file__).stem}_{algo}.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    for field in dataclasses.fields(Args):
+        kind = {"int": int, "float": float, "str": str, "bool": bool}[field.type]
+        if kind is bool:
+            parser.add_argument(f"--{field.name}", action=argparse.BooleanOptionalAction)
+        else:
+            parser.add_argument(f"--{field.name}", type=kind)
+    parser.set_defaults(**dataclasses.asdict(Args()))
+    return Args(**vars(parser.parse_args(argv)))
+
+
+if __name__ == "__main__":
+    result = train(parse_args())
+    print(json.dumps({k: result[k] for k in ("greedy_return", "random_return")}))

@@ -1,0 +1,93 @@
+"""The example scripts in ``examples/`` run (default suite) and learn (slow).
+
+Each script's ``train(Args)`` returns the final greedy return per agent, a uniform-random policy's
+on the same evaluation envs, and the curve. The smoke runs take one batch with few updates; the
+slow runs take each script's default budget at seed 0 and assert the greedy return beats the
+random one by the margin stated per script.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+SCRIPTS = ("vmas_navigation", "pettingzoo_simple_spread", "carry")
+ALGOS = ("da_rl", "gt_rl")
+# Required gain (greedy return per agent minus the uniform-random policy's) after each script's
+# default budget at seed 0, about half of what was measured (da_rl / gt_rl): VMAS navigation
+# 7.48 / 6.95, carry 3.29 / 3.69.
+MARGINS = {"vmas_navigation": 4.0, "carry": 1.5}
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"examples_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_example_runs_one_small_batch(name, algo):
+    script = _load(name)
+    args = script.parse_args(
+        [
+            f"--algo={algo}",
+            "--num_envs=2",
+            "--frames_per_batch=20",
+            "--frames=40",
+            "--updates_per_batch=2",
+            "--batch_size=16",
+            "--eval_every=1",
+            "--eval_envs=2",
+            "--no-plot",
+        ]
+    )
+    result = script.train(args)
+    assert [frames for frames, _ in result["curve"]] == [0, 20, 40], result["curve"]
+    values = [r for _, r in result["curve"]] + [result["random_return"]]
+    assert all(math.isfinite(v) for v in values), f"{name} {algo}: non-finite return {values}"
+
+
+def test_example_arguments_parse_into_args():
+    script = _load("vmas_navigation")
+    args = script.parse_args(["--algo=da_rl", "--lr=0.01", "--no-plot", "--seed=3"])
+    assert dataclasses.replace(script.Args(), algo="da_rl", lr=0.01, plot=False, seed=3) == args
+    with pytest.raises(ValueError, match="--algo must be 'da_rl' or 'gt_rl', got 'dqn'"):
+        script.train(script.parse_args(["--algo=dqn", "--no-plot"]))
+
+
+def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apart():
+    """Agent identity (issue 12): VMAS navigation with every goal in every observation.
+
+    The script builds ``JointActionQNet``, ``EquilibriumPolicy`` and ``NashQLoss`` at their defaults
+    (width 64 aside). At seed 0 and 6,400 frames the greedy return beats the random policy's by
+    6.40; with the code before agent identity (a shared network without the index) by 5.07.
+    """
+    script = _load("vmas_navigation")
+    result = script.train(script.parse_args(["--algo=gt_rl", "--frames=6400", "--no-plot"]))
+    gain = result["greedy_return"] - result["random_return"]
+    assert gain > 6.0, (
+        f"GT-RL beat the random policy by {gain:.3f} (greedy {result['greedy_return']:.3f}), "
+        "not by 6.0: does the shared joint-action Q still know which agent it computes for?"
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("name", sorted(MARGINS))
+def test_example_beats_a_random_policy(name, algo):
+    script = _load(name)
+    result = script.train(script.parse_args([f"--algo={algo}"]))  # writes docs/examples/*.png
+    gain = result["greedy_return"] - result["random_return"]
+    assert gain > MARGINS[name], (
+        f"{name} {algo}: greedy return {result['greedy_return']:.3f} beats the random policy's "
+        f"{result['random_return']:.3f} by {gain:.3f}, not by the required {MARGINS[name]}"
+    )
