@@ -5,6 +5,11 @@ Run::
     .venv/bin/python benchmarks/learner_step.py            # 100 timed updates per method
     .venv/bin/python benchmarks/learner_step.py --quick    # 20 timed updates
     .venv/bin/python benchmarks/learner_step.py --device cuda
+    .venv/bin/python benchmarks/learner_step.py --independent-params
+
+Writes ``benchmarks/results/learner_step.json`` (``learner_step_independent.json`` with
+``--independent-params``; ``--out-dir``/``--name`` to change) through ``results_io.write_results``
+and prints the table BENCHMARKS.md shows, rendered from that file (:func:`render`).
 
 What is measured: the wall time of one update — loss forward (online Q at s, target Q at s' and,
 for NashQLoss, the stage-game solve of all ``batch`` next states), backward, Adam step and the
@@ -24,9 +29,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -36,6 +42,9 @@ from torchrl.objectives import SoftUpdate
 
 from marl_manip.losses import IndependentQLoss, NashQLoss
 from marl_manip.modules import JointActionQNet
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import read_results, write_results  # noqa: E402
 
 OBS, ACTION = ("agents", "observation"), ("agents", "action")
 OBS_DIM, N_AGENTS, N_ACTIONS, BATCH, DEPTH, NUM_CELLS = 22, 2, 15, 256, 2, 256
@@ -148,7 +157,18 @@ def main() -> None:
         "then unrelated, so the stage games are general-sum with many mixed "
         "equilibria (the solver's hard case)",
     )
+    parser.add_argument(
+        "--out-dir", default=None, help="where the results file goes (default benchmarks/results)"
+    )
+    parser.add_argument(
+        "--name",
+        default=None,
+        help="results file name (default learner_step, learner_step_independent with "
+        "--independent-params)",
+    )
     args = parser.parse_args()
+    if args.name is None:
+        args.name = "learner_step_independent" if args.independent_params else "learner_step"
     n_updates = args.updates or (20 if args.quick else 100)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -170,33 +190,69 @@ def main() -> None:
                 if m == "NashQLoss":
                     pure.append(p)
 
-    device_name = (
-        torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor()
-    )
-    print(
-        f"learner_step: batch {args.batch}, obs_dim {OBS_DIM}, {N_AGENTS} agents, {N_ACTIONS} "
-        f"actions, MLP {DEPTH}x{NUM_CELLS} ReLU "
-        f"({'independent' if args.independent_params else 'shared'} params), "
-        f"data={args.data}, device={args.device} "
-        f"({device_name or platform.machine()}), torch threads {args.threads}, "
-        f"{n_updates} timed updates after {args.warmup} warm-up, torch {torch.__version__}"
-    )
-    print()
-    print("| method | median ms/update | mean ms/update | ratio (median) | operator share | pure |")
-    print("|---|---|---|---|---|---|")
+    rows = []
     base = statistics.median(times["IndependentQLoss"])
     for m in methods:
-        med, mean = statistics.median(times[m]), statistics.mean(times[m])
-        share = sum(solve[m]) / sum(times[m])
-        pure_txt = f"{statistics.mean(pure):.2f}" if m == "NashQLoss" else "-"
-        share_txt = f"{100 * share:.0f}%" if m == "NashQLoss" else "-"
-        print(
-            f"| {m} | {1e3 * med:.2f} | {1e3 * mean:.2f} | {med / base:.2f} | {share_txt} | "
-            f"{pure_txt} |"
+        med = statistics.median(times[m])
+        rows.append(
+            {
+                "method": m,
+                "median_ms": round(1e3 * med, 3),
+                "mean_ms": round(1e3 * statistics.mean(times[m]), 3),
+                "ratio_median": round(med / base, 3),
+                "operator_share": round(sum(solve[m]) / sum(times[m]), 3)
+                if m == "NashQLoss"
+                else None,
+                "pure_frac": round(statistics.mean(pure), 3) if m == "NashQLoss" else None,
+            }
         )
     ratio = statistics.median(times["NashQLoss"]) / base
-    verdict = "meets" if ratio <= TARGET_RATIO else "misses"
-    print(f"\nNashQLoss / IndependentQLoss = {ratio:.2f} ({verdict} the target <= {TARGET_RATIO})")
+    settings = {
+        "batch": args.batch,
+        "obs_dim": OBS_DIM,
+        "n_agents": N_AGENTS,
+        "n_actions": N_ACTIONS,
+        "mlp": f"{DEPTH}x{NUM_CELLS} ReLU",
+        "params": "independent" if args.independent_params else "shared",
+        "data": args.data,
+        "updates": n_updates,
+        "warmup": args.warmup,
+        "torch_threads": args.threads,
+    }
+    results = {"rows": rows, "ratio": round(ratio, 3), "target_ratio": TARGET_RATIO}
+    path = write_results(
+        args.name, results, device=str(device), out_dir=args.out_dir, settings=settings
+    )
+    print(render(read_results(path)))
+    print(f"wrote {path}")
+
+
+def render(payload: dict) -> str:
+    """The markdown table of a ``learner_step`` results file (what BENCHMARKS.md shows)."""
+    res, st = payload["results"], payload["settings"]
+    lines = [
+        f"learner_step: batch {st['batch']}, {st['n_agents']} agents, {st['n_actions']} actions, "
+        f"MLP {st['mlp']} ({st['params']} params), data={st['data']}, "
+        f"{st['updates']} timed updates after {st['warmup']} warm-up, "
+        f"torch threads {st['torch_threads']}; {payload['machine']['cpu']}",
+        "",
+        "| method | median ms/update | mean ms/update | ratio (median) | operator share | pure |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in res["rows"]:
+        share = "-" if r["operator_share"] is None else f"{100 * r['operator_share']:.0f}%"
+        pure = "-" if r["pure_frac"] is None else f"{r['pure_frac']:.2f}"
+        lines.append(
+            f"| {r['method']} | {r['median_ms']:.2f} | {r['mean_ms']:.2f} | "
+            f"{r['ratio_median']:.2f} | {share} | {pure} |"
+        )
+    verdict = "meets" if res["ratio"] <= res["target_ratio"] else "misses"
+    lines.append("")
+    lines.append(
+        f"NashQLoss / IndependentQLoss = {res['ratio']:.2f} "
+        f"({verdict} the target <= {res['target_ratio']})"
+    )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,10 @@ Run::
     .venv/bin/python benchmarks/nash_throughput.py            # full run (~5-10 min on 2 cores)
     .venv/bin/python benchmarks/nash_throughput.py --quick    # smoke run (~1 min)
 
+Writes ``benchmarks/results/nash_throughput.json`` (``nash_throughput_2threads.json`` with
+``--torch-threads 2``; ``--out-dir``/``--name`` to change) through ``results_io.write_results``,
+and prints the tables BENCHMARKS.md shows, rendered from that file (:func:`render`).
+
 What is measured, for each game kind and action count ``A``:
 
 - ``ours``: games/s of ``solve_bimatrix(m1, m2)`` (``method="auto"``, default backend: numba on
@@ -34,15 +38,19 @@ baselines get the rounded values as float64).
 from __future__ import annotations
 
 import argparse
-import platform
 import signal
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from marl_manip.nash import DIST_TOL, NASH_TOL, solve_bimatrix
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import read_results, write_results  # noqa: E402
 
 # near_team_f32: the near_team games rounded to float32 (what a Q-network emits); QuantEcon and
 # nashpy get the same rounded values as float64.
@@ -194,7 +202,17 @@ def main() -> None:
     )
     p.add_argument("--torch-backend-max-batch", type=int, default=4096)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-dir", default=None, help="results folder (default benchmarks/results)")
+    p.add_argument(
+        "--name",
+        default=None,
+        help="results file name (default nash_throughput, nash_throughput_<N>threads for "
+        "--torch-threads N > 1)",
+    )
     args = p.parse_args()
+    if args.name is None:
+        suffix = f"_{args.torch_threads}threads" if args.torch_threads > 1 else ""
+        args.name = f"nash_throughput{suffix}"
     if args.quick:
         args.batches, args.actions, args.nashpy_actions = [1, 256], [5, 15], [5]
         args.repeats, args.qe_games, args.nashpy_games = 1, 200, 10
@@ -214,18 +232,7 @@ def main() -> None:
     except ImportError:
         kernels = "numba missing (torch backend)"
     start = time.perf_counter()
-    print(
-        f"# nash_throughput: {platform.processor() or platform.machine()}, "
-        f"torch {torch.__version__} ({torch.get_num_threads()} threads), "
-        f"numba kernels {kernels}, tol {NASH_TOL}"
-    )
-    print()
-    print(
-        "| games | A | batch | ours g/s best (median) | verified | ours/torch g/s | LH only g/s "
-        "| QE prebuilt g/s | QE +build g/s | QE verified | ours / QE prebuilt | ours / QE +build |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    nashpy_rows = []
+    rows, nashpy_rows = [], []
     for kind in KINDS:
         for a in args.actions:
             m1, m2 = make_games(kind, max(args.batches), a, args.seed + a)
@@ -239,31 +246,85 @@ def main() -> None:
                 b1, b2 = m1[:batch], m2[:batch]
                 reps = args.repeats if batch <= 4096 else 1
                 rate, med, ok = time_ours(b1, b2, reps)
+                row = {"kind": kind, "actions": a, "batch": batch, "ours_best": rate}
+                row.update({"ours_median": med, "verified": ok, "torch_backend": None})
                 if batch <= args.torch_backend_max_batch:
                     t_rate, _, t_ok = time_ours(b1, b2, reps, backend="torch")
                     assert t_ok == ok, "torch backend verified a different fraction"
-                    t_cell = f"{t_rate:,.0f}"
-                else:
-                    t_cell = "–"
+                    row["torch_backend"] = t_rate
                 lh_rate, _, lh_ok = time_ours(b1, b2, reps, method="lemke_howson")
-                print(
-                    f"| {kind} | {a} | {batch} | {rate:,.0f} ({med:,.0f}) | {ok:.2%} | {t_cell} "
-                    f"| {lh_rate:,.0f} ({lh_ok:.0%}) | {qe_pre:,.0f} | {qe_build:,.0f} "
-                    f"| {qe_ok:.2%} | {rate / qe_pre:.1f}× | {rate / qe_build:.1f}× |",
-                    flush=True,
-                )
+                row.update({"lh_only": lh_rate, "lh_only_verified": lh_ok})
+                row.update({"qe_prebuilt": qe_pre, "qe_build": qe_build, "qe_verified": qe_ok})
+                row.update({"ratio_prebuilt": rate / qe_pre, "ratio_build": rate / qe_build})
+                rows.append(row)
+                print(render_row(row), flush=True)
             if a in args.nashpy_actions and kind != "near_team_f32":  # first games of the set
                 r = time_nashpy(m1, m2, min(args.nashpy_games, len(m1)), args.nashpy_timeout)
-                nashpy_rows.append(
-                    f"| {kind} | {a} | {r['games']} | {r['hangs']} ({args.nashpy_timeout:g} s) "
-                    f"| {r['invalid']} | {r['rate']:,.0f} |"
-                )
+                nashpy_rows.append({"kind": kind, "actions": a, **r})
+    settings = {
+        "torch_threads": args.torch_threads,
+        "numba_kernels": kernels,
+        "nash_tol": NASH_TOL,
+        "dist_tol": DIST_TOL,
+        "repeats": args.repeats,
+        "qe_games": args.qe_games,
+        "nashpy_timeout_s": args.nashpy_timeout,
+        "seed": args.seed,
+        "quick": args.quick,
+        "wall_time_s": round(time.perf_counter() - start, 1),
+    }
+    path = write_results(
+        args.name,
+        {"rows": rows, "nashpy": nashpy_rows},
+        out_dir=args.out_dir,
+        settings=settings,
+    )
     print()
-    print("| games | A | nashpy games | hangs (> timeout) | invalid | nashpy g/s (returned) |")
-    print("|---|---|---|---|---|---|")
-    print("\n".join(nashpy_rows))
-    print()
-    print(f"total wall time {time.perf_counter() - start:.0f} s")
+    print(render(read_results(path)))
+    print(f"wrote {path}")
+
+
+HEADER = (
+    "| games | A | batch | ours g/s best (median) | verified | ours/torch g/s | LH only g/s "
+    "| QE prebuilt g/s | QE +build g/s | QE verified | ours / QE prebuilt | ours / QE +build |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def render_row(r: dict) -> str:
+    t_cell = "–" if r["torch_backend"] is None else f"{r['torch_backend']:,.0f}"
+    return (
+        f"| {r['kind']} | {r['actions']} | {r['batch']} | {r['ours_best']:,.0f} "
+        f"({r['ours_median']:,.0f}) | {r['verified']:.2%} | {t_cell} "
+        f"| {r['lh_only']:,.0f} ({r['lh_only_verified']:.0%}) | {r['qe_prebuilt']:,.0f} "
+        f"| {r['qe_build']:,.0f} | {r['qe_verified']:.2%} | {r['ratio_prebuilt']:.1f}× "
+        f"| {r['ratio_build']:.1f}× |"
+    )
+
+
+def render(payload: dict) -> str:
+    """The markdown tables of a ``nash_throughput`` results file (what BENCHMARKS.md shows)."""
+    st, res = payload["settings"], payload["results"]
+    lines = [
+        f"nash_throughput: {payload['machine']['cpu']}, torch {payload['machine']['torch']} "
+        f"({st['torch_threads']} threads), numba kernels {st['numba_kernels']}, "
+        f"tol {st['nash_tol']}, dist tol {st['dist_tol']}",
+        "",
+        HEADER,
+        *map(render_row, res["rows"]),
+    ]
+    if res["nashpy"]:
+        lines += [
+            "",
+            "| games | A | nashpy games | hangs (> timeout) | invalid | nashpy g/s (returned) |",
+            "|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['kind']} | {r['actions']} | {r['games']} | {r['hangs']} "
+            f"({st['nashpy_timeout_s']:g} s) | {r['invalid']} | {r['rate']:,.0f} |"
+            for r in res["nashpy"]
+        ]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,12 @@
 """Collect the paper sweep's runs into ``benchmarks/results/paper_reproduction.json`` and figures.
 
-    marl-manip sweep config=paper                            # the runs (resumable)
-    python benchmarks/paper_reproduction.py [--runs runs/paper] [--out benchmarks/results] \
+    marl-manip sweep config=paper                     # the runs (resumable)
+    python benchmarks/paper_reproduction.py [--runs runs/paper] [--out-dir benchmarks/results] \
         [--docs docs]
+    python benchmarks/paper_reproduction.py --quick --runs R --out-dir D   # no figures
+
+Writes ``paper_reproduction.json`` through ``results_io.write_results`` (the command, date and the
+machine detected) and prints the table BENCHMARKS.md shows, rendered from that file.
 
 Per run: ``algo, reward, seed, episodes, episodes_to_80`` (first greedy evaluation with success
 ratio >= 0.8, ``null`` if never), ``final_success`` and ``wall_clock_s``; per (algo, reward): the
@@ -13,7 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +25,11 @@ import numpy as np
 from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_curves
 from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import read_results, write_results  # noqa: E402
+
 PAPER_ALGOS = ("da_rl", "gt_rl")
-COMMAND = "marl-manip sweep config=paper && python benchmarks/paper_reproduction.py"
+SWEEP_COMMAND = "marl-manip sweep config=paper"
 
 
 def run_entry(run: Path) -> dict | None:
@@ -46,43 +53,56 @@ def run_entry(run: Path) -> dict | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="runs/paper")
-    parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument(
+        "--out-dir", default=None, help="results folder (default benchmarks/results)"
+    )
     parser.add_argument("--docs", default="docs")
+    parser.add_argument("--quick", action="store_true", help="no figures (a smoke run)")
     args = parser.parse_args()
     runs = find_runs(args.runs)
     finished = [run for run in runs if (run / "summary.json").is_file()]
+    if not finished:
+        sys.exit(f"no finished runs under {args.runs!r}; run `{SWEEP_COMMAND}` first")
     entries = [e for e in map(run_entry, finished) if e is not None]
     curves = aggregate_curves(finished)
-    result = {
-        "command": COMMAND,
-        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, 2 cores, no GPU; "
-        f"python {platform.python_version()}",
+    results = {
         "runs": sorted(entries, key=lambda e: (e["algo"], e["reward"], e["seed"])),
         "curves": curves,
     }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "paper_reproduction.json").write_text(json.dumps(result, indent=1))
-    paper = {k: v for k, v in curves.items() if k.split("/")[0] in PAPER_ALGOS}
-    baselines = {k: v for k, v in curves.items() if k.split("/")[1] == "rs1"}
-    plot_curves(paper, args.docs, prefix="paper_")
-    plot_curves(baselines, args.docs, prefix="baselines_rs1_")
-    groups: dict[tuple, list[dict]] = {}
-    for e in entries:
-        groups.setdefault((e["algo"], e["reward"]), []).append(e)
-    print(
-        "| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) "
-        "| wall clock s (mean) |"
+    path = write_results(
+        "paper_reproduction",
+        results,
+        out_dir=args.out_dir,
+        settings={"runs_dir": args.runs, "sweep_command": SWEEP_COMMAND},
     )
-    print("|---|---|---|---|---|---|---|")
+    if not args.quick:
+        paper = {k: v for k, v in curves.items() if k.split("/")[0] in PAPER_ALGOS}
+        baselines = {k: v for k, v in curves.items() if k.split("/")[1] == "rs1"}
+        plot_curves(paper, args.docs, prefix="paper_")
+        plot_curves(baselines, args.docs, prefix="baselines_rs1_")
+    print(render(read_results(path)))
+    print(f"wrote {path}")
+
+
+def render(payload: dict) -> str:
+    """The markdown table of a ``paper_reproduction`` results file (what BENCHMARKS.md shows)."""
+    groups: dict[tuple, list[dict]] = {}
+    for e in payload["results"]["runs"]:
+        groups.setdefault((e["algo"], e["reward"]), []).append(e)
+    lines = [
+        "| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) "
+        "| wall clock s (mean) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for (algo, reward), es in sorted(groups.items()):
         reached = [e["episodes_to_80"] for e in es if e["episodes_to_80"] is not None]
         med = f"{np.median(reached):.0f}" if reached else "never"
-        print(
+        lines.append(
             f"| {algo} | {reward} | {len(es)} | {len(reached)}/{len(es)} | {med} | "
             f"{np.mean([e['final_success'] for e in es]):.2f} "
             f"| {np.mean([e['wall_clock_s'] for e in es]):.0f} |"
         )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

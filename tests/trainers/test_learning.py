@@ -1,38 +1,74 @@
-"""DA-RL really learns: a clearly non-zero greedy success ratio on two planar arms within budget.
+"""Every algorithm the trainer offers learns: the final greedy evaluation beats the untrained one.
 
-The tolerances are tightened (3 cm L1, 0.05 rad) so that the untrained greedy Q-network succeeds in
-none of the evaluation episodes; a broken learner (no updates, wrong targets, a detached loss) stays
-near 0, while DA-RL passes 0.5 within 400 episodes (about 10 s here; seeds 0-2 all reached >= 0.8).
+Two planar arms with tightened tolerances (3 cm L1, 0.05 rad), so that the untrained greedy policy
+succeeds in none of the 32 evaluation episodes; a broken learner (no updates, wrong targets, a
+detached loss) stays there. Each run is one fixed seed; what is asserted is the *final* evaluation
+(at the end of the budget, not the best of the noisy ones along the way) against the untrained
+policy's evaluation at episode 0, on the same 32 episodes' worth of fresh starts. DA-RL runs in the
+default suite (about 10-20 s); the others are ``slow`` (``pytest -m slow``).
+
+Measured at seed 0 on this code (success ratio of the final evaluation; untrained 0.00 for all):
+DA-RL 1.00 at 400 episodes, VDN 1.00 at 400, GT-RL 1.00 at 400, QMIX and central DQN see
+``BUDGET`` (slower learners: central DQN's 49-way joint action, QMIX's mixer).
 """
 
 from __future__ import annotations
+
+import pytest
 
 from marl_manip.trainers.config import load_config
 from marl_manip.trainers.run_logger import read_csv
 from marl_manip.trainers.train import train
 
+PLANAR2 = [
+    "env=planar2",
+    "env.pos_tol=0.03",
+    "env.ang_tol=0.05",
+    "eval_every_episodes=50",
+    "eval_episodes=32",
+    "algo.eps_anneal_frames=15000",
+    "logger=csv",
+    "logger.video=false",
+    "progress=false",
+]
+# algo: (episodes, required final success ratio)
+BUDGET = {
+    "da_rl": (400, 0.8),
+    "vdn": (400, 0.8),
+    "gt_rl": (400, 0.8),
+    "qmix": (1000, 0.5),
+    "central_dqn": (1000, 0.5),
+}
+
+
+def _learns(algo: str, tmp_path) -> None:
+    episodes, required = BUDGET[algo]
+    run = tmp_path / "run"
+    cfg = load_config([f"algo={algo}", *PLANAR2, f"episodes={episodes}", f"run_dir={run}"])
+    summary = train(cfg)
+    evals = read_csv(run / "eval.csv")
+    untrained, final = evals[0], evals[-1]
+    curve = [r["success_ratio"] for r in evals]
+    assert untrained["episode"] == 0 and untrained["success_ratio"] == 0.0, (
+        f"the untrained {algo} policy should fail every episode: {curve}"
+    )
+    assert final["episode"] == summary["episodes"] >= episodes, "the last evaluation is not final"
+    assert final["success_ratio"] >= required, (
+        f"{algo}: final greedy success ratio {final['success_ratio']:.2f} < {required} "
+        f"after {summary['episodes']} episodes (curve {curve})"
+    )
+    assert final["system_return"] > untrained["system_return"], (
+        f"{algo}: final return {final['system_return']:.1f} is not above the untrained "
+        f"{untrained['system_return']:.1f}"
+    )
+    assert summary["final_success"] == final["success_ratio"]
+
 
 def test_da_rl_learns_planar2(tmp_path):
-    cfg = load_config(
-        [
-            "env=planar2",
-            "env.pos_tol=0.03",
-            "env.ang_tol=0.05",
-            "episodes=400",
-            "eval_every_episodes=50",
-            "eval_episodes=32",
-            "algo.eps_anneal_frames=15000",
-            "logger=csv",
-            "logger.video=false",
-            "progress=false",
-            f"run_dir={tmp_path / 'run'}",
-        ]
-    )
-    summary = train(cfg)
-    evals = read_csv(tmp_path / "run" / "eval.csv")
-    assert evals[0]["success_ratio"] <= 0.1, "the untrained policy should fail"
-    best = max(r["success_ratio"] for r in evals)
-    assert best >= 0.5, (
-        f"DA-RL never exceeded a 0.5 greedy success ratio: {[r['success_ratio'] for r in evals]}"
-    )
-    assert summary["updates"] > 100, summary
+    _learns("da_rl", tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["gt_rl", "vdn", "qmix", "central_dqn"])
+def test_algorithm_learns_planar2(algo, tmp_path):
+    _learns(algo, tmp_path)

@@ -1,0 +1,129 @@
+"""The benchmark scripts write the results files BENCHMARKS.md reads.
+
+Each script (nash_throughput, learner_step, ablation, paper_reproduction, run_all) runs in its
+``--quick`` mode into a temporary folder; the file it writes must carry the shared header (command
+as run, date, detected machine) and the fields its ``render`` (the table in BENCHMARKS.md) reads.
+The committed results files must render to the tables BENCHMARKS.md shows. No timing is asserted.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from marl_manip.trainers.config import load_config
+from marl_manip.trainers.train import train
+
+from ..trainers.conftest import TINY
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from results_io import RESULTS_DIR, read_results  # noqa: E402
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    cmd = [sys.executable, f"benchmarks/{script}", *args]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"{script} {args} failed:\n{proc.stdout}\n{proc.stderr}"
+    return proc
+
+
+def _check_header(payload: dict, name: str, script: str) -> None:
+    assert payload["name"] == name
+    assert f"benchmarks/{script}" in payload["command"] and "--quick" in payload["command"]
+    machine = payload["machine"]
+    assert machine["cores"] >= 1 and machine["cpu"] and machine["torch"].startswith("2.")
+    assert payload["date"].endswith("+00:00")  # UTC
+
+
+def test_nash_throughput_quick(tmp_path):
+    proc = _run("nash_throughput.py", "--quick", "--out-dir", str(tmp_path))
+    payload = read_results(tmp_path / "nash_throughput.json")
+    _check_header(payload, "nash_throughput", "nash_throughput.py")
+    rows = payload["results"]["rows"]
+    assert {(r["kind"], r["actions"], r["batch"]) for r in rows} == {
+        (k, a, b)
+        for k in ("uniform", "near_team", "near_team_f32")
+        for a in (5, 15)
+        for b in (1, 256)
+    }
+    for r in rows:
+        assert r["verified"] == 1.0 and r["qe_verified"] == 1.0, r
+        assert r["ours_best"] > 0 and r["ratio_prebuilt"] == r["ours_best"] / r["qe_prebuilt"]
+    assert {r["kind"] for r in payload["results"]["nashpy"]} == {"uniform", "near_team"}
+    table = importlib.import_module("nash_throughput").render(payload)
+    assert table in proc.stdout, "the printed table is not the one rendered from the file"
+
+
+def test_learner_step_quick(tmp_path):
+    proc = _run("learner_step.py", "--quick", "--updates", "4", "--out-dir", str(tmp_path))
+    payload = read_results(tmp_path / "learner_step.json")
+    _check_header(payload, "learner_step", "learner_step.py")
+    rows = {r["method"]: r for r in payload["results"]["rows"]}
+    assert set(rows) == {"IndependentQLoss", "NashQLoss"}
+    assert rows["IndependentQLoss"]["ratio_median"] == 1.0
+    assert (
+        0 <= rows["NashQLoss"]["operator_share"] <= 1 and 0 <= rows["NashQLoss"]["pure_frac"] <= 1
+    )
+    assert payload["settings"]["updates"] == 4 and payload["settings"]["params"] == "shared"
+    assert importlib.import_module("learner_step").render(payload) in proc.stdout
+
+
+def test_paper_reproduction_collects_finished_runs(tmp_path):
+    runs = tmp_path / "runs"
+    for seed in (0, 1):
+        train(load_config([*TINY, f"seed={seed}", f"run_dir={runs / f'da_rl_rs1_s{seed}'}"]))
+    proc = _run("paper_reproduction.py", "--quick", "--runs", str(runs), "--out-dir", str(tmp_path))
+    payload = read_results(tmp_path / "paper_reproduction.json")
+    _check_header(payload, "paper_reproduction", "paper_reproduction.py")
+    entries = payload["results"]["runs"]
+    assert [(e["algo"], e["reward"], e["seed"]) for e in entries] == [
+        ("da_rl", "rs1", 0),
+        ("da_rl", "rs1", 1),
+    ]
+    assert all(e["episodes"] >= 12 and 0 <= e["final_success"] <= 1 for e in entries)
+    assert "da_rl/rs1" in payload["results"]["curves"]
+    assert importlib.import_module("paper_reproduction").render(payload) in proc.stdout
+
+
+@pytest.mark.slow
+def test_ablation_quick(tmp_path):
+    proc = _run("ablation.py", "--quick", "--out-dir", str(tmp_path), "--runs", str(tmp_path / "r"))
+    payload = read_results(tmp_path / "ablation.json")
+    _check_header(payload, "ablation", "ablation.py")
+    runs = payload["results"]["runs"]
+    assert len(runs) == 2 and not [r for r in runs if "error" in r], runs
+    assert set(payload["settings"]["variants"]) == {r["variant"] for r in runs}
+    assert importlib.import_module("ablation").render(payload) in proc.stdout
+
+
+@pytest.mark.slow
+def test_run_all_forwards_flags_and_checks_the_file(tmp_path):
+    _run("run_all.py", "--quick", "--out-dir", str(tmp_path), "--only", "learner_step.py")
+    _check_header(read_results(tmp_path / "learner_step.json"), "learner_step", "learner_step.py")
+
+
+@pytest.mark.parametrize(
+    "name, script",
+    [
+        ("nash_throughput", "nash_throughput"),
+        ("nash_throughput_2threads", "nash_throughput"),
+        ("learner_step", "learner_step"),
+        ("learner_step_independent", "learner_step"),
+    ],
+)
+def test_committed_results_are_the_tables_in_benchmarks_md(name, script):
+    payload = read_results(RESULTS_DIR / f"{name}.json")
+    assert payload["name"] == name and f"benchmarks/{script}.py" in payload["command"]
+    table = importlib.import_module(script).render(payload)
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    text = (ROOT / "BENCHMARKS.md").read_text()
+    missing = [row for row in rows if row not in text]
+    assert not missing, f"BENCHMARKS.md lacks rows of {name}.json: {missing[:3]}"
+    assert payload["command"] in text, f"BENCHMARKS.md does not print {name}'s command"
