@@ -258,7 +258,8 @@ def main() -> None:
                 row.update({"ratio_prebuilt": rate / qe_pre, "ratio_build": rate / qe_build})
                 rows.append(row)
                 print(render_row(row), flush=True)
-            if a in args.nashpy_actions and kind != "near_team_f32":  # first games of the set
+            nashpy_here = a in args.nashpy_actions and kind != "near_team_f32"
+            if nashpy_here and args.nashpy_games > 0:  # the first games of the set
                 r = time_nashpy(m1, m2, min(args.nashpy_games, len(m1)), args.nashpy_timeout)
                 nashpy_rows.append({"kind": kind, "actions": a, **r})
     settings = {
@@ -313,7 +314,8 @@ def render(payload: dict) -> str:
         HEADER,
         *map(render_row, res["rows"]),
     ]
-    if res["nashpy"]:
+    nashpy = [r for r in res["nashpy"] if r["games"] > 0]
+    if nashpy:
         lines += [
             "",
             "| games | A | nashpy games | hangs (> timeout) | invalid | nashpy g/s (returned) |",
@@ -322,7 +324,7 @@ def render(payload: dict) -> str:
         lines += [
             f"| {r['kind']} | {r['actions']} | {r['games']} | {r['hangs']} "
             f"({st['nashpy_timeout_s']:g} s) | {r['invalid']} | {r['rate']:,.0f} |"
-            for r in res["nashpy"]
+            for r in nashpy
         ]
     return "\n".join(lines)
 
