@@ -21,8 +21,8 @@ SCRIPTS = ("vmas_navigation", "pettingzoo_simple_spread", "carry")
 ALGOS = ("da_rl", "gt_rl")
 # Required gain (greedy return per agent minus the uniform-random policy's) after each script's
 # default budget at seed 0, about half of what was measured (da_rl / gt_rl): VMAS navigation
-# 7.48 / 6.95, carry 3.29 / 3.69.
-MARGINS = {"vmas_navigation": 4.0, "carry": 1.5}
+# 7.48 / 6.95, PettingZoo simple_spread 6.54 / 2.03, carry 3.29 / 3.69.
+MARGINS = {"vmas_navigation": 4.0, "pettingzoo_simple_spread": 1.0, "carry": 1.5}
 
 
 def _load(name: str):
