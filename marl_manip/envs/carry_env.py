@@ -78,7 +78,9 @@ class CooperativeCarryEnv(EnvBase):
     Args:
         num_envs: batch size ``B`` (independent physics instances of one compiled scene).
         config: a :class:`~marl_manip.envs.carry_task.CarryConfig`; or pass its fields as keyword
-            arguments (``robot="planar3", n_agents=3, dynamics="dynamic", reward="rs2", ...``).
+            arguments (``robot="planar3", n_agents=3, dynamics="dynamic", reward="rs2", ...``);
+            ``physics_threads=k`` sets the threads stepping dynamic mode's MuJoCo instances
+            (default: the cores available; the numbers do not depend on it).
         device: where the episode state lives and the outputs go (default: CPU). A kinematic step
             runs there entirely (torch forward kinematics, no NumPy); dynamic mode steps MuJoCo on
             the CPU and moves its joints there.
