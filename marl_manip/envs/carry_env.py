@@ -132,7 +132,7 @@ class CooperativeCarryEnv(EnvBase):
                 arm_qpos_adr=self._idx["qpos_adr"],
                 arm_actuator_ids=self._idx["actuator_ids"],
                 object_qpos_adr=int(self._idx["object_qpos_adr"]),
-                threads=self.config.physics_threads or len(os.sched_getaffinity(0)),
+                threads=self.config.physics_threads or _available_cores(),
             )
         n, j = self.task.n_agents, self.task.num_joints
         self.n_agents, self.num_actions = n, self.task.num_actions
@@ -468,6 +468,13 @@ class CooperativeCarryEnv(EnvBase):
         if self.physics is not None:
             self.physics.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+def _available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS reports one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _make_config(config: CarryConfig | None, kwargs: dict) -> CarryConfig:
