@@ -9,7 +9,7 @@
 #   env_throughput.json  kinematic 4,096 and 16,384 envs on cuda (bare mj_kinematics loop up to
 #                        4,096), dynamic 64 envs with 1 and 16 physics threads (bare mj_step loop)
 #   learner_step.json    learner updates on cuda
-#   nash_throughput.*    the Nash operator benchmark (torch, numba, quantecon only)
+#   nash_throughput.*    the Nash operator benchmark (torch, numba, quantecon; no device flag yet)
 # Each step runs under its own time limit and a failed step does not stop the others; the whole
 # check is sized to end within about 5 minutes. Copy the results files into benchmarks/results/
 # and the tables into BENCHMARKS.md with the command that made them.
@@ -77,9 +77,9 @@ step() {  # step SECONDS NAME COMMAND...: run one benchmark under a limit, keep 
 
 step 150 env_throughput python3 benchmarks/env_throughput.py --device cuda --out-dir "$out" \
   --kinematic-sizes 4096,16384 --dynamic-sizes 64 --physics-threads 1,16
-step 60 learner_step python3 benchmarks/learner_step.py --quick --device cuda
-step 90 nash_throughput python3 benchmarks/nash_throughput.py --quick
-cp -f benchmarks/results/learner_step.json benchmarks/results/nash_throughput.* "$out"/ \
-  2>/dev/null || true
+step 60 learner_step python3 benchmarks/learner_step.py --quick --device cuda --out-dir "$out"
+# The Nash benchmark has no device flag yet: its torch path runs on the CPU there (16 cores).
+step 90 nash_throughput python3 benchmarks/nash_throughput.py --quick --torch-threads 16 \
+  --out-dir "$out"
 ls -l "$out"
 exit "$status"
