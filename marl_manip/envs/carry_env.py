@@ -272,14 +272,14 @@ class CooperativeCarryEnv(EnvBase):
                 self.config.substeps,
                 (~self._failed).cpu().numpy(),
             )
-            self._failed |= torch.from_numpy(failed).to(self._device)
+            self._failed.logical_or_(torch.from_numpy(failed).to(self._device))
             q = torch.from_numpy(self.physics.joints()).to(self._device).view_as(self._q)
             # A diverged instance keeps its last valid state and its episode is cut there
             # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
             # from a finite state.
             self._q.copy_(torch.where(self._failed[:, None, None], self._q, q))
         self._ee.copy_(self._fk(self._q))
-        self._steps += 1
+        self._steps.add_(1)
         rewards, success = self.task.evaluate(self._ee, self._targets)
         success = success & ~self._failed
         truncated = (self._steps >= self.config.horizon) | self._failed
