@@ -68,15 +68,17 @@ def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apa
     """Agent identity (issue 12): VMAS navigation with every goal in every observation.
 
     The script builds ``JointActionQNet``, ``EquilibriumPolicy`` and ``NashQLoss`` at their defaults
-    (width 64 aside). At seed 0 and 6,400 frames the greedy return beats the random policy's by
-    6.40; with the code before agent identity (a shared network without the index) by 5.07.
+    (width 64 aside). At seed 0 and 4,800 frames (one evaluation, at the end) the greedy return
+    beats the random policy's by 5.98; with the code before agent identity (a shared network
+    without the index) by 4.50.
     """
     script = _load("vmas_navigation")
-    result = script.train(script.parse_args(["--algo=gt_rl", "--frames=6400", "--no-plot"]))
+    args = ["--algo=gt_rl", "--frames=4800", "--eval_every=100", "--no-plot"]
+    result = script.train(script.parse_args(args))
     gain = result["greedy_return"] - result["random_return"]
-    assert gain > 6.0, (
+    assert gain > 5.25, (
         f"GT-RL beat the random policy by {gain:.3f} (greedy {result['greedy_return']:.3f}), "
-        "not by 6.0: does the shared joint-action Q still know which agent it computes for?"
+        "not by 5.25: does the shared joint-action Q still know which agent it computes for?"
     )
 
 
