@@ -18,28 +18,28 @@ uniform-random policy's) and prints the final greedy and random returns.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.libs.vmas import VmasEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import EGreedyModule, QValueModule
+from torchrl.modules import EGreedyModule
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
-from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import AgentMLP, EquilibriumPolicy, JointActionQNet
-
-OBS, ACTION = ("agents", "observation"), ("agents", "action")
-REWARD = ("next", "agents", "reward")
-ACTION_VALUE, JOINT_Q = ("agents", "action_value"), ("agents", "joint_action_value")
-FIGURES = Path(__file__).resolve().parents[1] / "docs" / "examples"
+from common import (
+    ACTION,
+    OBS,
+    check_algo,
+    make_greedy_policy_and_loss,
+    mean_return,
+    parse_args_into,
+    plot_curve,
+)
 
 
 @dataclasses.dataclass
@@ -78,16 +78,8 @@ def make_env(args: Args, num_envs: int, seed: int) -> VmasEnv:
     )
 
 
-def mean_return(env: VmasEnv, policy, steps: int) -> float:
-    """Episode return per agent, averaged over the env batch (``policy=None``: uniform random)."""
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        rollout = env.rollout(steps, policy, break_when_any_done=False)
-    return rollout[REWARD].sum(-3).mean().item()  # [B, T, N, 1] -> sum over T
-
-
 def train(args: Args) -> dict:
-    if args.algo not in ("da_rl", "gt_rl"):
-        raise ValueError(f"--algo must be 'da_rl' or 'gt_rl', got {args.algo!r}")
+    check_algo(args.algo)
 
     # Seeding
     torch.manual_seed(args.seed)
@@ -97,27 +89,11 @@ def train(args: Args) -> dict:
     eval_env = make_env(args, args.eval_envs, args.seed + 1)
     spec = env.full_action_spec_unbatched
     n_agents, obs_dim = env.observation_spec[OBS].shape[-2:]  # [*B, n_agents, obs_dim]
-    n_actions = spec[ACTION].space.n
 
-    # Policy and loss
-    if args.algo == "da_rl":
-        net = AgentMLP(obs_dim, n_actions, n_agents, num_cells=args.num_cells)
-        qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION_VALUE])
-        greedy = TensorDictSequential(
-            qnet,
-            QValueModule(
-                action_space=None,
-                spec=spec,
-                action_value_key=ACTION_VALUE,
-                out_keys=[ACTION, ACTION_VALUE, ("agents", "chosen_action_value")],
-            ),
-        )
-        loss = IndependentQLoss(qnet, delay_value=True)
-    else:
-        net = JointActionQNet(obs_dim, n_actions, n_agents, num_cells=args.num_cells)
-        qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
-        greedy = TensorDictSequential(qnet, EquilibriumPolicy(n_agents=n_agents))
-        loss = NashQLoss(qnet, delay_value=True)
+    # Policy and loss: greedy (argmax Q or the stage game's Nash equilibrium), then epsilon-greedy
+    greedy, loss = make_greedy_policy_and_loss(
+        args.algo, spec, n_agents, obs_dim, num_cells=args.num_cells
+    )
     explore = EGreedyModule(
         spec,
         eps_init=1.0,
@@ -168,40 +144,17 @@ def train(args: Args) -> dict:
 
     result = {"greedy_return": curve[-1][1], "random_return": random_return, "curve": curve}
     if args.plot:
-        plot_curve(result, f"VMAS navigation, {args.algo} (seed {args.seed})", args.algo)
+        plot_curve(
+            result,
+            f"VMAS navigation, {args.algo} (seed {args.seed})",
+            args.algo,
+            Path(__file__).stem,
+        )
     return result
 
 
-def plot_curve(result: dict, title: str, algo: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    frames, returns = zip(*result["curve"], strict=True)
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.plot(frames, returns, marker="o", label=f"{algo} greedy")
-    ax.axhline(result["random_return"], color="gray", linestyle="--", label="uniform random")
-    ax.set(xlabel="frames", ylabel="return per agent", title=title)
-    ax.legend()
-    fig.tight_layout()
-    FIGURES.mkdir(parents=True, exist_ok=True)
-    path = FIGURES / f"{Path(__file__).stem}_{algo}.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 def parse_args(argv: list[str] | None = None) -> Args:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    for field in dataclasses.fields(Args):
-        kind = {"int": int, "float": float, "str": str, "bool": bool}[field.type]
-        if kind is bool:
-            parser.add_argument(f"--{field.name}", action=argparse.BooleanOptionalAction)
-        else:
-            parser.add_argument(f"--{field.name}", type=kind)
-    parser.set_defaults(**dataclasses.asdict(Args()))
-    return Args(**vars(parser.parse_args(argv)))
+    return parse_args_into(Args, __doc__.split("\n\n")[0], argv)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -26,6 +27,8 @@ MARGINS = {"vmas_navigation": 4.0, "pettingzoo_simple_spread": 1.0, "carry": 1.5
 
 
 def _load(name: str):
+    if str(EXAMPLES) not in sys.path:  # as when run as a script: examples/common.py is importable
+        sys.path.insert(0, str(EXAMPLES))
     spec = importlib.util.spec_from_file_location(f"examples_{name}", EXAMPLES / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up there
@@ -62,6 +65,19 @@ def test_example_arguments_parse_into_args():
     assert dataclasses.replace(script.Args(), algo="da_rl", lr=0.01, plot=False, seed=3) == args
     with pytest.raises(ValueError, match="--algo must be 'da_rl' or 'gt_rl', got 'dqn'"):
         script.train(script.parse_args(["--algo=dqn", "--no-plot"]))
+
+
+def test_example_runs_as_a_script_from_any_directory(tmp_path):
+    """``python examples/carry.py`` finds ``examples/common.py`` beside it, whatever the cwd."""
+    run = subprocess.run(
+        [sys.executable, str(EXAMPLES / "carry.py"), "--help"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "--algo ALGO" in run.stdout and "--no-plot" in run.stdout, run.stdout
 
 
 def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apart():
