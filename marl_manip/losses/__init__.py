@@ -1,8 +1,10 @@
 """Multi-agent Q-learning losses: DA-RL (:class:`IndependentQLoss`), GT-RL (:class:`NashQLoss`,
 :class:`PairwiseNashQLoss` for many agents).
 
-Both derive from :class:`GroupQLoss`, which holds the shared machinery (value stage, flags, checks,
-loss terms); a new group Q loss subclasses it (see :mod:`marl_manip.losses.group_q`).
+All derive from :class:`GroupQLoss`, which holds the shared machinery (``forward``, value stage,
+flags, checks, loss terms); a new group Q loss subclasses it (see :mod:`marl_manip.losses.group_q`).
+The Nash-Q losses share :class:`~marl_manip.losses.nash_target.NashTargetLoss` (the solving value
+stage, ``double_nash`` and the ``"nash"`` diagnostics).
 """
 
 from marl_manip.losses.group_q import GroupQLoss

@@ -14,11 +14,11 @@ A subclass:
 2. calls ``super().__init__(loss_function=..., reduction=..., delay_value=...,
    use_prioritized_weights=...)``, then :meth:`GroupQLoss._require_target` for a double-estimator
    option, then :meth:`GroupQLoss._set_value_network` with its Q network and value stage;
-3. in ``forward``: clones the input shallowly, calls :meth:`GroupQLoss._prepare_group_flags`,
-   runs the Q network with :meth:`GroupQLoss._network_output`, checks the action with
-   :meth:`GroupQLoss._categorical_action` and :meth:`GroupQLoss._check_action_range`, asks
-   ``self.value_estimator.value_estimate`` for the target and returns
-   :meth:`GroupQLoss._td_output`.
+3. gives the hooks of :meth:`GroupQLoss.forward`: ``_predicted_q`` (runs the Q network with
+   :meth:`GroupQLoss._network_output`, checks its output and the action with
+   :meth:`GroupQLoss._taken_action`, returns the Q of the action taken), ``_double_estimator``
+   (whether the double-estimator option is on) and ``_double_next_value`` (the next-state value
+   of that option).
 """
 
 from __future__ import annotations
@@ -27,7 +27,12 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import (
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+    dispatch,
+)
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
@@ -175,6 +180,50 @@ class GroupQLoss(LossModule):
         )
         return self
 
+    # -------------------------------------------------------------- forward
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Computes the per-agent TD loss on ``tensordict`` (see the subclass's docstring).
+
+        The prediction is :meth:`_predicted_q`; the target is the value estimator's, bootstrapping
+        on the value stage, or on :meth:`_double_next_value` when :attr:`_double_estimator` is on.
+        """
+        td = tensordict.clone(False)
+        reward = td.get(("next", self.tensor_keys.reward))
+        group_shape = reward.shape[:-1]  # [*B, n_agents]
+        self._prepare_group_flags(td, reward)
+        pred = self._predicted_q(td, tensordict.get(self.tensor_keys.action), group_shape)
+        next_value = None
+        if self._double_estimator:
+            next_td = td.get("next").clone(False)
+            with torch.no_grad():
+                next_value = self._double_next_value(next_td, group_shape)
+        target = self.value_estimator.value_estimate(
+            td, target_params=self.target_value_network_params, next_value=next_value
+        )
+        return self._td_output(tensordict, pred, target)
+
+    def _predicted_q(
+        self, td: TensorDictBase, action: torch.Tensor, group_shape: torch.Size
+    ) -> torch.Tensor:
+        """The online Q ``[*B, n_agents, 1]`` of the ``action`` taken (as stored in the input).
+
+        ``td`` is the shallow copy with the group flags; ``group_shape`` is ``[*B, n_agents]``.
+        """
+        raise NotImplementedError
+
+    @property
+    def _double_estimator(self) -> bool:
+        """Whether the double-estimator option (``double_dqn``, ``double_nash``) is on."""
+        raise NotImplementedError
+
+    def _double_next_value(self, next_td: TensorDictBase, group_shape: torch.Size) -> torch.Tensor:
+        """The double estimator's next-state value ``[*B, n_agents, 1]`` (called without grad).
+
+        ``next_td`` is a shallow copy of the ``"next"`` entry.
+        """
+        raise NotImplementedError
+
     # ---------------------------------------------------------------- inputs
     def _network_output(
         self, tensordict: TensorDictBase, params: TensorDictBase, key: NestedKey
@@ -212,6 +261,14 @@ class GroupQLoss(LossModule):
         if action.shape == (*group_shape, 1):
             action = action.squeeze(-1)
         self._check_shape(f"action {key!r}", action, tuple(group_shape), "[*B, n_agents]")
+        return action
+
+    def _taken_action(
+        self, action: torch.Tensor, group_shape, n_actions: Sequence[int]
+    ) -> torch.Tensor:
+        """Integer actions ``[*B, n_agents]``, checked by :meth:`_categorical_action` and range."""
+        action = self._categorical_action(action, group_shape)
+        self._check_action_range(action, n_actions)
         return action
 
     def _check_action_range(self, action: torch.Tensor, n_actions: Sequence[int]) -> None:

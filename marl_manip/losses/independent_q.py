@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from marl_manip.losses.group_q import GroupQLoss
@@ -181,32 +181,22 @@ class IndependentQLoss(GroupQLoss):
     def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
         return self._network_output(tensordict, params, self.tensor_keys.action_value)
 
-    @dispatch
-    def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """Computes the per-agent TD loss on ``tensordict`` (see the class docstring for keys)."""
-        td = tensordict.clone(False)
-        reward = td.get(("next", self.tensor_keys.reward))
-        self._prepare_group_flags(td, reward)
+    def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
         q = self._q_values(td, self.value_network_params)  # [*B, n_agents, A]
-        action = tensordict.get(self.tensor_keys.action)
         self._check_shape(
             f"Q values {self.tensor_keys.action_value!r}",
             q,
-            (*reward.shape[:-1], q.shape[-1]),
+            (*group_shape, q.shape[-1]),
             "[*B, n_agents, A], matching the reward's [*B, n_agents, 1]",
         )
-        action = self._categorical_action(action, reward.shape[:-1])
-        self._check_action_range(action, (q.shape[-1],) * action.shape[-1])
-        pred = q.gather(-1, action.unsqueeze(-1))  # [*B, n_agents, 1]
+        action = self._taken_action(action, group_shape, (q.shape[-1],) * group_shape[-1])
+        return q.gather(-1, action.unsqueeze(-1))  # [*B, n_agents, 1]
 
-        next_value = None
-        if self.double_dqn:
-            next_td = td.get("next").clone(False)
-            with torch.no_grad():
-                next_a = self._q_values(next_td, self.value_network_params.data).argmax(-1)
-                next_q = self._q_values(next_td, self.target_value_network_params)
-                next_value = next_q.gather(-1, next_a.unsqueeze(-1))
-        target = self.value_estimator.value_estimate(
-            td, target_params=self.target_value_network_params, next_value=next_value
-        )
-        return self._td_output(tensordict, pred, target)
+    @property
+    def _double_estimator(self) -> bool:
+        return self.double_dqn
+
+    def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
+        next_a = self._q_values(next_td, self.value_network_params.data).argmax(-1)
+        next_q = self._q_values(next_td, self.target_value_network_params)
+        return next_q.gather(-1, next_a.unsqueeze(-1))

@@ -2,22 +2,22 @@
 
 from __future__ import annotations
 
+import functools
 import math
-import time
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 
-from marl_manip.losses.group_q import GroupQLoss
+from marl_manip.losses.nash_target import NashStage, NashTargetLoss
 from marl_manip.modules.joint_q import MAX_JOINT_ACTIONS, joint_action_count
 from marl_manip.modules.stage_game import expected_payoffs, solve_stage_games
 from marl_manip.nash import NashValueOperator
 
 
-class NashStateValue(TensorDictModuleBase):
+class NashStateValue(NashStage):
     """Writes the stage-game Nash value of a joint Q: ``V^k(s) = pi(s)ᵀ Q^k(s) pi(s)``.
 
     Reads ``tensor_keys.joint_action_value`` ``[*B, N, A_1..A_N]`` and writes
@@ -28,27 +28,20 @@ class NashStateValue(TensorDictModuleBase):
     """
 
     def __init__(self, operator: NashValueOperator | None, tensor_keys) -> None:
-        super().__init__()
+        super().__init__(tensor_keys)
         self.operator = operator
-        self._keys = tensor_keys
-        self.last_solution = None
-        self.solve_time = 0.0
 
     @property
     def in_keys(self):
         return [self._keys.joint_action_value]
 
-    @property
-    def out_keys(self):
-        return [self._keys.value]
-
     def solve(self, joint_q: torch.Tensor, n_agents: int):
         """Timed :func:`solve_stage_games`; keeps the solution for diagnostics."""
         if self.operator is None:  # built on first use, once n_agents is known
             self.operator = NashValueOperator(n_agents=n_agents, diagnostics=False)
-        start = time.perf_counter()
-        strategies, solution = solve_stage_games(self.operator, joint_q, n_agents)
-        self.solve_time += time.perf_counter() - start
+        strategies, solution = self._timed_solve(
+            solve_stage_games, self.operator, joint_q, n_agents
+        )
         self.last_solution = solution
         return strategies, solution
 
@@ -62,7 +55,7 @@ class NashStateValue(TensorDictModuleBase):
         return tensordict
 
 
-class NashQLoss(GroupQLoss):
+class NashQLoss(NashTargetLoss):
     r"""Nash-Q learning on joint-action Q values (GT-RL, eq. 7 of the paper).
 
     Each agent ``k`` has a joint-action Q ``Q^k(s, a^1, a^2)`` (network output
@@ -204,18 +197,15 @@ class NashQLoss(GroupQLoss):
         max_joint_actions: int = MAX_JOINT_ACTIONS,
     ) -> None:
         super().__init__(
+            value_network,
+            functools.partial(NashStateValue, operator),
+            double_nash=double_nash,
             loss_function=loss_function,
             reduction=reduction,
             delay_value=delay_value,
             use_prioritized_weights=use_prioritized_weights,
         )
-        self._require_target("double_nash", double_nash)
-        self.double_nash = double_nash
         self.max_joint_actions = max_joint_actions
-        stage = NashStateValue(operator, self.tensor_keys)
-        # Kept out of the registered submodules: the operator holds no parameters.
-        self.__dict__["nash_stage"] = stage
-        self._set_value_network(value_network, stage)
 
     # -------------------------------------------------------------- forward
     def _joint_q(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
@@ -233,20 +223,11 @@ class NashQLoss(GroupQLoss):
             )
         joint_action_count(q.shape[n_lead:], self.max_joint_actions)
 
-    @dispatch
-    def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """Computes the per-agent Nash-Q TD loss on ``tensordict`` (see the class docstring)."""
-        stage = self.nash_stage
-        stage.solve_time, stage.last_solution = 0.0, None
-        td = tensordict.clone(False)
-        reward = td.get(("next", self.tensor_keys.reward))
-        group_shape = reward.shape[:-1]  # [*B, n_agents]
-        self._prepare_group_flags(td, reward)
+    def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
         q = self._joint_q(td, self.value_network_params)  # [*B, N, A_1..A_N]
         self._check_joint_q(q, group_shape)
-        action = self._categorical_action(tensordict.get(self.tensor_keys.action), group_shape)
         n_actions = q.shape[len(group_shape) :]
-        self._check_action_range(action, n_actions)
+        action = self._taken_action(action, group_shape, n_actions)
         # flat joint-action index sum_i a_i * prod_{j>i} A_j, the same for every agent k
         strides = torch.tensor(
             [math.prod(n_actions[i + 1 :]) for i in range(len(n_actions))], device=action.device
@@ -254,37 +235,13 @@ class NashQLoss(GroupQLoss):
         joint_index = (action * strides).sum(-1)  # [*B]
         flat_q = q.flatten(len(group_shape))  # [*B, N, prod A]
         index = joint_index[..., None, None].expand(*group_shape, 1)
-        pred = flat_q.gather(-1, index)  # [*B, N, 1]
+        return flat_q.gather(-1, index)  # [*B, N, 1]
 
-        next_value = None
-        if self.double_nash:
-            next_td = td.get("next").clone(False)
-            with torch.no_grad():
-                online_q = self._joint_q(next_td, self.value_network_params.data)
-                strategies, _ = stage.solve(online_q, group_shape[-1])
-                target_q = self._joint_q(next_td, self.target_value_network_params)
-                next_value = expected_payoffs(target_q, strategies).unsqueeze(-1)
-        target = self.value_estimator.value_estimate(
-            td, target_params=self.target_value_network_params, next_value=next_value
-        )
-        out = self._td_output(tensordict, pred, target)
-        out.set("nash", self._diagnostics(stage))
-        return out
-
-    @staticmethod
-    def _diagnostics(stage: NashStateValue) -> TensorDict:
-        solution = stage.last_solution
-        gap = solution.nash_gap.float()
-        return TensorDict(
-            {
-                "pure_frac": solution.pure.float().mean(),
-                "converged_frac": solution.converged.float().mean(),
-                "gap_mean": gap.mean(),
-                "gap_max": gap.max() if gap.numel() else gap.new_zeros(()),
-                "solve_time": torch.tensor(stage.solve_time),
-            },
-            [],
-        )
+    def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
+        online_q = self._joint_q(next_td, self.value_network_params.data)
+        strategies, _ = self.nash_stage.solve(online_q, group_shape[-1])
+        target_q = self._joint_q(next_td, self.target_value_network_params)
+        return expected_payoffs(target_q, strategies).unsqueeze(-1)
 
 
 __all__ = ["NashQLoss", "NashStateValue"]

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import time
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 
-from marl_manip.losses.group_q import GroupQLoss
-from marl_manip.losses.nash_q import NashQLoss
+from marl_manip.losses.nash_target import NashStage, NashTargetLoss
 from marl_manip.nash import PolymatrixSolution, solve_polymatrix
 from marl_manip.nash.polymatrix_game import polymatrix_joint_payoff, polymatrix_payoff_vectors
 
@@ -21,7 +20,7 @@ __all__ = ["PairwiseNashQLoss", "PolymatrixStateValue"]
 Solver = Callable[[torch.Tensor, torch.Tensor], PolymatrixSolution]
 
 
-class PolymatrixStateValue(TensorDictModuleBase):
+class PolymatrixStateValue(NashStage):
     """Writes the polymatrix stage-game Nash value ``V^k(s)`` of a pairwise Q, without gradients.
 
     Reads ``tensor_keys.utility [*B, N, A]`` and ``tensor_keys.pairwise [*B, N, N, A, A]`` and
@@ -32,26 +31,17 @@ class PolymatrixStateValue(TensorDictModuleBase):
     """
 
     def __init__(self, solver: Solver, tensor_keys) -> None:
-        super().__init__()
+        super().__init__(tensor_keys)
         self.solver = solver
-        self._keys = tensor_keys
-        self.last_solution = None
-        self.solve_time = 0.0
 
     @property
     def in_keys(self):
         return [self._keys.utility, self._keys.pairwise]
 
-    @property
-    def out_keys(self):
-        return [self._keys.value]
-
     @torch.no_grad()
     def solve(self, utility: torch.Tensor, pairwise: torch.Tensor) -> PolymatrixSolution:
         """Timed ``solver`` call; keeps the solution for diagnostics."""
-        start = time.perf_counter()
-        solution = self.solver(utility.detach(), pairwise.detach())
-        self.solve_time += time.perf_counter() - start
+        solution = self._timed_solve(self.solver, utility.detach(), pairwise.detach())
         self.last_solution = solution
         return solution
 
@@ -62,7 +52,7 @@ class PolymatrixStateValue(TensorDictModuleBase):
         return tensordict
 
 
-class PairwiseNashQLoss(GroupQLoss):
+class PairwiseNashQLoss(NashTargetLoss):
     r"""Nash-Q learning on a pairwise Q (GT-RL, eq. 7 of the paper, with a polymatrix stage game).
 
     Agent ``k``'s joint-action value is
@@ -189,16 +179,14 @@ class PairwiseNashQLoss(GroupQLoss):
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
         super().__init__(
+            value_network,
+            functools.partial(PolymatrixStateValue, solver),
+            double_nash=double_nash,
             loss_function=loss_function,
             reduction=reduction,
             delay_value=delay_value,
             use_prioritized_weights=use_prioritized_weights,
         )
-        self._require_target("double_nash", double_nash)
-        self.double_nash = double_nash
-        stage = PolymatrixStateValue(solver, self.tensor_keys)
-        self.__dict__["nash_stage"] = stage  # not a registered submodule: it has no parameters
-        self._set_value_network(value_network, stage)
 
     # -------------------------------------------------------------- forward
     def _payoffs(
@@ -224,33 +212,15 @@ class PairwiseNashQLoss(GroupQLoss):
             "[*B, n_agents, n_agents, A, A]",
         )
 
-    @dispatch
-    def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """Computes the per-agent Nash-Q TD loss on ``tensordict`` (see the class docstring)."""
-        stage = self.nash_stage
-        stage.solve_time, stage.last_solution = 0.0, None
-        td = tensordict.clone(False)
-        reward = td.get(("next", self.tensor_keys.reward))
-        group_shape = reward.shape[:-1]  # [*B, n_agents]
-        self._prepare_group_flags(td, reward)
+    def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
         utility, pairwise = self._payoffs(td, self.value_network_params)
         self._check_payoffs(utility, pairwise, group_shape)
-        action = self._categorical_action(tensordict.get(self.tensor_keys.action), group_shape)
-        self._check_action_range(action, (utility.shape[-1],) * group_shape[-1])
-        pred = polymatrix_joint_payoff(utility, pairwise, action).unsqueeze(-1)  # [*B, N, 1]
+        action = self._taken_action(action, group_shape, (utility.shape[-1],) * group_shape[-1])
+        return polymatrix_joint_payoff(utility, pairwise, action).unsqueeze(-1)  # [*B, N, 1]
 
-        next_value = None
-        if self.double_nash:
-            next_td = td.get("next").clone(False)
-            with torch.no_grad():
-                online = self._payoffs(next_td, self.value_network_params.data)
-                strategies = stage.solve(*online).strategies.to(utility.dtype)
-                target_u, target_p = self._payoffs(next_td, self.target_value_network_params)
-                vectors = polymatrix_payoff_vectors(target_u, target_p, strategies)
-                next_value = (vectors * strategies).sum(-1, keepdim=True)
-        target = self.value_estimator.value_estimate(
-            td, target_params=self.target_value_network_params, next_value=next_value
-        )
-        out = self._td_output(tensordict, pred, target)
-        out.set("nash", NashQLoss._diagnostics(stage))  # the same nash/ vocabulary as GT-RL
-        return out
+    def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
+        online_u, online_p = self._payoffs(next_td, self.value_network_params.data)
+        strategies = self.nash_stage.solve(online_u, online_p).strategies.to(online_u.dtype)
+        target_u, target_p = self._payoffs(next_td, self.target_value_network_params)
+        vectors = polymatrix_payoff_vectors(target_u, target_p, strategies)
+        return (vectors * strategies).sum(-1, keepdim=True)
