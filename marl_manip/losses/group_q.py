@@ -8,9 +8,8 @@ holds its ``_AcceptedKeys``, its value stage and its ``forward``.
 
 A subclass:
 
-1. declares ``_AcceptedKeys`` with at least ``advantage``, ``value_target``, ``value``, ``action``,
-   ``priority``, ``reward``, ``done``, ``terminated``, ``steps_to_next_obs`` and
-   ``priority_weight`` (see :class:`~marl_manip.losses.IndependentQLoss`);
+1. declares ``_AcceptedKeys`` deriving from :class:`GroupQLoss._AcceptedKeys` (the keys every
+   group Q loss reads), adding ``value`` and its Q network's output keys;
 2. calls ``super().__init__(loss_function=..., reduction=..., delay_value=...,
    use_prioritized_weights=...)``, then :meth:`GroupQLoss._require_target` for a double-estimator
    option, then :meth:`GroupQLoss._set_value_network` with its Q network and value stage;
@@ -24,6 +23,7 @@ A subclass:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -52,6 +52,48 @@ class GroupQLoss(LossModule):
         use_prioritized_weights (bool or "auto"): weight the loss by
             ``tensor_keys.priority_weight`` when present.
     """
+
+    @dataclass
+    class _AcceptedKeys:
+        """The tensordict keys every group Q loss reads; a subclass adds ``value`` and its own.
+
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            advantage (NestedKey): where the value estimator writes the advantage.
+                Defaults to ``"advantage"``.
+            value_target (NestedKey): where the value estimator writes the target.
+                Defaults to ``"value_target"``.
+            action (NestedKey): actions taken ``[*B, n_agents]`` (integer, categorical).
+                Defaults to ``("agents", "action")``.
+            priority (NestedKey): where the per-sample priority ``[*B]`` is written.
+                Defaults to ``"td_error"``.
+            reward (NestedKey): per-agent reward ``[*B, n_agents, 1]`` under ``"next"``.
+                Defaults to ``("agents", "reward")``.
+            done (NestedKey): done flag under ``"next"``; a missing group entry is taken from
+                the root. Defaults to ``("agents", "done")``.
+            terminated (NestedKey): terminated flag under ``"next"``; a missing group entry is
+                taken from the root, then from done. Defaults to ``("agents", "terminated")``.
+            steps_to_next_obs (NestedKey): n-step count written by
+                :class:`~torchrl.data.postprocs.MultiStep` (root ``[*B]``/``[*B, 1]`` or group).
+                Defaults to ``("agents", "steps_to_next_obs")``.
+            priority_weight (NestedKey): importance weights of a prioritized replay buffer.
+                Defaults to ``"priority_weight"``.
+        """
+
+        advantage: NestedKey = "advantage"
+        value_target: NestedKey = "value_target"
+        action: NestedKey = ("agents", "action")
+        priority: NestedKey = "td_error"
+        reward: NestedKey = ("agents", "reward")
+        done: NestedKey = ("agents", "done")
+        terminated: NestedKey = ("agents", "terminated")
+        steps_to_next_obs: NestedKey = ("agents", "steps_to_next_obs")
+        priority_weight: NestedKey = "priority_weight"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
 
     LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
     REDUCTIONS = ("none", "mean", "sum")

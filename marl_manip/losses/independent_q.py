@@ -108,50 +108,19 @@ class IndependentQLoss(GroupQLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """Maintains default values for all configurable tensordict keys.
-
-        This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
+    class _AcceptedKeys(GroupQLoss._AcceptedKeys):
+        """The keys of :class:`GroupQLoss._AcceptedKeys`, and:
 
         Attributes:
-            advantage (NestedKey): where the value estimator writes the advantage.
-                Defaults to ``"advantage"``.
-            value_target (NestedKey): where the value estimator writes the target.
-                Defaults to ``"value_target"``.
             value (NestedKey): greedy state value ``max_a Q`` ``[*B, n_agents, 1]`` written by the
                 loss's greedy stage and read by the value estimator.
                 Defaults to ``("agents", "chosen_action_value")``.
             action_value (NestedKey): per-agent Q values ``[*B, n_agents, A]`` written by the
                 value network. Defaults to ``("agents", "action_value")``.
-            action (NestedKey): actions taken ``[*B, n_agents]`` (integer, categorical).
-                Defaults to ``("agents", "action")``.
-            priority (NestedKey): where the per-sample priority ``[*B]`` is written.
-                Defaults to ``"td_error"``.
-            reward (NestedKey): per-agent reward ``[*B, n_agents, 1]`` under ``"next"``.
-                Defaults to ``("agents", "reward")``.
-            done (NestedKey): done flag under ``"next"``; a missing group entry is taken from
-                the root. Defaults to ``("agents", "done")``.
-            terminated (NestedKey): terminated flag under ``"next"``; a missing group entry is
-                taken from the root, then from done. Defaults to ``("agents", "terminated")``.
-            steps_to_next_obs (NestedKey): n-step count written by
-                :class:`~torchrl.data.postprocs.MultiStep` (root ``[*B]``/``[*B, 1]`` or group).
-                Defaults to ``("agents", "steps_to_next_obs")``.
-            priority_weight (NestedKey): importance weights of a prioritized replay buffer.
-                Defaults to ``"priority_weight"``.
         """
 
-        advantage: NestedKey = "advantage"
-        value_target: NestedKey = "value_target"
         value: NestedKey = ("agents", "chosen_action_value")
         action_value: NestedKey = ("agents", "action_value")
-        action: NestedKey = ("agents", "action")
-        priority: NestedKey = "td_error"
-        reward: NestedKey = ("agents", "reward")
-        done: NestedKey = ("agents", "done")
-        terminated: NestedKey = ("agents", "terminated")
-        steps_to_next_obs: NestedKey = ("agents", "steps_to_next_obs")
-        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys

@@ -136,50 +136,15 @@ class NashQLoss(NashTargetLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """Maintains default values for all configurable tensordict keys.
-
-        This class defines which tensordict keys can be set using
-        ``.set_keys(key_name=key_value)`` and their default values.
+    class _AcceptedKeys(NashTargetLoss._AcceptedKeys):
+        """The keys of :class:`NashTargetLoss._AcceptedKeys`, and:
 
         Attributes:
-            advantage (NestedKey): where the value estimator writes the advantage.
-                Defaults to ``"advantage"``.
-            value_target (NestedKey): where the value estimator writes the target.
-                Defaults to ``"value_target"``.
-            value (NestedKey): stage-game Nash value ``[*B, n_agents, 1]`` written by the
-                :class:`NashStateValue` stage and read by the value estimator.
-                Defaults to ``("agents", "nash_value")``.
             joint_action_value (NestedKey): joint Q ``[*B, n_agents, A1, A2]`` written by the
                 value network. Defaults to ``("agents", "joint_action_value")``.
-            action (NestedKey): actions taken ``[*B, n_agents]`` (integer).
-                Defaults to ``("agents", "action")``.
-            priority (NestedKey): where the per-sample priority ``[*B]`` is written.
-                Defaults to ``"td_error"``.
-            reward (NestedKey): per-agent reward ``[*B, n_agents, 1]`` under ``"next"``.
-                Defaults to ``("agents", "reward")``.
-            done (NestedKey): done flag under ``"next"`` (group, else root).
-                Defaults to ``("agents", "done")``.
-            terminated (NestedKey): terminated flag under ``"next"`` (group, else root, else
-                done). Defaults to ``("agents", "terminated")``.
-            steps_to_next_obs (NestedKey): n-step count of
-                :class:`~torchrl.data.postprocs.MultiStep` (root or group).
-                Defaults to ``("agents", "steps_to_next_obs")``.
-            priority_weight (NestedKey): importance weights of a prioritized replay buffer.
-                Defaults to ``"priority_weight"``.
         """
 
-        advantage: NestedKey = "advantage"
-        value_target: NestedKey = "value_target"
-        value: NestedKey = ("agents", "nash_value")
         joint_action_value: NestedKey = ("agents", "joint_action_value")
-        action: NestedKey = ("agents", "action")
-        priority: NestedKey = "td_error"
-        reward: NestedKey = ("agents", "reward")
-        done: NestedKey = ("agents", "done")
-        terminated: NestedKey = ("agents", "terminated")
-        steps_to_next_obs: NestedKey = ("agents", "steps_to_next_obs")
-        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict.utils import NestedKey
 
 from marl_manip.losses.group_q import GroupQLoss
 
@@ -81,10 +83,25 @@ class NashTargetLoss(GroupQLoss):
         loss_function, reduction, delay_value, use_prioritized_weights: as in
             :class:`GroupQLoss`.
 
-    A subclass gives ``_AcceptedKeys``, :meth:`GroupQLoss._predicted_q` and
-    :meth:`GroupQLoss._double_next_value`; ``forward`` adds the stage's diagnostics under
-    ``"nash"`` to the TD loss terms.
+    A subclass adds its network's keys to ``_AcceptedKeys`` and gives
+    :meth:`GroupQLoss._predicted_q` and :meth:`GroupQLoss._double_next_value`; ``forward`` adds
+    the stage's diagnostics under ``"nash"`` to the TD loss terms.
     """
+
+    @dataclass
+    class _AcceptedKeys(GroupQLoss._AcceptedKeys):
+        """The keys of :class:`GroupQLoss._AcceptedKeys`, and:
+
+        Attributes:
+            value (NestedKey): stage-game Nash value ``[*B, n_agents, 1]`` written by the
+                :class:`NashStage` and read by the value estimator.
+                Defaults to ``("agents", "nash_value")``.
+        """
+
+        value: NestedKey = ("agents", "nash_value")
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
 
     def __init__(
         self,

@@ -121,48 +121,18 @@ class PairwiseNashQLoss(NashTargetLoss):
     """
 
     @dataclass
-    class _AcceptedKeys:
-        """Maintains default values for all configurable tensordict keys.
+    class _AcceptedKeys(NashTargetLoss._AcceptedKeys):
+        """The keys of :class:`NashTargetLoss._AcceptedKeys`, and:
 
         Attributes:
-            advantage (NestedKey): where the value estimator writes the advantage.
-                Defaults to ``"advantage"``.
-            value_target (NestedKey): where the value estimator writes the target.
-                Defaults to ``"value_target"``.
-            value (NestedKey): stage-game Nash value ``[*B, n_agents, 1]`` written by the
-                :class:`PolymatrixStateValue` stage. Defaults to ``("agents", "nash_value")``.
             utility (NestedKey): utilities ``[*B, n_agents, A]`` written by the value network.
                 Defaults to ``("agents", "utility")``.
             pairwise (NestedKey): pair tables ``[*B, n_agents, n_agents, A, A]`` written by the
                 value network. Defaults to ``("agents", "pairwise")``.
-            action (NestedKey): actions taken ``[*B, n_agents]`` (integer).
-                Defaults to ``("agents", "action")``.
-            priority (NestedKey): where the per-sample priority ``[*B]`` is written.
-                Defaults to ``"td_error"``.
-            reward (NestedKey): per-agent reward ``[*B, n_agents, 1]`` under ``"next"``.
-                Defaults to ``("agents", "reward")``.
-            done (NestedKey): done flag under ``"next"`` (group, else root).
-                Defaults to ``("agents", "done")``.
-            terminated (NestedKey): terminated flag under ``"next"`` (group, else root, else
-                done). Defaults to ``("agents", "terminated")``.
-            steps_to_next_obs (NestedKey): n-step count of ``MultiStep`` (root or group).
-                Defaults to ``("agents", "steps_to_next_obs")``.
-            priority_weight (NestedKey): importance weights of a prioritized replay buffer.
-                Defaults to ``"priority_weight"``.
         """
 
-        advantage: NestedKey = "advantage"
-        value_target: NestedKey = "value_target"
-        value: NestedKey = ("agents", "nash_value")
         utility: NestedKey = ("agents", "utility")
         pairwise: NestedKey = ("agents", "pairwise")
-        action: NestedKey = ("agents", "action")
-        priority: NestedKey = "td_error"
-        reward: NestedKey = ("agents", "reward")
-        done: NestedKey = ("agents", "done")
-        terminated: NestedKey = ("agents", "terminated")
-        steps_to_next_obs: NestedKey = ("agents", "steps_to_next_obs")
-        priority_weight: NestedKey = "priority_weight"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
