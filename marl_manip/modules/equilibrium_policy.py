@@ -2,33 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.envs.utils import ExplorationType, exploration_type
 
 from marl_manip.modules.stage_game import solve_stage_games
+from marl_manip.modules.strategy_policy import StrategyPolicy
 from marl_manip.nash import NashValueOperator
 
-MODES = ("argmax", "sample")
 
-
-def act_on_strategies(strategy: torch.Tensor, mode: str) -> torch.Tensor:
-    """Actions ``int64 [*B, n_agents]`` from equilibrium strategies ``[*B, n_agents, A]``.
-
-    ``"argmax"``: each agent's most likely action. ``"sample"``: a draw from each strategy when
-    the exploration type is random (TorchRL's default while collecting), else the argmax.
-    """
-    if mode == "sample" and exploration_type() in (ExplorationType.RANDOM, None):
-        flat = strategy.flatten(0, -2).clamp_min(0.0)
-        return torch.multinomial(flat, 1).view(strategy.shape[:-1])
-    return strategy.argmax(-1)
-
-
-class EquilibriumPolicy(TensorDictModuleBase):
+class EquilibriumPolicy(StrategyPolicy):
     r"""Acts on the Nash equilibrium of the stage game :math:`(Q^1(s), \ldots, Q^N(s))`.
 
     Reads the joint Q ``[*B, n_agents, A, ..., A]`` (written by a
@@ -99,28 +84,9 @@ class EquilibriumPolicy(TensorDictModuleBase):
         n_agents: int = 2,
         mode: str = "argmax",
     ) -> None:
-        super().__init__()
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r}; expected one of {MODES}.")
+        super().__init__(mode)
         self.operator = NashValueOperator(n_agents=n_agents) if operator is None else operator
-        self.mode = mode
-        self._tensor_keys = self._AcceptedKeys()
-        self._sync_keys()
-
-    @property
-    def tensor_keys(self) -> _AcceptedKeys:
-        """The keys in use."""
-        return self._tensor_keys
-
-    def set_keys(self, **kwargs: NestedKey) -> EquilibriumPolicy:
-        """Points the policy at other keys; unknown names raise a ValueError listing the valid."""
-        valid = [f.name for f in fields(self._AcceptedKeys)]
-        for name, key in kwargs.items():
-            if name not in valid:
-                raise ValueError(f"{name!r} is not a key of EquilibriumPolicy; valid: {valid}")
-            setattr(self._tensor_keys, name, key)
-        self._sync_keys()
-        return self
+        self._reset_keys()
 
     def _sync_keys(self) -> None:
         keys = self._tensor_keys
@@ -140,6 +106,4 @@ class EquilibriumPolicy(TensorDictModuleBase):
             )
         strategies, _ = solve_stage_games(self.operator, joint_q, n_agents)
         strategy = torch.stack(strategies, -2)  # [*B, N, A]
-        tensordict.set(keys.action, act_on_strategies(strategy, self.mode))
-        tensordict.set(keys.strategy, strategy)
-        return tensordict
+        return self._act(tensordict, strategy)

@@ -3,20 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from marl_manip.modules.equilibrium_policy import MODES, act_on_strategies
+from marl_manip.modules.strategy_policy import StrategyPolicy
 from marl_manip.nash import PolymatrixSolution, solve_polymatrix
 
 __all__ = ["PolymatrixPolicy"]
 
 
-class PolymatrixPolicy(TensorDictModuleBase):
+class PolymatrixPolicy(StrategyPolicy):
     r"""Acts on the Nash equilibrium of the polymatrix stage game of a pairwise Q.
 
     Reads ``utility [*B, n_agents, A]`` and ``pairwise [*B, n_agents, n_agents, A, A]`` (written by
@@ -78,28 +77,9 @@ class PolymatrixPolicy(TensorDictModuleBase):
         *,
         mode: str = "argmax",
     ) -> None:
-        super().__init__()
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r}; expected one of {MODES}.")
+        super().__init__(mode)
         self.solver = solver
-        self.mode = mode
-        self._tensor_keys = self._AcceptedKeys()
-        self._sync_keys()
-
-    @property
-    def tensor_keys(self) -> _AcceptedKeys:
-        """The keys in use."""
-        return self._tensor_keys
-
-    def set_keys(self, **kwargs: NestedKey) -> PolymatrixPolicy:
-        """Points the policy at other keys; unknown names raise a ValueError listing the valid."""
-        valid = [f.name for f in fields(self._AcceptedKeys)]
-        for name, key in kwargs.items():
-            if name not in valid:
-                raise ValueError(f"{name!r} is not a key of PolymatrixPolicy; valid: {valid}")
-            setattr(self._tensor_keys, name, key)
-        self._sync_keys()
-        return self
+        self._reset_keys()
 
     def _sync_keys(self) -> None:
         keys = self._tensor_keys
@@ -110,7 +90,4 @@ class PolymatrixPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self._tensor_keys
         solution = self.solver(tensordict.get(keys.utility), tensordict.get(keys.pairwise))
-        strategy = solution.strategies  # [*B, N, A]
-        tensordict.set(keys.action, act_on_strategies(strategy, self.mode))
-        tensordict.set(keys.strategy, strategy)
-        return tensordict
+        return self._act(tensordict, solution.strategies)  # [*B, N, A]

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+
+from marl_manip.keyed_module import KeyedModule
 
 from ._validation import check_positive_int, check_tensor
 from .normal_form import solve_normal_form
@@ -16,7 +17,7 @@ from .solve import solve_bimatrix
 from .tolerances import NASH_TOL
 
 
-class NashValueOperator(TensorDictModuleBase):
+class NashValueOperator(KeyedModule):
     """Solve the stage game of joint Q-values for every sample, without gradients (GT-RL, eq. 7).
 
     Reads ``joint_action_value [*B, n_agents, A, ..., A]`` (``n_agents`` action dims; entry
@@ -100,27 +101,7 @@ class NashValueOperator(TensorDictModuleBase):
         self.tol = tol
         self.diagnostics = bool(diagnostics)
         self.solver_kwargs = dict(solver_kwargs)
-        self._tensor_keys = self._AcceptedKeys()
-        self._sync_keys()
-
-    def set_keys(self, **kwargs: NestedKey) -> NashValueOperator:
-        """Point the operator at other keys, e.g. ``set_keys(joint_action_value="q")``.
-
-        Raises:
-            ValueError: an unknown key name (the valid names are listed).
-        """
-        valid = [f.name for f in fields(self._AcceptedKeys)]
-        for name, key in kwargs.items():
-            if name not in valid:
-                raise ValueError(f"{name!r} is not a key of NashValueOperator; valid: {valid}")
-            setattr(self._tensor_keys, name, key)
-        self._sync_keys()
-        return self
-
-    @property
-    def tensor_keys(self) -> _AcceptedKeys:
-        """The keys in use."""
-        return self._tensor_keys
+        self._reset_keys()
 
     def _sync_keys(self) -> None:
         k = self._tensor_keys
