@@ -418,10 +418,11 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     if category.__module__.startswith("marl_manip"):
         print(f"marl-manip: warning: {_one_line(str(message))}", file=sys.stderr)
     elif not issubclass(category, DeprecationWarning | PendingDeprecationWarning | FutureWarning):
-        _PYTHON_SHOWWARNING(message, category, filename, lineno, file, line)
-
-
-_PYTHON_SHOWWARNING = warnings.showwarning
+        # Formatted here rather than handed to the showwarning saved at import, which may be a
+        # recorder's (pytest's, or an enclosing catch_warnings) and would swallow the warning.
+        (file or sys.stderr).write(
+            warnings.formatwarning(message, category, filename, lineno, line)
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
