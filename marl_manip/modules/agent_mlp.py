@@ -83,14 +83,27 @@ class AgentMLP(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``observation [*B, n_agents, obs_dim]`` -> ``[*B, n_agents, n_agent_outputs]``."""
-        if observation.ndim < 2 or observation.shape[-2:] != (self.n_agents, self.obs_dim):
-            raise ValueError(
-                f"observation has shape {tuple(observation.shape)}; expected "
-                f"[*B, n_agents={self.n_agents}, obs_dim={self.obs_dim}]."
-            )
+        check_observation(observation, self.n_agents, self.obs_dim)
         batch, x = observation.shape[:-2], observation
         if self.centralized:  # [*B, N, N * obs_dim]: every agent reads all observations
             x = x.flatten(-2).unsqueeze(-2).expand(*batch, self.n_agents, -1)
         if self.agent_index:  # [*B, N, inputs + N]: agent k's row ends with e_k
             x = torch.cat([x, self.one_hot.expand(*batch, -1, -1).to(x.dtype)], dim=-1)
         return self.mlp(x)
+
+
+def check_observation(observation: torch.Tensor, n_agents: int, obs_dim: int | None = None) -> None:
+    """Raises a ValueError unless ``observation`` is ``[*B, n_agents, obs_dim]``.
+
+    ``obs_dim=None`` accepts any observation size (the network that reads it checks it).
+    """
+    shape = tuple(observation.shape)
+    if (
+        observation.ndim < 2
+        or shape[-2] != n_agents
+        or (obs_dim is not None and shape[-1] != obs_dim)
+    ):
+        size = "obs_dim" if obs_dim is None else f"obs_dim={obs_dim}"
+        raise ValueError(
+            f"observation has shape {shape}; expected [*B, n_agents={n_agents}, {size}]."
+        )

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from marl_manip.modules.agent_mlp import AgentMLP
+from marl_manip.modules.agent_mlp import AgentMLP, check_observation
 
 # Largest joint-action count |A_1| x ... x |A_N| a joint-Q head may have by default. The head's
 # last layer holds num_cells x (joint actions) weights per agent and the N-player stage game
@@ -45,17 +45,11 @@ class JointActionQNet(nn.Module):
         n_agents: number of agents ``N``.
 
     Keyword Args:
-        share_params: one MLP shared by all agents (``True``, default) or independent parameters
-            per agent (``False``).
-        centralized: each agent's MLP reads all agents' observations. Defaults to ``False``.
-        agent_index: append the one-hot agent index to each agent's input; defaults to
-            ``share_params`` (see :class:`~marl_manip.modules.AgentMLP`).
-        depth: hidden layers. Defaults to 2.
-        num_cells: hidden width. Defaults to 256.
-        activation_class: defaults to :class:`torch.nn.ReLU`.
         max_joint_actions: refuse heads with more joint actions than this
             (default :data:`MAX_JOINT_ACTIONS` = 4096).
-        device: parameter device.
+        **mlp_options: the keyword arguments of :class:`~marl_manip.modules.AgentMLP`
+            (``share_params``, ``centralized``, ``agent_index``, ``depth``, ``num_cells``,
+            ``activation_class``, ``device``), with its defaults.
 
     Examples:
         >>> import torch
@@ -74,14 +68,8 @@ class JointActionQNet(nn.Module):
         n_actions: int | Sequence[int],
         n_agents: int,
         *,
-        share_params: bool = True,
-        centralized: bool = False,
-        agent_index: bool | None = None,
-        depth: int = 2,
-        num_cells: int = 256,
-        activation_class: type[nn.Module] = nn.ReLU,
         max_joint_actions: int = MAX_JOINT_ACTIONS,
-        device: torch.device | str | None = None,
+        **mlp_options,
     ) -> None:
         super().__init__()
         if n_agents < 2:
@@ -99,20 +87,10 @@ class JointActionQNet(nn.Module):
             obs_dim,
             joint_action_count(n_actions, max_joint_actions),
             n_agents,
-            centralized=centralized,
-            share_params=share_params,
-            agent_index=agent_index,
-            depth=depth,
-            num_cells=num_cells,
-            activation_class=activation_class,
-            device=device,
+            **mlp_options,
         )
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``observation [*B, n_agents, obs_dim]`` -> ``Q [*B, n_agents, A_1, ..., A_N]``."""
-        if observation.ndim < 2 or observation.shape[-2] != self.n_agents:
-            raise ValueError(
-                f"observation has shape {tuple(observation.shape)}; expected "
-                f"[*B, n_agents={self.n_agents}, obs_dim]."
-            )
+        check_observation(observation, self.n_agents)
         return self.mlp(observation).unflatten(-1, self.n_actions)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from marl_manip.modules.agent_mlp import AgentMLP
+from marl_manip.modules.agent_mlp import AgentMLP, check_observation
 
 __all__ = ["PairwiseQNet", "pairwise_output_count"]
 
@@ -46,14 +46,9 @@ class PairwiseQNet(nn.Module):
         n_agents: number of agents ``N >= 2``.
 
     Keyword Args:
-        share_params: one MLP for all agents (default ``True``) or one per agent.
-        centralized: each agent's MLP reads all observations. Defaults to ``False``.
-        agent_index: append the one-hot agent index to each agent's input; defaults to
-            ``share_params`` (see :class:`~marl_manip.modules.AgentMLP`).
-        depth: hidden layers. Defaults to 2.
-        num_cells: hidden width(s). Defaults to 256.
-        activation_class: defaults to :class:`torch.nn.ReLU`.
-        device: parameter device.
+        **mlp_options: the keyword arguments of :class:`~marl_manip.modules.AgentMLP`
+            (``share_params``, ``centralized``, ``agent_index``, ``depth``, ``num_cells``,
+            ``activation_class``, ``device``), with its defaults.
 
     Examples:
         >>> import torch
@@ -74,14 +69,7 @@ class PairwiseQNet(nn.Module):
         obs_dim: int,
         n_actions: int,
         n_agents: int,
-        *,
-        share_params: bool = True,
-        centralized: bool = False,
-        agent_index: bool | None = None,
-        depth: int = 2,
-        num_cells: int | list[int] = 256,
-        activation_class: type[nn.Module] = nn.ReLU,
-        device: torch.device | str | None = None,
+        **mlp_options,
     ) -> None:
         super().__init__()
         if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 2:
@@ -93,13 +81,7 @@ class PairwiseQNet(nn.Module):
             obs_dim,
             pairwise_output_count(n_actions, n_agents),
             n_agents,
-            centralized=centralized,
-            share_params=share_params,
-            agent_index=agent_index,
-            depth=depth,
-            num_cells=num_cells,
-            activation_class=activation_class,
-            device=device,
+            **mlp_options,
         )
         # Row k of the pair block lists the partners j != k in increasing order.
         partners = [j for k in range(n_agents) for j in range(n_agents) if j != k]
@@ -107,11 +89,7 @@ class PairwiseQNet(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs [*B, N, obs_dim]`` -> ``(utility [*B, N, A], pairwise [*B, N, N, A, A])``."""
-        if observation.ndim < 2 or observation.shape[-2] != self.n_agents:
-            raise ValueError(
-                f"observation has shape {tuple(observation.shape)}; expected "
-                f"[*B, n_agents={self.n_agents}, obs_dim]."
-            )
+        check_observation(observation, self.n_agents)
         n, a = self.n_agents, self.n_actions
         out = self.mlp(observation)  # [*B, N, A + (N-1) A^2]
         utility = out[..., :a]
