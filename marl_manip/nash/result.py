@@ -7,8 +7,26 @@ from dataclasses import dataclass
 import torch
 
 
+class _Solution:
+    """What every solver result offers beside its fields ``nash_gap`` and ``converged`` ``[*B]``."""
+
+    nash_gap: torch.Tensor
+    converged: torch.Tensor
+
+    @property
+    def residual(self) -> torch.Tensor:
+        """Alias of :attr:`nash_gap` (the QuantEcon-style name)."""
+        return self.nash_gap
+
+    def converged_frac(self) -> float:
+        """Fraction of games whose profile was verified (log it as ``nash/converged_frac``)."""
+        if self.converged.numel() == 0:
+            return 1.0
+        return float(self.converged.double().mean())
+
+
 @dataclass(frozen=True)
-class BimatrixSolution:
+class BimatrixSolution(_Solution):
     """A verified strategy pair for each game of a batch ``[*B]``.
 
     Attributes:
@@ -43,24 +61,13 @@ class BimatrixSolution:
     max_pivots: int
 
     @property
-    def residual(self) -> torch.Tensor:
-        """Alias of :attr:`nash_gap` (the QuantEcon-style name)."""
-        return self.nash_gap
-
-    @property
     def batch_shape(self) -> torch.Size:
         """The batch shape ``[*B]``."""
         return self.nash_gap.shape
 
-    def converged_frac(self) -> float:
-        """Fraction of games whose pair was verified (log it as ``nash/converged_frac``)."""
-        if self.converged.numel() == 0:
-            return 1.0
-        return float(self.converged.double().mean())
-
 
 @dataclass(frozen=True)
-class NormalFormSolution:
+class NormalFormSolution(_Solution):
     """A strategy profile for each N-player game of a batch ``[*B]``.
 
     Attributes:
@@ -87,20 +94,9 @@ class NormalFormSolution:
     tol: float
     tie_tol: float
 
-    @property
-    def residual(self) -> torch.Tensor:
-        """Alias of :attr:`nash_gap`."""
-        return self.nash_gap
-
-    def converged_frac(self) -> float:
-        """Fraction of games whose profile was verified."""
-        if self.converged.numel() == 0:
-            return 1.0
-        return float(self.converged.double().mean())
-
 
 @dataclass(frozen=True)
-class PolymatrixSolution:
+class PolymatrixSolution(_Solution):
     """A verified strategy profile for each polymatrix game of a batch ``[*B]``.
 
     Attributes:
@@ -132,14 +128,3 @@ class PolymatrixSolution:
     tol: float
     tie_tol: float
     max_iter: int
-
-    @property
-    def residual(self) -> torch.Tensor:
-        """Alias of :attr:`nash_gap`."""
-        return self.nash_gap
-
-    def converged_frac(self) -> float:
-        """Fraction of games whose profile was verified."""
-        if self.converged.numel() == 0:
-            return 1.0
-        return float(self.converged.double().mean())
