@@ -104,18 +104,16 @@ class JointActionDecoder(nn.Module):
         return (joint_action.unsqueeze(-1) // self.radix) % self.num_actions
 
 
+def _mlp_options(cfg: TrainConfig) -> dict:
+    """AgentMLP's keyword arguments from ``algo``: parameter sharing and hidden layers."""
+    a = cfg.algo
+    return {"share_params": a.share_params, "depth": len(a.hidden), "num_cells": list(a.hidden)}
+
+
 def _per_agent_q(cfg: TrainConfig, env: CooperativeCarryEnv) -> TensorDictModule:
     obs_dim = env.observation_spec[OBS].shape[-1]
     # A shared network gets the agent index itself (AgentMLP), whatever the env's observation holds.
-    mlp = AgentMLP(
-        obs_dim,
-        env.num_actions,
-        env.n_agents,
-        share_params=cfg.algo.share_params,
-        depth=len(cfg.algo.hidden),
-        num_cells=list(cfg.algo.hidden),
-        activation_class=nn.ReLU,
-    )
+    mlp = AgentMLP(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
     return TensorDictModule(mlp, in_keys=[OBS], out_keys=[ACTION_VALUE])
 
 
@@ -164,56 +162,46 @@ def gt_rl_representation(joint_q: str, num_actions: int, n_agents: int) -> str:
 def _gt_rl(cfg, env):
     a = cfg.algo
     if gt_rl_representation(a.joint_q, env.num_actions, env.n_agents) == "pairwise":
-        return _gt_rl_pairwise(cfg, env)
+        qnet, loss, acting = _gt_rl_pairwise(cfg, env)
+    else:
+        qnet, loss, acting = _gt_rl_full(cfg, env)
+    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
+    return TensorDictSequential(qnet, acting, explore), explore, loss
+
+
+def _gt_rl_full(cfg, env):
+    """Joint-action Q net, :class:`NashQLoss` and :class:`EquilibriumPolicy`."""
+    a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
-    net = JointActionQNet(
-        obs_dim,
-        env.num_actions,
-        env.n_agents,
-        share_params=a.share_params,
-        depth=len(a.hidden),
-        num_cells=list(a.hidden),
-    )
+    net = JointActionQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
     operator = NashValueOperator(
         n_agents=env.n_agents, method=a.nash_method, selection=a.nash_selection
     )
-    loss = NashQLoss(
-        qnet,
-        operator=operator,
-        loss_function=a.loss_function,
-        delay_value=True,
-        double_nash=a.double_nash,
-    )
-    acting = EquilibriumPolicy(operator, mode="sample" if a.act_sample else "argmax")
-    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
-    return TensorDictSequential(qnet, acting, explore), explore, loss
+    loss = NashQLoss(qnet, operator=operator, **_nash_loss_options(cfg))
+    return qnet, loss, EquilibriumPolicy(operator, mode=_acting_mode(cfg))
 
 
 def _gt_rl_pairwise(cfg, env):
+    """Pairwise Q net, :class:`PairwiseNashQLoss` and :class:`PolymatrixPolicy`."""
     a = cfg.algo
-    net = PairwiseQNet(
-        env.observation_spec[OBS].shape[-1],
-        env.num_actions,
-        env.n_agents,
-        share_params=a.share_params,
-        depth=len(a.hidden),
-        num_cells=list(a.hidden),
-    )
+    obs_dim = env.observation_spec[OBS].shape[-1]
+    net = PairwiseQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[UTILITY, PAIRWISE])
     solver = functools.partial(
         solve_polymatrix, selection=a.nash_selection, max_iter=a.polymatrix_max_iter
     )
-    loss = PairwiseNashQLoss(
-        qnet,
-        solver=solver,
-        loss_function=a.loss_function,
-        delay_value=True,
-        double_nash=a.double_nash,
-    )
-    acting = PolymatrixPolicy(solver, mode="sample" if a.act_sample else "argmax")
-    explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
-    return TensorDictSequential(qnet, acting, explore), explore, loss
+    loss = PairwiseNashQLoss(qnet, solver=solver, **_nash_loss_options(cfg))
+    return qnet, loss, PolymatrixPolicy(solver, mode=_acting_mode(cfg))
+
+
+def _nash_loss_options(cfg: TrainConfig) -> dict:
+    a = cfg.algo
+    return {"loss_function": a.loss_function, "delay_value": True, "double_nash": a.double_nash}
+
+
+def _acting_mode(cfg: TrainConfig) -> str:
+    return "sample" if cfg.algo.act_sample else "argmax"
 
 
 def _central_dqn(cfg, env):
