@@ -36,6 +36,27 @@ END_EFFECTOR_SITE_NAME = "end_effector"
 """Name of the end-effector site inside every arm model."""
 
 
+def add_position_actuator(
+    model: mjcf.RootElement, name: str, joint: mjcf.Element, link
+) -> mjcf.Element:
+    """Adds the position actuator ``name`` driving ``joint`` with ``link``'s gains and limits.
+
+    ``link`` has ``kp`` (N m / rad), ``kv`` (N m s / rad), ``joint_range`` (the control range,
+    rad) and ``force_limit`` (N m, the symmetric torque limit).
+    """
+    return model.actuator.add(
+        "position",
+        name=name,
+        joint=joint,
+        kp=link.kp,
+        kv=link.kv,
+        ctrlrange=link.joint_range,
+        ctrllimited=True,
+        forcerange=(-link.force_limit, link.force_limit),
+        forcelimited=True,
+    )
+
+
 class ArmObservables(composer.Observables):
     """Proprioception every arm provides: joint positions/velocities and end-effector position.
 

@@ -24,6 +24,7 @@ from marl_manip.envs.robots.base import (
     LINK_CONAFFINITY,
     LINK_CONTYPE,
     Arm,
+    add_position_actuator,
 )
 
 
@@ -115,19 +116,7 @@ def build_planar3(name: str = "planar3") -> Arm:
             contype=LINK_CONTYPE,
             conaffinity=LINK_CONAFFINITY,
         )
-        actuators.append(
-            model.actuator.add(
-                "position",
-                name=f"actuator{index}",
-                joint=joint,
-                kp=link.kp,
-                kv=link.kv,
-                ctrlrange=link.joint_range,
-                ctrllimited=True,
-                forcerange=(-link.force_limit, link.force_limit),
-                forcelimited=True,
-            )
-        )
+        actuators.append(add_position_actuator(model, f"actuator{index}", joint, link))
         joints.append(joint)
         parent, pos = body, (link.length, 0.0, 0.0)
     site = parent.add(

@@ -40,6 +40,7 @@ from marl_manip.envs.robots.base import (
     LINK_CONAFFINITY,
     LINK_CONTYPE,
     Arm,
+    add_position_actuator,
 )
 
 
@@ -305,19 +306,7 @@ def build_sawyer(name: str = "sawyer") -> Arm:
             armature=_SAWYER_ARMATURE,
         )
         joints.append(joint)
-        actuators.append(
-            model.actuator.add(
-                "position",
-                name=f"right_a{index}",
-                joint=joint,
-                kp=link.kp,
-                kv=link.kv,
-                ctrlrange=link.joint_range,
-                ctrllimited=True,
-                forcerange=(-link.force_limit, link.force_limit),
-                forcelimited=True,
-            )
-        )
+        actuators.append(add_position_actuator(model, f"right_a{index}", joint, link))
         if index == 0:
             _add_link(body, _SAWYER_HEAD, _SAWYER_HEAD_RGBA)
     site = parent.add(
