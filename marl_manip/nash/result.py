@@ -67,7 +67,23 @@ class BimatrixSolution(_Solution):
 
 
 @dataclass(frozen=True)
-class NormalFormSolution(_Solution):
+class _ProfileSolution(_Solution):
+    """The fields of an N-player result: a strategy profile per game of a batch ``[*B]``.
+
+    ``strategies [*B, N, A]``, ``values [*B, N]``, ``nash_gap``, ``converged``, ``pure`` and
+    ``num_iter`` ``[*B]``; each subclass documents them and adds its own after them.
+    """
+
+    strategies: torch.Tensor
+    values: torch.Tensor
+    nash_gap: torch.Tensor
+    converged: torch.Tensor
+    pure: torch.Tensor
+    num_iter: torch.Tensor
+
+
+@dataclass(frozen=True)
+class NormalFormSolution(_ProfileSolution):
     """A strategy profile for each N-player game of a batch ``[*B]``.
 
     Attributes:
@@ -84,19 +100,13 @@ class NormalFormSolution(_Solution):
         tie_tol: relative tie tolerance of the best-response masks.
     """
 
-    strategies: torch.Tensor
-    values: torch.Tensor
-    nash_gap: torch.Tensor
-    converged: torch.Tensor
-    pure: torch.Tensor
-    num_iter: torch.Tensor
     num_actions: tuple[int, ...]
     tol: float
     tie_tol: float
 
 
 @dataclass(frozen=True)
-class PolymatrixSolution(_Solution):
+class PolymatrixSolution(_ProfileSolution):
     """A verified strategy profile for each polymatrix game of a batch ``[*B]``.
 
     Attributes:
@@ -118,12 +128,6 @@ class PolymatrixSolution(_Solution):
         max_iter: fictitious-play iteration cap.
     """
 
-    strategies: torch.Tensor
-    values: torch.Tensor
-    nash_gap: torch.Tensor
-    converged: torch.Tensor
-    pure: torch.Tensor
-    num_iter: torch.Tensor
     exhaustive: bool
     tol: float
     tie_tol: float
