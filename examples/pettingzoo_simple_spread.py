@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from pathlib import Path
 
 import torch
 from mpe2 import simple_spread_v3
@@ -146,7 +147,10 @@ def train(args: Args) -> dict:
     result = {"greedy_return": curve[-1][1], "random_return": random_return, "curve": curve}
     if args.plot:
         plot_curve(
-            result, f"PettingZoo MPE simple_spread, {args.algo} (seed {args.seed})", args.algo
+            result,
+            f"PettingZoo MPE simple_spread, {args.algo} (seed {args.seed})",
+            args.algo,
+            Path(__file__).stem,
         )
     return result
 
