@@ -416,6 +416,20 @@ def config_error(exc: Exception) -> ConfigError:
     return ConfigError(f"config value {key} is invalid: {msg}")
 
 
+def _reject_unknown_keys(node, schema: type, prefix: str = "") -> None:
+    """Struct mode still lets a ``+key=value`` override add a key; reject any key of ``node``
+    that the dataclass ``schema`` (recursively) does not declare."""
+    declared = {f.name: f for f in dataclasses.fields(schema)}
+    for key in node:
+        if key not in declared:
+            raise ConfigError(
+                f"config key {prefix}{key} is unknown; expected one of {sorted(declared)}"
+            )
+        child = typing.get_type_hints(schema)[key]
+        if dataclasses.is_dataclass(child):
+            _reject_unknown_keys(node[key], child, f"{prefix}{key}.")
+
+
 def load_config(
     overrides: list[str] | tuple[str, ...] = (), config_name: str = "config"
 ) -> TrainConfig:
@@ -437,6 +451,7 @@ def load_config(
     try:
         with initialize_config_module(config_module="marl_manip.configs", version_base="1.3"):
             cfg = compose(config_name=config_name, overrides=list(overrides))
+        _reject_unknown_keys(cfg, TrainConfig)
         return OmegaConf.to_object(cfg)
     except (HydraException, OmegaConfBaseException) as exc:
         raise config_error(exc) from exc

@@ -10,7 +10,14 @@ from marl_manip.trainers.config import ALGOS, ConfigError, load_config
 
 GROUPS = {
     "algo": ALGOS,
-    "env": ("sawyer2_kinematic", "sawyer2_dynamic", "sawyer3_kinematic", "planar2"),
+    "env": (
+        "sawyer2_kinematic",
+        "sawyer2_dynamic",
+        "sawyer3_kinematic",
+        "sawyer4_kinematic",
+        "sawyer6_kinematic",
+        "planar2",
+    ),
     "reward": ("rs1", "rs2"),
     "collector": ("sync", "multiprocess", "ray"),
     "logger": ("wandb", "csv", "tensorboard"),
@@ -80,6 +87,16 @@ def test_unknown_key_fails_in_one_line_naming_it(override, needle):
         load_config([override])
     assert needle in str(err.value) and "\n" not in str(err.value), str(err.value)
     assert isinstance(err.value.__cause__, ConfigCompositionException)  # hydra's error kept
+
+
+@pytest.mark.parametrize(
+    "override,key",
+    [("+bogus=1", "bogus"), ("+algo.bogus=1", "algo.bogus"), ("+env.colour=red", "env.colour")],
+)
+def test_added_key_fails_naming_it(override, key):
+    # hydra's struct mode lets "+key=value" add a key; the schema check must still reject it
+    with pytest.raises(ConfigError, match=f"^config key {key} is unknown; expected one of "):
+        load_config([override])
 
 
 def test_wrong_type_fails_naming_the_key():
