@@ -30,6 +30,8 @@ class BatchedPhysics:
         num_envs: number of physics instances ``B``.
         arm_qpos_adr: ``[N*J]`` qpos addresses of the arm joints, robot-major.
         arm_actuator_ids: ``[N*J]`` actuator ids, same order as the joints.
+        arm_dof_adr: ``[N*J]`` dof (qvel) addresses of the arm joints, same order (default: the
+            qpos addresses, as for hinge joints ahead of any free joint).
         object_qpos_adr: qpos address of the object's free joint (``-1``: none).
         threads: size of the stepping thread pool (1: step on the calling thread).
 
@@ -44,6 +46,7 @@ class BatchedPhysics:
         *,
         arm_qpos_adr: np.ndarray,
         arm_actuator_ids: np.ndarray,
+        arm_dof_adr: np.ndarray | None = None,
         object_qpos_adr: int = -1,
         threads: int = 1,
     ) -> None:
@@ -57,6 +60,7 @@ class BatchedPhysics:
         self.datas = [mujoco.MjData(model) for _ in range(num_envs)]
         self._qadr = np.asarray(arm_qpos_adr)
         self._act = np.asarray(arm_actuator_ids)
+        self._dadr = self._qadr if arm_dof_adr is None else np.asarray(arm_dof_adr)
         self._obj = int(object_qpos_adr)
         self._pool = rollout.Rollout(nthread=threads if threads > 1 else 0)
         self._scratch = [mujoco.MjData(model) for _ in range(threads)]  # one per pool thread
@@ -79,6 +83,10 @@ class BatchedPhysics:
     def joints(self) -> np.ndarray:
         """Current arm joint angles ``[B, N*J]``."""
         return np.stack([data.qpos[self._qadr] for data in self.datas])
+
+    def joint_velocities(self) -> np.ndarray:
+        """Current arm joint velocities ``[B, N*J]`` (rad/s)."""
+        return np.stack([data.qvel[self._dadr] for data in self.datas])
 
     def reset_instances(
         self, env_ids, q: np.ndarray, free_qpos: np.ndarray | None = None, settle_steps: int = 0

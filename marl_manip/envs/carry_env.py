@@ -11,7 +11,9 @@ key                            shape, dtype               meaning
 =============================  =========================  ==========================================
 ``("agents", "observation")``  ``[B, N, state_dim + N]``  common state ``s`` + one-hot agent index
                                f32
-``"state"``                    ``[B, state_dim]`` f32     ``s = (q^1..q^N, p^1..p^N[, targets])``
+``"state"``                    ``[B, state_dim]`` f32     ``s = (q^1..q^N, p^1..p^N[, targets])``;
+                                                          ``observation="servo"`` appends the servo
+                                                          lag ``q_ref - q`` and ``qvel * dt``
 ``("agents", "action")``       ``[B, N]`` int64           action index per robot (Categorical)
 ``("agents", "reward")``       ``[B, N, 1]`` f32          ``r^k`` (RS-1 or RS-2)
 ``"system_reward"``            ``[B, 1]`` f32             ``sum_k r^k`` (Figure 2's y-axis)
@@ -131,6 +133,7 @@ class CooperativeCarryEnv(EnvBase):
                 num_envs,
                 arm_qpos_adr=self._idx["qpos_adr"],
                 arm_actuator_ids=self._idx["actuator_ids"],
+                arm_dof_adr=self._idx["dof_adr"],
                 object_qpos_adr=int(self._idx["object_qpos_adr"]),
                 threads=self.config.physics_threads or _available_cores(),
             )
@@ -143,6 +146,7 @@ class CooperativeCarryEnv(EnvBase):
         # Episode state, [B, ...], float64 on the env's device.
         self._q = self.task.home_qpos.expand(num_envs, n, j).clone()
         self._command = self._q.clone()  # dynamic mode: the servos' reference joints
+        self._qvel = torch.zeros_like(self._q)  # dynamic mode: the measured joint velocities
         self._ee = self._fk(self._q)
         # Placeholder targets until the first reset (drawn apart: set_seed(s) must match seed=s).
         self._targets = self.task.sample_targets(
@@ -233,6 +237,8 @@ class CooperativeCarryEnv(EnvBase):
                     settle_steps=self._settle_steps,
                 )
                 q0 = torch.from_numpy(self.physics.joints()[ids_np]).to(self._device).view_as(q0)
+                if self.config.observation == "servo":
+                    self._qvel[ids] = self._measured_velocities()[ids]
             self._q[ids] = q0
             self._ee[ids] = self._fk(q0)
         no = torch.zeros_like(mask)
@@ -278,12 +284,20 @@ class CooperativeCarryEnv(EnvBase):
             # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
             # from a finite state.
             self._q.copy_(torch.where(self._failed[:, None, None], self._q, q))
+            if self.config.observation == "servo":
+                qvel = self._measured_velocities()
+                self._qvel.copy_(torch.where(self._failed[:, None, None], self._qvel, qvel))
         self._ee.copy_(self._fk(self._q))
         self._steps.add_(1)
         rewards, success = self.task.evaluate(self._ee, self._targets)
         success = success & ~self._failed
         truncated = (self._steps >= self.config.horizon) | self._failed
         return self._output(rewards, success, success, truncated)
+
+    def _measured_velocities(self) -> torch.Tensor:
+        """The physics instances' joint velocities ``[B, N, J]`` float64 on the env's device."""
+        qvel = torch.from_numpy(self.physics.joint_velocities()).to(self._device)
+        return qvel.view_as(self._q)
 
     def _check_actions(self, actions: torch.Tensor | None) -> torch.Tensor:
         if actions is None:
@@ -314,7 +328,8 @@ class CooperativeCarryEnv(EnvBase):
         """Assemble observation, reward and done entries from the current episode state
         (``rewards [B, N]``, or ``None`` at reset: no reward, a zero system reward)."""
         b, n = self.batch_size[0], self.n_agents
-        state = self.task.state(self._q, self._ee, self._targets).to(torch.float32)
+        servo = {} if self.physics is None else {"command": self._command, "qvel": self._qvel}
+        state = self.task.state(self._q, self._ee, self._targets, **servo).to(torch.float32)
         obs = torch.cat([state.unsqueeze(1).expand(b, n, -1), self._agent_onehot], -1)
         terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
         done = terminated | truncated
@@ -363,7 +378,7 @@ class CooperativeCarryEnv(EnvBase):
                 mujoco.mj_getState(self.model, data, physics[i], _INTEGRATION)
         own = {
             name: getattr(self, f"_{name}").to("cpu", copy=True)
-            for name in ("q", "command", "targets", "steps", "failed", "ee")
+            for name in ("q", "command", "qvel", "targets", "steps", "failed", "ee")
         }
         return {
             **own,
@@ -386,6 +401,8 @@ class CooperativeCarryEnv(EnvBase):
             )
         for name in ("q", "command", "targets", "steps", "failed", "ee"):
             getattr(self, f"_{name}").copy_(state[name])
+        # States saved before the servo observation existed hold no velocities: zero ones.
+        self._qvel.copy_(state.get("qvel", torch.zeros_like(self._qvel)))
         self._generator.set_state(state["generator"])
         if self.physics is not None:
             physics = state["physics"].numpy()

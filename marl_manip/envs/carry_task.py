@@ -24,9 +24,11 @@ from marl_manip.envs.action_sets import ACTION_SETS, increment_table
 from marl_manip.envs.robots import ARM_KINDS
 from marl_manip.envs.scene import DYNAMICS, CarryScene, build_carry_scene, minimal_rotation
 
-__all__ = ["CarryConfig", "CooperativeCarry", "TARGETS"]
+__all__ = ["CarryConfig", "CooperativeCarry", "OBSERVATIONS", "TARGETS"]
 
 TARGETS = ("fixed", "random")
+#: What the common state holds: the paper's ``(q, p)``, or that plus the servo state (dynamic).
+OBSERVATIONS = ("paper", "servo")
 
 # The fixed target (paper: the state holds no target) and the box the random targets are drawn from:
 # a rigid motion of the home grasp points about the object's centre. Rigid motions keep the object's
@@ -57,6 +59,11 @@ class CarryConfig:
         substeps: MuJoCo steps per control step in ``"dynamic"`` mode (physics timestep
             ``dt / substeps``).
         target: ``"fixed"`` or ``"random"`` (goal-conditioned: the targets join the observation).
+        observation: ``"paper"`` (the state ``(q, p)``, the paper's) or ``"servo"`` (adds, per
+            joint, the servo's lag ``q_ref - q`` and the joint velocity times ``dt``, both in rad:
+            under position servos ``(q, p)`` alone is not Markov, the joints keep moving toward
+            references they lag by several steps' moves). The kinematic model has no servo state:
+            there both are 0.
         reward: ``"rs1"`` (eq. 1) or ``"rs2"`` (eq. 2).
         kappa: posture weight ``kappa`` of RS-2, and ``sum_k kappa_k`` of RS-1.
         kappas: per-robot RS-1 weights (default ``kappa / N`` each).
@@ -78,6 +85,7 @@ class CarryConfig:
     noise_std: float = 0.002
     substeps: int = 20
     target: str = "fixed"
+    observation: str = "paper"
     reward: str = "rs1"
     kappa: float = 0.2
     kappas: tuple[float, ...] | None = None
@@ -93,6 +101,7 @@ class CarryConfig:
             "dynamics": (self.dynamics, DYNAMICS),
             "actions": (self.actions, ACTION_SETS),
             "target": (self.target, TARGETS),
+            "observation": (self.observation, OBSERVATIONS),
             "reward": (self.reward, rewards_lib.REWARD_STRUCTURES),
         }
         for key, (value, valid) in choices.items():
@@ -209,9 +218,11 @@ class CooperativeCarry(composer.Task):
 
     @property
     def state_dim(self) -> int:
-        """``N * (J + 3)``, plus ``N * 3`` target coordinates when ``target="random"``."""
+        """``N * (J + 3)``, plus ``N * 3`` target coordinates when ``target="random"``, plus
+        ``2 N J`` servo entries when ``observation="servo"``."""
         n, j = self.n_agents, self.num_joints
-        return n * (j + 3) + (3 * n if self.config.target == "random" else 0)
+        servo = 2 * n * j if self.config.observation == "servo" else 0
+        return n * (j + 3) + (3 * n if self.config.target == "random" else 0) + servo
 
     @property
     def root_entity(self) -> composer.Arena:
@@ -306,11 +317,27 @@ class CooperativeCarry(composer.Task):
         success = (dist <= cfg.pos_tol).all(-1) & (angle <= cfg.ang_tol)
         return rewards, success
 
-    def state(self, q: torch.Tensor, ee: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-        """The common state ``s = (q^1..q^N, p^1..p^N[, targets])``: ``[B, state_dim]``."""
+    def state(
+        self,
+        q: torch.Tensor,
+        ee: torch.Tensor,
+        targets: torch.Tensor,
+        command: torch.Tensor | None = None,
+        qvel: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The common state ``s = (q^1..q^N, p^1..p^N[, targets][, servo])``: ``[B, state_dim]``.
+
+        With ``observation="servo"``, ``servo = (q_ref - q, qvel * dt)`` (each ``[B, N * J]``) from
+        the servo references ``command [B, N, J]`` and joint velocities ``qvel [B, N, J]`` (rad/s);
+        ``None`` (the kinematic model, which has no servo) counts as ``q_ref = q``, ``qvel = 0``.
+        """
         parts = [q.flatten(1), ee.flatten(1)]
         if self.config.target == "random":
             parts.append(targets.flatten(1))
+        if self.config.observation == "servo":
+            lag = torch.zeros_like(q) if command is None else command - q
+            vel = torch.zeros_like(q) if qvel is None else qvel * self.config.dt
+            parts += [lag.flatten(1), vel.flatten(1)]
         return torch.cat(parts, -1)
 
     def object_pose(self, ee: np.ndarray, out_pos: np.ndarray, out_quat: np.ndarray) -> None:
