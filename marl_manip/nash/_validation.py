@@ -30,8 +30,10 @@ def check_finite(x: torch.Tensor, name: str, n_event_dims: int) -> None:
         name: name used in the message.
         n_event_dims: number of trailing (non-batch) dims.
     """
+    if bool(torch.isfinite(x.sum())):  # a NaN or infinite entry makes the sum non-finite
+        return
     finite = torch.isfinite(x)
-    if bool(finite.all()):
+    if bool(finite.all()):  # finite entries whose sum overflowed
         return
     batch_shape = x.shape[: x.dim() - n_event_dims]
     bad = ~finite.reshape(*batch_shape, -1).all(-1) if n_event_dims else ~finite

@@ -25,14 +25,17 @@ import numpy as np
 import torch
 
 from . import numba_kernels as kernels
+from ._validation import check_choice
 from .numba_runtime import AVAILABLE, launch, num_chunks, numba, require_numba
 
 __all__ = [
     "AVAILABLE",
+    "BACKENDS",
     "PARALLEL_MIN_GAMES",
     "launch_threads",
     "lemke_howson_numba",
     "pure_stage_numba",
+    "resolve_backend",
     "solve_lemke_howson_numba",
 ]
 
@@ -43,6 +46,25 @@ __all__ = [
 #: busy, waits for it (measured on the project's 2-core VM: a batch-1 call took ~8 ms instead of
 #: ~0.1 ms). Results do not depend on the number of threads.
 PARALLEL_MIN_GAMES: int | None = 2048
+
+
+#: The ``backend`` choices of the solvers.
+BACKENDS: tuple[str, ...] = ("auto", "torch", "numba")
+
+
+def resolve_backend(backend: object, device: torch.device) -> str:
+    """``"torch"`` or ``"numba"``: what a solver's ``backend`` option means for tensors on
+    ``device`` (``"auto"``: numba on CPU where it is installed, else torch).
+
+    Raises:
+        ValueError: ``backend`` is not in :data:`BACKENDS`, or ``"numba"`` for non-CPU tensors.
+    """
+    check_choice(backend, "backend", BACKENDS)
+    if backend == "auto":
+        return "numba" if (device.type == "cpu" and AVAILABLE) else "torch"
+    if backend == "numba" and device.type != "cpu":
+        raise ValueError(f"backend='numba' needs CPU tensors, got device {device}")
+    return backend
 
 
 def launch_threads(num_games: int) -> int:

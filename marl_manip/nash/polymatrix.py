@@ -14,7 +14,7 @@ The game layout (``utility [*B, N, A]``, ``pairwise [*B, N, N, A, A]``) is descr
    in turn (a player keeps its action when it is within ``TIE_TOL`` of the best) for at most
    ``br_rounds`` rounds; a game stops after the first round in which some start did not move (a
    pure equilibrium). The selection rule picks among the starts settled by then. Cost
-   ``O(rounds * N^2 * A)`` per start. A pure equilibrium that no
+   ``O(rounds * N^2 * A)`` per start (torch). A pure equilibrium that no
    start reaches is missed: ``exhaustive=False`` in the result says the search was not exact.
 3. **Fictitious play** on the games still without a pure equilibrium (``max_iter`` iterations at
    most, ``FICTITIOUS_PLAY_ITERS = 2000``), each iteration ``O(N^2 * A^2)``. The iterate of
@@ -25,6 +25,13 @@ Every returned profile goes through :func:`~marl_manip.nash.polymatrix_game.veri
 (:func:`~marl_manip.nash.polymatrix_game.polymatrix_gap` without the repeated input checks)
 (float64, from the payoffs alone): ``nash_gap`` and ``converged`` come from there, never from a
 phase's own bookkeeping.
+
+Backends (``backend=``): ``"torch"`` runs the three phases as batched tensor ops (CPU or CUDA);
+``"numba"`` (the default for CPU tensors, ``"auto"``) runs phases 2-3 as one compiled pass per game
+with incremental payoff vectors (``O(N A)`` per best-response move, ``O(N^2 A)`` per
+fictitious-play iteration) and verifies with the compiled twin of ``verify_profiles``
+(:mod:`marl_manip.nash.polymatrix_numba`, which says what it does differently); phase 1 is torch
+on both. ``benchmarks/scaling.py`` measures the learner update it serves.
 """
 
 from __future__ import annotations
@@ -37,12 +44,14 @@ import torch
 from marl_manip.checks import is_int
 
 from ._validation import check_choice, check_positive, check_positive_int
+from .numba_backend import resolve_backend
 from .polymatrix_game import (
     check_polymatrix,
     polymatrix_payoff_ranges,
     polymatrix_to_normal_form,
     verify_profiles,
 )
+from .polymatrix_numba import polymatrix_search_numba, verify_profiles_numba
 from .result import PolymatrixSolution
 from .selection import select_candidates, selection_score, selections_for
 from .tolerances import (
@@ -100,9 +109,14 @@ def _starts(utility, matrix, random_starts: int) -> torch.Tensor:
     to_uniform = _vectors(utility, matrix, uniform).argmax(-1)
     # max over each partner's actions (the diagonal blocks are zero), summed over partners
     optimistic = (utility + matrix.reshape(g, n, a, n, a).amax(-1).sum(-1)).argmax(-1)
-    gen = torch.Generator(device=utility.device).manual_seed(0)
-    rand = torch.randint(a, (g, random_starts, n), generator=gen, device=utility.device)
+    rand = _random_starts(g, n, a, random_starts, utility.device)
     return torch.cat([to_uniform[:, None], optimistic[:, None], rand], 1)
+
+
+def _random_starts(g: int, n: int, a: int, random_starts: int, device) -> torch.Tensor:
+    """The seeded random start profiles ``int64 [G, random_starts, N]`` (both backends)."""
+    gen = torch.Generator(device=device).manual_seed(0)
+    return torch.randint(a, (g, random_starts, n), generator=gen, device=device)
 
 
 def _block_matrix(pairwise: torch.Tensor) -> torch.Tensor:
@@ -204,6 +218,7 @@ def solve_polymatrix(
     enumerate_max: int = POLYMATRIX_ENUMERATE_MAX,
     random_starts: int = POLYMATRIX_RANDOM_STARTS,
     br_rounds: int = POLYMATRIX_BR_ROUNDS,
+    backend: str = "auto",
 ) -> PolymatrixSolution:
     """Equilibria of a batch of polymatrix games (see the module docstring for the method).
 
@@ -220,6 +235,11 @@ def solve_polymatrix(
             ``POLYMATRIX_ENUMERATE_MAX = 4096``.
         random_starts: random starts of best-response dynamics, ``POLYMATRIX_RANDOM_STARTS = 4``.
         br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 20``.
+        backend: where phases 2-3 (best-response dynamics, fictitious play) run: ``"torch"``
+            (batched tensor ops, CPU or CUDA), ``"numba"`` (CPU only, one compiled pass per game
+            with incremental payoff vectors, :mod:`marl_manip.nash.polymatrix_numba`) or
+            ``"auto"`` (numba for CPU tensors where it is installed, torch otherwise). Phase 1
+            (exact enumeration) and the verification are torch on both.
 
     Returns:
         :class:`~marl_manip.nash.PolymatrixSolution` (``strategies [*B, N, A]``,
@@ -248,16 +268,43 @@ def solve_polymatrix(
     br_rounds = check_positive_int(br_rounds, "br_rounds")
     if not is_int(random_starts) or random_starts < 0:
         raise ValueError(f"random_starts must be an int >= 0, got {random_starts!r}")
+    backend = resolve_backend(backend, utility.device)
     batch = utility.shape[:-2]
     g = math.prod(batch)  # explicit size: the batch may be empty
     # The search runs in the input dtype (float32 halves the memory traffic of the learner's
     # games); the returned profile is verified in float64 from the payoffs.
     raw_u = utility.detach().reshape(g, n, a)
+    exhaustive = a**n <= enumerate_max
+    if backend == "numba" and not exhaustive:
+        # The kernel ignores the diagonal blocks and normalises by the ranges itself.
+        raw_p = pairwise.detach().reshape(g, n, n, a, a)
+        strategies, found, num_iter = polymatrix_search_numba(
+            raw_u,
+            raw_p,
+            _random_starts(g, n, a, random_starts, utility.device),
+            selection=selection,
+            tie_tol=tie_tol,
+            tol=tol,
+            br_rounds=br_rounds,
+            max_iter=max_iter,
+        )
+        values, gap, converged = verify_profiles_numba(raw_u, raw_p, strategies, tol)
+        return _solution(
+            strategies,
+            values,
+            gap,
+            converged,
+            num_iter,
+            batch,
+            utility.dtype,
+            exhaustive,
+            tol,
+            tie_tol,
+            max_iter,
+        )
     keep = ~torch.eye(n, dtype=torch.bool, device=utility.device)
     raw_p = pairwise.detach().reshape(g, n, n, a, a) * keep[:, :, None, None].to(utility.dtype)
     norm_u, norm_p = _normalized(raw_u, raw_p)
-
-    exhaustive = a**n <= enumerate_max
     if exhaustive:
         search = _enumerate_pure(norm_u, norm_p, raw_u, raw_p, selection, tie_tol)
     else:
@@ -286,11 +333,32 @@ def solve_polymatrix(
         num_iter[todo] = torch.where(better, spent, num_iter[todo])
 
     values, gap, converged = verify_profiles(raw_u, raw_p, strategies, tol)
+    return _solution(
+        strategies,
+        values,
+        gap,
+        converged,
+        num_iter,
+        batch,
+        utility.dtype,
+        exhaustive,
+        tol,
+        tie_tol,
+        max_iter,
+    )
+
+
+def _solution(
+    strategies, values, gap, converged, num_iter, batch, dtype, exhaustive, tol, tie_tol, max_iter
+) -> PolymatrixSolution:
+    """The solution of the float64 ``strategies [G, N, A]`` with their verification (``values
+    [G, N]``, ``gap``, ``converged [G]``), shaped to the caller's ``batch`` and ``dtype``."""
+    n, a = strategies.shape[-2:]
     pure = (strategies == 1).any(-1).all(-1) & converged  # a verified pure equilibrium
     return PolymatrixSolution(
-        strategies=strategies.to(utility.dtype).reshape(*batch, n, a),
-        values=values.to(utility.dtype).reshape(*batch, n),
-        nash_gap=gap.to(utility.dtype).reshape(batch),
+        strategies=strategies.to(dtype).reshape(*batch, n, a),
+        values=values.to(dtype).reshape(*batch, n),
+        nash_gap=gap.to(dtype).reshape(batch),
         converged=converged.reshape(batch),
         pure=pure.reshape(batch),
         num_iter=num_iter.reshape(batch),

@@ -138,7 +138,7 @@ def polymatrix_payoff_ranges(
     return lo, hi
 
 
-def _check_distributions(strategies: torch.Tensor, batch: torch.Size) -> None:
+def check_distributions(strategies: torch.Tensor, batch: torch.Size) -> None:
     """Raise ``ValueError`` naming the first game whose strategies are not distributions."""
     finite = torch.isfinite(strategies).flatten(-2).all(-1)
     nonneg = (strategies >= -DISTRIBUTION_TOL).flatten(-2).all(-1)
@@ -193,7 +193,7 @@ def verify_profiles(
     The solver's own call (it checked its input once); the strategies are still checked to be
     distributions and everything else is recomputed from the payoffs.
     """
-    _check_distributions(strategies, utility.shape[:-2])
+    check_distributions(strategies, utility.shape[:-2])
     u, p, s = utility.double(), pairwise.double(), strategies.double()
     vectors = polymatrix_payoff_vectors(u, p, s)  # [*B, N, A]
     values = (vectors * s).sum(-1)  # [*B, N]

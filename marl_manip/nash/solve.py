@@ -16,8 +16,7 @@ from ._validation import (
     check_positive_int,
 )
 from .lemke_howson import lemke_howson_flat
-from .numba_backend import AVAILABLE as _NUMBA_AVAILABLE
-from .numba_backend import pure_stage_numba, solve_lemke_howson_numba
+from .numba_backend import pure_stage_numba, resolve_backend, solve_lemke_howson_numba
 from .pure import PROFILE_KEYS, pure_profiles, pure_stage_torch
 from .result import BimatrixSolution
 from .selection import BIMATRIX_SELECTIONS, select_candidates, selection_score
@@ -35,7 +34,6 @@ from .verify import bimatrix_gap, bimatrix_regrets, is_distribution, normalize_p
 
 METHODS: tuple[str, ...] = ("auto", "pure", "lemke_howson", "support_enumeration")
 LABELS: tuple[str, ...] = ("first", "all")
-BACKENDS: tuple[str, ...] = ("auto", "torch", "numba")
 
 
 class _Candidates:
@@ -137,14 +135,6 @@ def _check_labels(labels: object, a1: int, a2: int) -> None:
         raise ValueError(
             f"labels must be one of {LABELS} or an int in [0, {a1 + a2}), got {labels!r}"
         )
-
-
-def _resolve_backend(backend: str, device: torch.device) -> str:
-    if backend == "auto":
-        return "numba" if (device.type == "cpu" and _NUMBA_AVAILABLE) else "torch"
-    if backend == "numba" and device.type != "cpu":
-        raise ValueError(f"backend='numba' needs CPU tensors, got device {device}")
-    return backend
 
 
 def _pure_stage(flat1, flat2, m1, m2, backend, tie_tol, selection, tol) -> dict:
@@ -386,7 +376,6 @@ def solve_bimatrix(
     m1, m2 = check_bimatrix(m1, m2)
     check_choice(method, "method", METHODS)
     check_choice(selection, "selection", BIMATRIX_SELECTIONS)
-    check_choice(backend, "backend", BACKENDS)
     tol = check_positive(tol, "tol")
     tie_tol = check_positive(tie_tol, "tie_tol")
     pivot_tol = check_positive(pivot_tol, "pivot_tol")
@@ -394,7 +383,7 @@ def solve_bimatrix(
     max_pivots = check_positive_int(max_pivots, "max_pivots")
     *batch, a1, a2 = m1.shape
     _check_labels(labels, a1, a2)
-    backend = _resolve_backend(backend, m1.device)
+    backend = resolve_backend(backend, m1.device)
     lh_options = dict(
         max_pivots=max_pivots, pivot_tol=pivot_tol, ratio_tol=ratio_tol, backend=backend
     )
