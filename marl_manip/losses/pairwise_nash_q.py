@@ -183,6 +183,22 @@ class PairwiseNashQLoss(NashTargetLoss):
         )
 
     def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
+        module = self.value_network.module[0]
+        net = getattr(module, "module", None)
+        if callable(getattr(net, "joint_payoff", None)) and len(module.in_keys) == 1:
+            # The network computes Q at the taken joint action itself (PairwiseQNet: only the
+            # selected outputs), with the values and gradients of the path below.
+            if net.n_agents != group_shape[-1]:
+                raise ValueError(
+                    f"the value network has n_agents={net.n_agents}; the reward's group has "
+                    f"{group_shape[-1]} agents ([*B, n_agents, 1] = {(*group_shape, 1)})"
+                )
+            action = self._taken_action(action, group_shape, (net.n_actions,) * net.n_agents)
+            observation = td.get(module.in_keys[0])
+            with self.value_network_params.to_module(
+                self.value_network, preserve_module_state=False
+            ):
+                return net.joint_payoff(observation, action).unsqueeze(-1)  # [*B, N, 1]
         utility, pairwise = self._payoffs(td, self.value_network_params)
         self._check_payoffs(utility, pairwise, group_shape)
         action = self._taken_action(action, group_shape, (utility.shape[-1],) * group_shape[-1])

@@ -83,13 +83,42 @@ class AgentMLP(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``observation [*B, n_agents, obs_dim]`` -> ``[*B, n_agents, n_agent_outputs]``."""
+        return self.mlp(self._inputs(observation))
+
+    def _inputs(self, observation: torch.Tensor) -> torch.Tensor:
+        """Each agent's network input ``[*B, n_agents, inputs]`` (see the class docstring)."""
         check_observation(observation, self.n_agents, self.obs_dim)
         batch, x = observation.shape[:-2], observation
         if self.centralized:  # [*B, N, N * obs_dim]: every agent reads all observations
             x = x.flatten(-2).unsqueeze(-2).expand(*batch, self.n_agents, -1)
         if self.agent_index:  # [*B, N, inputs + N]: agent k's row ends with e_k
             x = torch.cat([x, self.one_hot.expand(*batch, -1, -1).to(x.dtype)], dim=-1)
-        return self.mlp(x)
+        return x
+
+    def hidden_and_head(
+        self, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The last hidden layer and the output layer of a shared network, for callers that need
+        only some outputs: ``forward(obs) == hidden @ weight.T + bias``.
+
+        Returns ``(hidden [*B, n_agents, num_cells[-1]], weight [n_agent_outputs, num_cells[-1]],
+        bias [n_agent_outputs])``, differentiable in the parameters (the current ones, also
+        under a loss's functional parameters).
+
+        Raises:
+            ValueError: the parameters are not shared (each agent has its own output layer).
+        """
+        if not self.mlp.share_params:
+            raise ValueError("hidden_and_head needs share_params=True (one output layer)")
+        net = self.mlp._empty_net  # TorchRL's MLP: [..., Linear, activation, Linear]
+        with self.mlp.params.to_module(net, preserve_module_state=False):
+            *body, head = net
+            if not isinstance(head, nn.Linear):
+                raise ValueError(f"the network's last layer is {type(head).__name__}, not Linear")
+            hidden = self._inputs(observation)
+            for layer in body:
+                hidden = layer(hidden)
+            return hidden, head.weight, head.bias
 
 
 def check_observation(observation: torch.Tensor, n_agents: int, obs_dim: int | None = None) -> None:

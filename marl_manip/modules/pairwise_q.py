@@ -93,8 +93,40 @@ class PairwiseQNet(nn.Module):
         n, a = self.n_agents, self.n_actions
         out = self.mlp(observation)  # [*B, N, A + (N-1) A^2]
         utility = out[..., :a]
-        pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [*B, N, N-1, A, A]
-        pairwise = pairs.new_zeros(*pairs.shape[:-4], n, n, a, a)
-        index = self.partners.view(n, n - 1, 1, 1).expand(n, n - 1, a, a)
-        pairwise = pairwise.scatter(-3, index.expand_as(pairs), pairs)
-        return utility, pairwise
+        lead = out.shape[:-2]
+        # Row by row, the N*N blocks are [0, N pair blocks, 0, N pair blocks, ..., 0]: the
+        # diagonal blocks sit every N + 1, and the pair blocks (partners in increasing order)
+        # fill the gaps in order. Two concatenations instead of a scatter into zeros.
+        chunks = out[..., a:].reshape(*lead, n - 1, n, a, a)
+        flat = torch.cat([chunks.new_zeros(*lead, n - 1, 1, a, a), chunks], -3)
+        flat = flat.reshape(*lead, (n - 1) * (n + 1), a, a)
+        pairwise = torch.cat([flat, flat.new_zeros(*lead, 1, a, a)], -3)
+        return utility, pairwise.reshape(*lead, n, n, a, a)
+
+    def joint_payoff(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Each agent's :math:`Q^k(s, a)` ``[*B, N]`` at the joint action ``action int64 [*B, N]``.
+
+        Equal to :func:`~marl_manip.nash.polymatrix_game.polymatrix_joint_payoff` of
+        ``self(observation)`` (values and gradients), but computes only the ``N`` outputs per
+        agent that the joint action selects: the selected rows of the output layer are summed
+        (``embedding_bag``) and dotted with the last hidden layer, instead of the
+        ``A + (N-1) A^2``-wide head and its ``[*B, N, N, A, A]`` tables. With
+        ``share_params=False`` (one output layer per agent) it falls back to that computation.
+        The action is not range-checked here (the loss checks it).
+        """
+        n, a = self.n_agents, self.n_actions
+        if not self.mlp.mlp.share_params:
+            from marl_manip.nash.polymatrix_game import polymatrix_joint_payoff
+
+            return polymatrix_joint_payoff(*self(observation), action)
+        hidden, weight, bias = self.mlp.hidden_and_head(observation)
+        lead = action.shape[:-1]
+        own = action.unsqueeze(-1)  # [*B, N, 1]: a_k
+        partner = action[..., self.partners]  # [*B, N, N-1]: a_j for the partners j of k
+        slot = torch.arange(n - 1, device=action.device) * (a * a) + a  # pair block offsets
+        columns = torch.cat([own, slot + own * a + partner], -1)  # [*B, N, N]
+        flat = columns.reshape(-1, n)
+        rows = torch.nn.functional.embedding_bag(flat, weight, mode="sum")  # [*B * N, H]
+        offset = torch.nn.functional.embedding_bag(flat, bias.unsqueeze(-1), mode="sum")
+        q = (rows * hidden.reshape(-1, hidden.shape[-1])).sum(-1) + offset.squeeze(-1)
+        return q.reshape(*lead, n)

@@ -33,7 +33,10 @@ import numpy as np
 import torch
 
 from .numba_backend import launch_threads
-from .numba_runtime import compile_serial_and_parallel, launch, njit, num_chunks, prange
+from .numba_runtime import AVAILABLE, compile_serial_and_parallel, launch, njit, num_chunks, prange
+
+if AVAILABLE:
+    from .numba_runtime import maxnum, minnum
 from .polymatrix_game import check_distributions
 
 __all__ = ["polymatrix_search_numba", "selection_code", "verify_profiles_numba"]
@@ -74,14 +77,12 @@ def _ranges(u, p, lo, hi):
             for j in range(n):
                 if j == k:
                     continue
-                mx = float(p[k, j, x, 0])
+                row = p[k, j, x]
+                mx = float(row[0])
                 mn = mx
                 for y in range(1, a):
-                    v = float(p[k, j, x, y])
-                    if v > mx:
-                        mx = v
-                    if v < mn:
-                        mn = v
+                    mx = maxnum(mx, float(row[y]))
+                    mn = minnum(mn, float(row[y]))
                 top += mx
                 bottom += mn
             top_k = max(top_k, top)
@@ -118,8 +119,8 @@ def _prepare(u, p, pt, scale, uniform, optimistic):
                     v = float(row[y])
                     pt[k, j, y, x] = v
                     total += v
-                    mx = max(mx, v)
-                    mn = min(mn, v)
+                    mx = maxnum(mx, v)
+                    mn = minnum(mn, v)
                 mean_sum += total / a
                 top += mx
                 bottom += mn
@@ -362,17 +363,27 @@ def _verify_batch_impl(utility, pairwise, strategies, tol, values, gap, converge
         u, p, pi = utility[g], pairwise[g], strategies[g]
         lo = np.empty(n)
         hi = np.empty(n)
+        pure_action = np.empty(n, np.int64)
         _ranges(u, p, lo, hi)
         worst = 0.0
         ok = True
+        for j in range(n):  # a pure strategy's payoff terms are one column of the table
+            pure_action[j] = -1
+            for y in range(a):
+                if pi[j, y] == 1.0:
+                    pure_action[j] = y
         for k in range(n):
             best = -np.inf
             value = 0.0
             for x in range(a):
                 v = float(u[k, x])
                 for j in range(n):
-                    if j != k:
-                        row = p[k, j, x]
+                    if j == k:
+                        continue
+                    row = p[k, j, x]
+                    if pure_action[j] >= 0:
+                        v += row[pure_action[j]]
+                    else:
                         other = pi[j]
                         for y in range(a):
                             v += row[y] * other[y]

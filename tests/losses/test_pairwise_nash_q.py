@@ -102,6 +102,41 @@ def test_gradients_reach_the_network_through_the_prediction_only():
         assert p.grad is None, "the target must not receive gradients"
 
 
+class _Tables(torch.nn.Module):
+    """A PairwiseQNet seen through its tables only (no ``joint_payoff``): the generic path."""
+
+    def __init__(self, net: PairwiseQNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, observation):
+        return self.net(observation)
+
+
+@pytest.mark.parametrize("share_params", [True, False])
+def test_selected_outputs_path_gives_the_loss_and_gradients_of_the_tables(share_params):
+    n, obs_dim, a = 4, 3, 3
+    net, fused = _loss(n, obs_dim, a, share_params=share_params)
+    generic = PairwiseNashQLoss(TensorDictModule(_Tables(net), in_keys=[OBS], out_keys=KEYS))
+    generic.make_value_estimator(gamma=GAMMA)
+    data = _data(16, n, obs_dim, a)
+    out_fused, out_generic = fused(data.clone()), generic(data.clone())
+    assert torch.allclose(out_fused["loss"], out_generic["loss"], atol=1e-6)
+    assert torch.allclose(out_fused["q_values"], out_generic["q_values"], atol=1e-6)
+    grads = [
+        torch.autograd.grad(
+            out["loss"],
+            [p for p in loss.value_network_params.values(True, True) if p.requires_grad],
+        )
+        for out, loss in ((out_fused, fused), (out_generic, generic))
+    ]
+    for g_fused, g_generic in zip(*grads, strict=True):
+        assert torch.allclose(g_fused, g_generic, atol=1e-6)
+    wrong = _data(16, n + 1, obs_dim, a)
+    with pytest.raises(ValueError, match=r"n_agents=4; the reward's group has 5 agents"):
+        fused(wrong)
+
+
 def test_diagnostics_report_the_stage_games_of_the_next_states():
     _, loss = _loss(6, 3, 5, solver=functools.partial(solve_polymatrix, max_iter=50))
     out = loss(_data(32, 6, 3, 5))

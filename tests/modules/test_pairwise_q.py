@@ -8,8 +8,9 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from marl_manip.modules import PairwiseQNet, PolymatrixPolicy, pairwise_output_count
+from marl_manip.modules import AgentMLP, PairwiseQNet, PolymatrixPolicy, pairwise_output_count
 from marl_manip.nash import solve_polymatrix
+from marl_manip.nash.polymatrix_game import polymatrix_joint_payoff
 
 UTILITY, PAIRWISE, ACTION, STRATEGY = (
     ("agents", "utility"),
@@ -25,10 +26,11 @@ def test_head_size_grows_quadratically_not_exponentially():
     assert net.mlp(torch.zeros(1, 6, 4)).shape[-1] == 1140
 
 
-def test_pair_tables_sit_at_their_partner_and_the_diagonal_is_zero():
+@pytest.mark.parametrize("share_params", [False, True])
+def test_pair_tables_sit_at_their_partner_and_the_diagonal_is_zero(share_params):
     torch.manual_seed(0)
     n, a = 4, 3
-    net = PairwiseQNet(5, a, n, num_cells=16, share_params=False)
+    net = PairwiseQNet(5, a, n, num_cells=16, share_params=share_params)
     obs = torch.randn(2, 7, n, 5)
     utility, pairwise = net(obs)
     assert utility.shape == (2, 7, n, a) and pairwise.shape == (2, 7, n, n, a, a)
@@ -40,6 +42,42 @@ def test_pair_tables_sit_at_their_partner_and_the_diagonal_is_zero():
         partners = [j for j in range(n) if j != k]
         for slot, j in enumerate(partners):
             assert torch.equal(pairwise[..., k, j, :, :], blocks[..., k, slot, :, :]), (k, j)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"share_params": False}, {"centralized": True}, {"depth": 1, "num_cells": 12}],
+)
+def test_joint_payoff_equals_the_tables_at_the_joint_action(options):
+    # Values and gradients of the selected-outputs path equal those of the full tables.
+    torch.manual_seed(0)
+    n, a = 5, 4
+    net = PairwiseQNet(6, a, n, **{"num_cells": 16, **options}).double()
+    obs = torch.randn(2, 3, n, 6, dtype=torch.float64)
+    action = torch.randint(a, (2, 3, n))
+    want = polymatrix_joint_payoff(*net(obs), action)
+    got = net.joint_payoff(obs, action)
+    assert got.shape == (2, 3, n)
+    assert torch.allclose(got, want, atol=1e-12), (got - want).abs().max()
+    weights = torch.randn(2, 3, n, dtype=torch.float64)  # a loss that weighs every output
+    params = list(net.parameters())
+    for g_got, g_want in zip(
+        torch.autograd.grad((got * weights).sum(), params),
+        torch.autograd.grad((want * weights).sum(), params),
+        strict=True,
+    ):
+        assert torch.allclose(g_got, g_want, atol=1e-12)
+
+
+def test_hidden_and_head_reproduce_the_shared_network_and_refuse_separate_ones():
+    torch.manual_seed(0)
+    mlp = AgentMLP(4, 7, n_agents=3, num_cells=[8, 5])
+    obs = torch.randn(6, 3, 4)
+    hidden, weight, bias = mlp.hidden_and_head(obs)
+    assert hidden.shape == (6, 3, 5) and weight.shape == (7, 5) and bias.shape == (7,)
+    assert torch.allclose(hidden @ weight.T + bias, mlp(obs), atol=1e-6)
+    with pytest.raises(ValueError, match="share_params=True"):
+        AgentMLP(4, 7, n_agents=3, share_params=False).hidden_and_head(obs)
 
 
 def test_gradients_reach_every_pair_output():
