@@ -4,7 +4,9 @@ Kinematic mode (torch forward kinematics on ``--device``) is compared with a bar
 Python loop calling ``mujoco.mj_kinematics`` on as many ``MjData``; dynamic mode (MuJoCo stepped
 by ``mujoco.rollout`` on ``physics_threads`` threads) with a bare single-threaded loop calling
 ``mujoco.mj_step(model, data, substeps)``. Nothing else runs in the baselines: ratio = env / bare
-(1.0 = the env costs nothing beyond the physics, above 1 = faster than the bare loop). Env and
+(1.0 = the env costs nothing beyond the physics, above 1 = faster than the bare loop). A timed
+env step is ``env.step(td)`` on a tensordict holding the observation and action only, as in a
+rollout (the ``"next"`` it returns is popped before the next call). Env and
 bare loop alternate three times and the medians are kept, so drifts of the machine's speed hit
 both. Writes ``benchmarks/results/env_throughput.json`` (with the load average before and after).
 
@@ -64,9 +66,16 @@ def _env_and_actions(num_envs: int, device: str, **kw):
     return env, td
 
 
+def _step(env: CooperativeCarryEnv, td) -> None:
+    """One ``env.step`` on ``td`` holding the observation and action only, as a rollout's or a
+    collector's step gets it: the ``"next"`` it returns is popped again (left in, the next call
+    would merge it in as a preset ``"next"``, a cost no rollout pays)."""
+    env.step(td).pop("next")
+
+
 def measure_kinematic(num_envs: int, device: str, datas: list | None, min_time: float) -> dict:
     env, td = _env_and_actions(num_envs, device)
-    fns = {"env": lambda: env.step(td)}
+    fns = {"env": lambda: _step(env, td)}
     if datas is not None:
         model, instances = env.model, datas[:num_envs]
 
@@ -107,7 +116,7 @@ def measure_dynamic(num_envs: int, threads: list[int], device: str, min_time: fl
         for data in datas:
             mujoco.mj_step(model, data, substeps)
 
-    fns = {"bare": bare, **{t: (lambda e=e, d=d: e.step(d)) for t, (e, d) in envs.items()}}
+    fns = {"bare": bare, **{t: (lambda e=e, d=d: _step(e, d)) for t, (e, d) in envs.items()}}
 
     def reset_all():  # keep the episodes alive and the arms in their workspace
         for env, _ in envs.values():

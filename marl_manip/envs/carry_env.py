@@ -147,10 +147,12 @@ class CooperativeCarryEnv(EnvBase):
         self._q = self.task.home_qpos.expand(num_envs, n, j).clone()
         self._command = self._q.clone()  # dynamic mode: the servos' reference joints
         self._qvel = torch.zeros_like(self._q)  # dynamic mode: the measured joint velocities
-        self._ee = self._fk(self._q)
+        # End effectors and targets [B, N, 3] are views of [N, 3, B] memory: the layout the
+        # forward kinematics writes in, and one layout for the ops that mix them.
+        self._ee = _arm_major(self._fk(self._q))
         # Placeholder targets until the first reset (drawn apart: set_seed(s) must match seed=s).
-        self._targets = self.task.sample_targets(
-            num_envs, torch.Generator(device=self._device).manual_seed(0)
+        self._targets = _arm_major(
+            self.task.sample_targets(num_envs, torch.Generator(device=self._device).manual_seed(0))
         )
         self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self._device)
         self._failed = torch.zeros(num_envs, dtype=torch.bool, device=self._device)
@@ -242,7 +244,7 @@ class CooperativeCarryEnv(EnvBase):
             self._q[ids] = q0
             self._ee[ids] = self._fk(q0)
         no = torch.zeros_like(mask)
-        return self._output(None, no, no, no)
+        return self._output(None, no, no)
 
     def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor:
         if tensordict is None:
@@ -268,31 +270,41 @@ class CooperativeCarryEnv(EnvBase):
         # The episode state is updated in place: EnvBase.__setattr__ is costly per step.
         actions = self._check_actions(tensordict.get(KEYS.action, None))
         if self.physics is None:
-            self._q.copy_(self.task.next_joints(self._q, actions, self._generator))
-        else:
-            # The servo reference integrates the increments (as a joint position controller does);
-            # the state is the measured joints.
-            self._command.copy_(self.task.next_joints(self._command, actions, self._generator))
-            failed = self.physics.step_servos(
-                self._command.view(self.batch_size[0], -1).cpu().numpy(),
-                self.config.substeps,
-                (~self._failed).cpu().numpy(),
-            )
-            self._failed.logical_or_(torch.from_numpy(failed).to(self._device))
-            q = torch.from_numpy(self.physics.joints()).to(self._device).view_as(self._q)
-            # A diverged instance keeps its last valid state and its episode is cut there
-            # (truncated): the learner neither gains nor loses by the divergence, and bootstraps
-            # from a finite state.
-            self._q.copy_(torch.where(self._failed[:, None, None], self._q, q))
-            if self.config.observation == "servo":
-                qvel = self._measured_velocities()
-                self._qvel.copy_(torch.where(self._failed[:, None, None], self._qvel, qvel))
-        self._ee.copy_(self._fk(self._q))
+            self.task.next_joints(self._q, actions, self._generator, out=self._q)
+            self._fk(self._q, out=self._ee)
+            self._steps.add_(1)
+            rewards, success = self.task.evaluate(self._ee, self._targets)
+            # No physics, no failure: the episode ends at success or at the horizon.
+            return self._output(rewards, success, self._steps >= self.config.horizon)
+        # The servo reference integrates the increments (as a joint position controller does); the
+        # state is the measured joints.
+        self.task.next_joints(self._command, actions, self._generator, out=self._command)
+        failed = self.physics.step_servos(
+            self._command.view(self.batch_size[0], -1).cpu().numpy(),
+            self.config.substeps,
+            (~self._failed).cpu().numpy(),
+        )
+        self._failed.logical_or_(torch.from_numpy(failed).to(self._device))
+        q = torch.from_numpy(self.physics.joints()).to(self._device).view_as(self._q)
+        # A diverged instance keeps its last valid state and its episode is cut there (truncated):
+        # the learner neither gains nor loses by the divergence, and bootstraps from a finite
+        # state.
+        self._q.copy_(torch.where(self._failed[:, None, None], self._q, q))
+        if self.config.observation == "servo":
+            qvel = self._measured_velocities()
+            self._qvel.copy_(torch.where(self._failed[:, None, None], self._qvel, qvel))
+        self._fk(self._q, out=self._ee)
         self._steps.add_(1)
         rewards, success = self.task.evaluate(self._ee, self._targets)
-        success = success & ~self._failed
         truncated = (self._steps >= self.config.horizon) | self._failed
-        return self._output(rewards, success, success, truncated)
+        return self._output(rewards, success & ~self._failed, truncated)
+
+    def _step_proc_data(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # _output writes every reward and done entry at its full shape and dtype: there is nothing
+        # to reshape or complete (EnvBase's version walks the specs for that at every step).
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict)
+        return next_tensordict
 
     def _measured_velocities(self) -> torch.Tensor:
         """The physics instances' joint velocities ``[B, N, J]`` float64 on the env's device."""
@@ -315,7 +327,7 @@ class CooperativeCarryEnv(EnvBase):
             raise ValueError(f"{KEYS.action} must be an integer tensor, got dtype {actions.dtype}")
         actions = actions.to(self._device, torch.int64)
         low, high = torch.aminmax(actions)
-        if low < 0 or high >= self.num_actions:
+        if low.item() < 0 or high.item() >= self.num_actions:
             bad = (actions < 0) | (actions >= self.num_actions)
             env, agent = (int(i) for i in torch.nonzero(bad)[0])
             raise ValueError(
@@ -324,24 +336,28 @@ class CooperativeCarryEnv(EnvBase):
             )
         return actions
 
-    def _output(self, rewards, success, terminated, truncated) -> TensorDictBase:
+    def _output(
+        self, rewards: torch.Tensor | None, success: torch.Tensor, truncated: torch.Tensor
+    ) -> TensorDictBase:
         """Assemble observation, reward and done entries from the current episode state
-        (``rewards [B, N]``, or ``None`` at reset: no reward, a zero system reward)."""
+        (``rewards [B, N]``, or ``None`` at reset: no reward, a zero system reward; ``success`` and
+        ``truncated`` ``bool [B]``; success terminates)."""
         b, n = self.batch_size[0], self.n_agents
         servo = {} if self.physics is None else {"command": self._command, "qvel": self._qvel}
-        state = self.task.state(self._q, self._ee, self._targets, **servo).to(torch.float32)
-        obs = torch.cat([state.unsqueeze(1).expand(b, n, -1), self._agent_onehot], -1)
-        terminated, truncated = terminated.unsqueeze(-1), truncated.unsqueeze(-1)
-        done = terminated | truncated
-
-        def per_agent(flag: torch.Tensor) -> torch.Tensor:
-            return flag.unsqueeze(1).expand(b, n, 1).clone()  # its own memory: writable per agent
-
+        state = self._q.new_empty((b, self.task.state_dim), dtype=torch.float32)
+        self.task.state(self._q, self._ee, self._targets, **servo, out=state)
+        obs = state.new_empty((b, n, state.shape[1] + n))
+        obs[..., : state.shape[1]] = state.unsqueeze(1)
+        obs[..., state.shape[1] :] = self._agent_onehot
+        # (done, terminated, truncated) in one tensor [3, B], and its own copy per agent [3, B, N]
+        # (writable per agent); each key gets its row as a view [B, 1] (or [B, N, 1]).
+        flags = torch.stack([success | truncated, success, truncated]).unsqueeze(-1)
+        per_agent = flags.expand(3, b, n).clone().unsqueeze(-1)
         group = {
             "observation": obs,
-            KEYS.done: per_agent(done),
-            KEYS.terminated: per_agent(terminated),
-            KEYS.truncated: per_agent(truncated),
+            KEYS.done: per_agent[0],
+            KEYS.terminated: per_agent[1],
+            KEYS.truncated: per_agent[2],
         }
         if rewards is None:
             system = torch.zeros(b, 1, device=self._device)
@@ -349,21 +365,20 @@ class CooperativeCarryEnv(EnvBase):
             group["reward"] = rewards.to(torch.float32).unsqueeze(-1)
             system = group["reward"].sum(1)
         # Every entry is built here, on the env's device, with the right shape: skip the checks.
-        out = TensorDict._new_unsafe(
+        return TensorDict._new_unsafe(
             {
                 KEYS.group: TensorDict._new_unsafe(group, batch_size=(b, n), device=self.device),
                 KEYS.state: state,
                 KEYS.system_reward: system,
                 KEYS.success: success.unsqueeze(-1),
                 KEYS.physics_failure: self._failed.unsqueeze(-1).clone(),
-                KEYS.done: done,
-                KEYS.terminated: terminated,
-                KEYS.truncated: truncated,
+                KEYS.done: flags[0],
+                KEYS.terminated: flags[1],
+                KEYS.truncated: flags[2],
             },
             batch_size=self.batch_size,
             device=self.device,
         )
-        return out
 
     # ------------------------------------------------------------------ episode state (resume)
     def get_episode_state(self) -> dict[str, torch.Tensor]:
@@ -417,12 +432,12 @@ class CooperativeCarryEnv(EnvBase):
     @property
     def end_effectors(self) -> torch.Tensor:
         """Current end-effector positions ``[B, N, 3]`` (float64 copy)."""
-        return self._ee.clone()
+        return self._ee.clone(memory_format=torch.contiguous_format)
 
     @property
     def targets(self) -> torch.Tensor:
         """Current target end-effector positions ``[B, N, 3]`` (float64 copy)."""
-        return self._targets.clone()
+        return self._targets.clone(memory_format=torch.contiguous_format)
 
     @property
     def joints(self) -> torch.Tensor:
@@ -485,6 +500,11 @@ class CooperativeCarryEnv(EnvBase):
         if self.physics is not None:
             self.physics.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+def _arm_major(points: torch.Tensor) -> torch.Tensor:
+    """A copy of ``points [B, N, 3]`` laid out as ``[N, 3, B]`` (``B`` innermost)."""
+    return points.permute(1, 2, 0).contiguous().permute(2, 0, 1)
 
 
 def _available_cores() -> int:

@@ -21,6 +21,7 @@ from dm_env import specs
 from marl_manip.checks import is_int
 from marl_manip.envs import rewards as rewards_lib
 from marl_manip.envs.action_sets import ACTION_SETS, increment_table
+from marl_manip.envs.noise import standard_normal
 from marl_manip.envs.robots import ARM_KINDS
 from marl_manip.envs.scene import DYNAMICS, CarryScene, build_carry_scene, minimal_rotation
 
@@ -278,7 +279,12 @@ class CooperativeCarry(composer.Task):
         return self._rigid_motion(trans, yaw, pitch)
 
     def next_joints(
-        self, q: torch.Tensor, actions: torch.Tensor, generator: torch.Generator
+        self,
+        q: torch.Tensor,
+        actions: torch.Tensor,
+        generator: torch.Generator,
+        *,
+        out: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The paper's dynamics ``q' = clip(q + Delta a * Delta t + eps, joint limits)``.
 
@@ -286,16 +292,17 @@ class CooperativeCarry(composer.Task):
             q: joints ``[B, N, J]`` float64.
             actions: action indices ``[B, N]`` int64 in ``[0, num_actions)`` (validated by the
                 caller).
-            generator: source of ``eps ~ N(0, noise_std^2)``.
+            generator: source of ``eps ~ N(0, noise_std^2)`` (``torch.randn``'s values).
+            out: ``[B, N, J]`` float64 to write the result into (``q`` itself is allowed);
+                default a new tensor.
 
         Returns:
-            ``[B, N, J]`` float64.
+            ``[B, N, J]`` float64 (``out`` when given).
         """
         cfg = self.config
-        q = q + self._moves[actions]
+        q = torch.add(q, torch.nn.functional.embedding(actions, self._moves), out=out)
         if cfg.noise_std > 0:
-            noise = torch.randn(q.shape, generator=generator, dtype=q.dtype, device=q.device)
-            q = q + cfg.noise_std * noise
+            q.add_(standard_normal(q.shape, generator).mul_(cfg.noise_std))
         return q.clamp_(self.joint_low, self.joint_high)
 
     def evaluate(
@@ -324,21 +331,31 @@ class CooperativeCarry(composer.Task):
         targets: torch.Tensor,
         command: torch.Tensor | None = None,
         qvel: torch.Tensor | None = None,
+        *,
+        out: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """The common state ``s = (q^1..q^N, p^1..p^N[, targets][, servo])``: ``[B, state_dim]``.
+        """The common state ``s = (q^1..q^N, p^1..p^N[, targets][, servo])``: ``[B, state_dim]``,
+        in ``q``'s dtype or written into ``out [B, state_dim]`` (any dtype: the parts are cast as
+        copied).
 
         With ``observation="servo"``, ``servo = (q_ref - q, qvel * dt)`` (each ``[B, N * J]``) from
         the servo references ``command [B, N, J]`` and joint velocities ``qvel [B, N, J]`` (rad/s);
         ``None`` (the kinematic model, which has no servo) counts as ``q_ref = q``, ``qvel = 0``.
         """
-        parts = [q.flatten(1), ee.flatten(1)]
+        parts = [q, ee]
         if self.config.target == "random":
-            parts.append(targets.flatten(1))
+            parts.append(targets)
         if self.config.observation == "servo":
-            lag = torch.zeros_like(q) if command is None else command - q
-            vel = torch.zeros_like(q) if qvel is None else qvel * self.config.dt
-            parts += [lag.flatten(1), vel.flatten(1)]
-        return torch.cat(parts, -1)
+            parts.append(torch.zeros_like(q) if command is None else command - q)
+            parts.append(torch.zeros_like(q) if qvel is None else qvel * self.config.dt)
+        if out is None:
+            out = q.new_empty((q.shape[0], self.state_dim))
+        start = 0
+        for part in parts:  # [B, N, J] or [B, N, 3], arm-major in s
+            width = part.shape[1] * part.shape[2]
+            out[:, start : start + width].view(part.shape).copy_(part)
+            start += width
+        return out
 
     def object_pose(self, ee: np.ndarray, out_pos: np.ndarray, out_quat: np.ndarray) -> None:
         """Object pose from the end effectors ``ee [N, 3]`` of one scene, written into

@@ -7,8 +7,10 @@ absorb the body offsets (``body_pos``, ``body_quat``), the joint's axis and anch
 (``jnt_axis``, ``jnt_pos``) and its reference ``qpos0``, exactly as ``mj_kinematics`` composes
 them; the site offset (``site_pos``) is the point the last link carries. The site position is
 then ``T_0(q_0) (T_1(q_1) (... (T_{L-1}(q_{L-1}) site)))``, evaluated from the tip: per link
-one batched ``[9, 3] @ [3, B]`` product per arm (``baddbmm``) and two fused multiply-adds. No
-per-instance Python, no NumPy: everything stays on the device the module was built on.
+one batched ``[9, 4] @ [4, B]`` product per arm (``bmm`` on the homogeneous point) and two fused
+multiply-adds, into scratch buffers kept per batch size; the sines and cosines of all joints come
+from one ``sin`` of ``(q, q + pi / 2)``. No per-instance Python, no NumPy: everything stays on the
+device the module was built on.
 
 Shapes: ``*B`` batch dims, ``N`` sites (arms), ``J`` joints per arm.
 """
@@ -88,8 +90,12 @@ class ForwardKinematics:
             for i, (c, column) in enumerate(links):
                 coeffs[pad + i, k], columns[pad + i, k] = c[:terms], column
             points[k] = point
-        # Link i maps a point v [3] of its child frame to u = (A v, S v, C v[, P v]) [3 * terms]:
-        # weights [L, N, 3 * terms, 3] and bias [L, N, 3 * terms, 1] (the homogeneous column).
+        # Link i maps a point v [3] of its child frame to u = (A v, S v, C v[, P v]) [3 * terms];
+        # with (1 - cos q) C = C - cos(q) C the link is A' v + sin(q) S v + cos(q) C' v [+ q P v],
+        # A' = A + C, C' = -C: one sine of (q, q + pi / 2) gives both trigonometric factors.
+        coeffs[:, :, 0] += coeffs[:, :, 2]
+        coeffs[:, :, 2] *= -1.0
+        # Link i: weights [L, N, 3 * terms, 4] on the homogeneous point (v, 1).
         stacked = coeffs[..., :3, :].reshape(length, n, 3 * terms, 4)
         tip = stacked[-1] @ points[..., None]  # the last link acts on the fixed site point
         self.device = torch.device("cpu") if device is None else torch.device(device)
@@ -98,19 +104,20 @@ class ForwardKinematics:
         def constant(array: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(array, dtype=dtype).to(self.device)
 
-        # Per link, split once here (indexing costs a dispatch per call): weights [N, 3 * terms, 3],
-        # bias [N, 3 * terms, 1]; the last link acts on the constant site point: its terms
-        # [N, 3, 1] each.
-        self._weights = list(constant(stacked[:-1, ..., :3]).unbind(0))
-        self._bias = list(constant(stacked[:-1, ..., 3:]).unbind(0))
+        # Per link, split once here (indexing costs a dispatch per call): weights [N, 3 * terms, 4];
+        # the last link acts on the constant site point: its terms [N, 3, 1] each.
+        self._weights = list(constant(stacked[:-1]).unbind(0))
         self._tip = constant(tip).split(3, dim=1)
         self._terms = terms
         self._columns = torch.as_tensor(columns).to(self.device)  # [L, N]: q[..., k, column]
         self._identity_columns = bool((columns == np.arange(length)[:, None]).all())
+        self._phase = constant(np.array([[0.0], [np.pi / 2]]))  # [2, 1]: sin(q + phase) = sin, cos
+        self._workspaces: dict[int, _Workspace] = {}
 
-    def __call__(self, q: torch.Tensor) -> torch.Tensor:
+    def __call__(self, q: torch.Tensor, *, out: torch.Tensor | None = None) -> torch.Tensor:
         """End-effector positions ``[*B, N, 3]`` at joints ``q [*B, N, J]`` (on this module's
-        device, in its dtype)."""
+        device, in its dtype); written into ``out [*B, N, 3]`` (any strides that view as
+        ``[-1, N, 3]``) and returned when given."""
         if q.shape[-2:] != (self.n_sites, self.num_joints):
             raise ValueError(
                 f"q must have shape [*B, {self.n_sites}, {self.num_joints}] (arms, joints), "
@@ -118,22 +125,65 @@ class ForwardKinematics:
             )
         batch = q.shape[:-2]
         q = q.to(self.device, self.dtype).reshape(-1, self.n_sites, self.num_joints)
+        work = self._workspace(q.shape[0])
         q = q.permute(2, 1, 0)  # [J, N, M]
         if not self._identity_columns:
             q = torch.gather(q, 0, self._columns[..., None].expand(-1, -1, q.shape[-1]))
         q = q.unsqueeze(-2)  # [L, N, 1, M]
+        torch.add(q, self._phase, out=work.trig)
+        work.trig.sin_()
+        if out is None:
+            target = work.v.new_empty(work.v.shape)  # [N, 3, M]
+        else:
+            if out.shape != (*batch, self.n_sites, 3):
+                raise ValueError(
+                    f"out must have shape {[*batch, self.n_sites, 3]}, got {list(out.shape)}"
+                )
+            target = out.view(-1, self.n_sites, 3).permute(1, 2, 0)  # [N, 3, M]
         angles = q.unbind(0) if self._terms == 4 else ()
-        sin, omc = q.sin().unbind(0), (1.0 - q.cos()).unbind(0)
-        # Tip first: v = A v + sin S v + (1 - cos) C v [+ q P v], three rows per term.
-        terms, last, v = self._tip, len(sin) - 1, None
+        # Tip first: v = A' v + sin S v + cos C' v [+ q P v], three rows per term.
+        terms, last = self._tip, len(work.sin) - 1
         for link in range(last, -1, -1):
-            if link < last:  # u = (A v, S v, C v[, P v]) [N, 3 * terms, M]
-                terms = torch.baddbmm(self._bias[link], self._weights[link], v).split(3, dim=1)
-            v = torch.addcmul(terms[0], sin[link], terms[1])
-            v.addcmul_(omc[link], terms[2])
+            if link < last:  # u = (A' v, S v, C' v[, P v]) [N, 3 * terms, M]
+                torch.bmm(self._weights[link], work.point, out=work.u)
+                terms = work.terms
+            v = target if link == 0 else work.v
+            torch.addcmul(terms[0], work.sin[link], terms[1], out=v)
+            v.addcmul_(work.cos[link], terms[2])
             if angles:
                 v.addcmul_(angles[link], terms[3])
-        return v.permute(2, 0, 1).reshape(*batch, self.n_sites, 3)
+        if out is None:
+            return target.permute(2, 0, 1).reshape(*batch, self.n_sites, 3)
+        return out
+
+    def _workspace(self, m: int) -> _Workspace:
+        """Scratch buffers for ``m`` chains per arm (kept for the few batch sizes last used)."""
+        work = self._workspaces.get(m)
+        if work is None:
+            if len(self._workspaces) >= _WORKSPACES:
+                del self._workspaces[next(iter(self._workspaces))]
+            work = _Workspace(len(self._columns), self.n_sites, self._terms, m, self._phase)
+            self._workspaces[m] = work
+        return work
+
+
+_WORKSPACES = 4  # batch sizes whose scratch buffers stay allocated (the env's, a reset's, ...)
+
+
+class _Workspace:
+    """Buffers of one batch size ``M``: ``trig [L, N, 2, M]`` (sin and cos of every link's angle),
+    ``u [N, 3 * terms, M]`` (a link's terms), ``point [N, 4, M]`` (the homogeneous point carried to
+    the root; ``v [N, 3, M]`` its coordinates), and their per-link views (slicing costs a dispatch
+    per call)."""
+
+    def __init__(self, length: int, n: int, terms: int, m: int, like: torch.Tensor) -> None:
+        self.trig = like.new_empty((length, n, 2, m))
+        self.u = like.new_empty((n, 3 * terms, m))
+        self.point = like.new_ones((n, 4, m))
+        self.v = self.point[:, :3]
+        self.terms = self.u.split(3, dim=1)
+        self.sin = [self.trig[link, :, 0:1] for link in range(length)]  # [N, 1, M] each
+        self.cos = [self.trig[link, :, 1:2] for link in range(length)]
 
 
 def _chain_links(model: mujoco.MjModel, site: int, arm_qpos_adr: np.ndarray) -> tuple:

@@ -67,14 +67,31 @@ def l1_distance(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         >>> l1_distance(torch.tensor([1.0, 2.0, 3.0]), torch.tensor([0.0, 0.0, 0.0]))
         tensor(6.)
     """
-    return (p - q).abs().sum(-1)
+    return _sum_last((p - q).abs())
+
+
+def _sum_last(x: torch.Tensor) -> torch.Tensor:
+    """``x.sum(-1)``; a short last dim (coordinates) is added up slice by slice: torch's reduction
+    over 3 entries costs ~10x more than two elementwise adds at 4,096 rows (one thread)."""
+    if x.shape[-1] > _UNROLL:
+        return x.sum(-1)
+    parts = x.unbind(-1)
+    if len(parts) < 2:
+        return x.sum(-1)
+    total = parts[0] + parts[1]
+    for part in parts[2:]:
+        total += part
+    return total
+
+
+_UNROLL = 4  # longest last dim _sum_last adds up slice by slice
 
 
 def _angle_between(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     # atan2(|u x v|, u.v) is accurate near 0 and pi, where arccos of a normalised dot product
     # is not, and is 0 (not NaN) when either vector is zero.
     cross = torch.linalg.vector_norm(torch.linalg.cross(u, v, dim=-1), dim=-1)
-    return torch.atan2(cross, (u * v).sum(-1))
+    return torch.atan2(cross, _sum_last(u * v))
 
 
 def posture_angle(

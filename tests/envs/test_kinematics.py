@@ -129,6 +129,22 @@ def test_any_leading_batch_shape():
     assert torch.equal(fk(q[0]), flat[0]), "an unbatched q [N, J] must work too"
 
 
+def test_writes_into_out_of_any_layout():
+    model, sites, qpos_adr, joint_range = carry_scene("sawyer")
+    fk = ForwardKinematics(model, sites, qpos_adr)
+    for batch in (5, 64):  # two batch sizes: each keeps its own scratch buffers
+        q = random_joints(joint_range, batch=batch, seed=batch)
+        expected = torch.from_numpy(mujoco_sites(model, sites, qpos_adr, q.numpy()))
+        contiguous = torch.empty(batch, 2, 3, dtype=torch.float64)
+        arm_major = torch.empty(2, 3, batch, dtype=torch.float64).permute(2, 0, 1)
+        for out in (contiguous, arm_major):
+            assert fk(q, out=out) is out
+            err = (out - expected).abs().max()
+            assert err < ATOL, f"out of strides {out.stride()}: {err:.2e} m off mj_kinematics"
+    with pytest.raises(ValueError, match=r"out must have shape \[5, 2, 3\], got \[5, 2, 4\]"):
+        fk(q[:5], out=torch.empty(5, 2, 4, dtype=torch.float64))
+
+
 def test_float32_close_to_float64():
     model, sites, qpos_adr, joint_range = carry_scene("sawyer")
     q = random_joints(joint_range, batch=50)
