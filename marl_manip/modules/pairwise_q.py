@@ -91,17 +91,23 @@ class PairwiseQNet(nn.Module):
         """``obs [*B, N, obs_dim]`` -> ``(utility [*B, N, A], pairwise [*B, N, N, A, A])``."""
         check_observation(observation, self.n_agents)
         n, a = self.n_agents, self.n_actions
-        out = self.mlp(observation)  # [*B, N, A + (N-1) A^2]
-        utility = out[..., :a]
-        lead = out.shape[:-2]
+        if self.mlp.mlp.share_params:
+            # The utility and the pair outputs as two products, so that the pair block comes out
+            # contiguous ([*B, N, (N-1) A^2]) and is copied once, into the tables.
+            hidden, weight, bias = self.mlp.hidden_and_head(observation)
+            utility = torch.nn.functional.linear(hidden, weight[:a], bias[:a])
+            pairs = torch.nn.functional.linear(hidden, weight[a:], bias[a:])
+        else:
+            out = self.mlp(observation)  # [*B, N, A + (N-1) A^2]
+            utility, pairs = out[..., :a], out[..., a:]
+        lead = utility.shape[:-2]
         # Row by row, the N*N blocks are [0, N pair blocks, 0, N pair blocks, ..., 0]: the
-        # diagonal blocks sit every N + 1, and the pair blocks (partners in increasing order)
-        # fill the gaps in order. Two concatenations instead of a scatter into zeros.
-        chunks = out[..., a:].reshape(*lead, n - 1, n, a, a)
-        flat = torch.cat([chunks.new_zeros(*lead, n - 1, 1, a, a), chunks], -3)
-        flat = flat.reshape(*lead, (n - 1) * (n + 1), a, a)
-        pairwise = torch.cat([flat, flat.new_zeros(*lead, 1, a, a)], -3)
-        return utility, pairwise.reshape(*lead, n, n, a, a)
+        # diagonal blocks sit every N + 1 and the pair blocks (partners in increasing order)
+        # fill the gaps in order, so one strided copy into zeros places them all.
+        flat = pairs.new_zeros(*lead, n * n, a, a)
+        body = flat[..., : (n - 1) * (n + 1), :, :].view(*lead, n - 1, n + 1, a, a)
+        body[..., 1:, :, :] = pairs.reshape(*lead, n - 1, n, a, a)
+        return utility, flat.view(*lead, n, n, a, a)
 
     def joint_payoff(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Each agent's :math:`Q^k(s, a)` ``[*B, N]`` at the joint action ``action int64 [*B, N]``.

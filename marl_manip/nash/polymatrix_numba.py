@@ -275,10 +275,11 @@ def _fictitious_play(u, pt, scale, uniform, tol, max_iter, cur, best, vec, targe
         # Each empirical mixture moves towards its best response; the vectors are affine in them.
         if t == 1:
             _pure_vectors(u, pt, br, target)
+        step = 1.0 / (t + 1)  # one division per iteration, not per entry
         for k in range(n):
             for x in range(a):
-                vec[k, x] += (target[k, x] - vec[k, x]) / (t + 1)
-                cur[k, x] += ((1.0 if x == br[k] else 0.0) - cur[k, x]) / (t + 1)
+                vec[k, x] += (target[k, x] - vec[k, x]) * step
+                cur[k, x] += ((1.0 if x == br[k] else 0.0) - cur[k, x]) * step
     return best_gap, spent
 
 

@@ -34,14 +34,15 @@ def test_pair_tables_sit_at_their_partner_and_the_diagonal_is_zero(share_params)
     obs = torch.randn(2, 7, n, 5)
     utility, pairwise = net(obs)
     assert utility.shape == (2, 7, n, a) and pairwise.shape == (2, 7, n, n, a, a)
-    raw = net.mlp(obs)
-    assert torch.equal(utility, raw[..., :a])
+    raw = net.mlp(obs)  # shared params compute the two output blocks as separate products
+    assert torch.allclose(utility, raw[..., :a], atol=1e-6)
     blocks = raw[..., a:].unflatten(-1, (n - 1, a, a))
     for k in range(n):
         assert (pairwise[..., k, k, :, :] == 0).all(), f"self-pair of agent {k}"
         partners = [j for j in range(n) if j != k]
         for slot, j in enumerate(partners):
-            assert torch.equal(pairwise[..., k, j, :, :], blocks[..., k, slot, :, :]), (k, j)
+            block = blocks[..., k, slot, :, :]
+            assert torch.allclose(pairwise[..., k, j, :, :], block, atol=1e-6), (k, j)
 
 
 @pytest.mark.parametrize(
