@@ -2,6 +2,7 @@
 
     python benchmarks/scaling.py [--arms 2 3 4 6] [--algos da_rl gt_rl:full gt_rl:pairwise vdn qmix]
         [--seeds 0 1 2] [--episodes 5000] [--train] [--runs runs/scaling] [--quick] [--out-dir DIR]
+        [--name scaling]
 
 Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/results``) by
 ``write_results``:
@@ -9,8 +10,14 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
 - **Learner cost**, measured here for every (algo, N) cell: each learner is built on N Sawyers
   (kinematic, default task), fed the same ``--batch`` transitions of that task, and timed for
   ``--updates`` updates (forward, backward, Adam), the algorithms interleaved update by update so
-  that a machine whose load drifts slows all of them alike. ``learner_ms`` is the median,
-  ``learner_ratio_vs_da_rl`` its ratio to DA-RL's median at the same N in the same process.
+  that a machine whose load drifts slows all of them alike. ``learner_ms`` is the median wall
+  time, ``learner_ratio_vs_da_rl`` its ratio to DA-RL's median at the same N in the same process;
+  ``learner_cpu_ms`` and ``learner_cpu_ratio_vs_da_rl`` the same for the process's CPU time
+  (``time.thread_time``; torch runs on one thread here). On a loaded machine the wall times also
+  hold the waits for a core, which are about the same for every update and compress the wall
+  ratios towards 1; the CPU ratios do not have that bias. ``--name`` names the results file
+  (default ``scaling``; e.g. ``learner_cost`` for a cost-only run that leaves ``scaling.json``
+  alone).
   GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused where
   that exceeds ``MAX_JOINT_ACTIONS``, the refusal recorded) and ``gt_rl:pairwise``
   (``algo.joint_q=pairwise``).
@@ -87,26 +94,32 @@ def learner_costs(algos: list[str], n: int, batch_size: int, updates: int) -> di
         rows[algo] = {
             "parameters": int(sum(p.numel() for p in alg.loss.parameters())),
             "times_ms": [],
+            "cpu_times_ms": [],
         }
     env.close()
     for i in range(updates + 1):  # the first round warms up and is not kept
         for algo, (loss, optimizer) in learners.items():
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.thread_time()
             out = loss(batch.clone())
             optimizer.zero_grad()
             out["loss"].backward()
             optimizer.step()
             if i:
                 rows[algo]["times_ms"].append(1e3 * (time.perf_counter() - start))
+                rows[algo]["cpu_times_ms"].append(1e3 * (time.thread_time() - cpu_start))
             if ("nash", "converged_frac") in out.keys(True, True):
                 rows[algo]["nash_converged_frac"] = float(out["nash", "converged_frac"])
                 rows[algo]["nash_pure_frac"] = float(out["nash", "pure_frac"])
     for algo in learners:
-        rows[algo]["learner_ms"] = float(np.median(rows[algo]["times_ms"]))
-    base = rows.get("da_rl", {}).get("learner_ms")
+        rows[algo]["learner_ms"] = float(np.median(rows[algo].pop("times_ms")))
+        rows[algo]["learner_cpu_ms"] = float(np.median(rows[algo].pop("cpu_times_ms")))
+    base = rows.get("da_rl", {})
     for algo in learners:
         if base:
-            rows[algo]["learner_ratio_vs_da_rl"] = rows[algo]["learner_ms"] / base
+            rows[algo]["learner_ratio_vs_da_rl"] = rows[algo]["learner_ms"] / base["learner_ms"]
+            rows[algo]["learner_cpu_ratio_vs_da_rl"] = (
+                rows[algo]["learner_cpu_ms"] / base["learner_cpu_ms"]
+            )
     return rows
 
 
@@ -163,6 +176,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--updates", type=int, help="timed updates (default 20; quick 3)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out-dir", default=None)
+    parser.add_argument("--name", default="scaling", help="results file name (without .json)")
     parser.add_argument("--no-plot", action="store_true")
     parser.add_argument("--table", metavar="RESULTS", help="print the table of a results file")
     args = parser.parse_args(argv)
@@ -182,7 +196,6 @@ def main(argv: list[str] | None = None) -> Path:
         for algo in algos:
             for seed in args.seeds:
                 row = {"algo": algo, "n_agents": n, "seed": seed, **costs[algo]}
-                row.pop("times_ms", None)
                 target = runs / f"{cell_name(algo, n)}_s{seed}_e{args.episodes}"
                 run_dir = find_run(runs, algo, n, seed)
                 if args.train and "refused" not in row and not (target / "summary.json").exists():
@@ -196,7 +209,7 @@ def main(argv: list[str] | None = None) -> Path:
                 rows.append(row)
                 print(json.dumps(row), flush=True)
     path = write_results(
-        "scaling",
+        args.name,
         rows,
         out_dir=args.out_dir,
         settings={"batch": batch, "updates": updates, "arms": arms, "algos": algos},
@@ -211,18 +224,20 @@ def main(argv: list[str] | None = None) -> Path:
 def markdown_table(rows: list[dict]) -> str:
     """The BENCHMARKS.md table of a results file's rows (one line per cell and seed)."""
     lines = [
-        "| algo | arms | seed | learner ms / update | × DA-RL | params | episodes | final success "
-        "| episodes to 80% / 90% | peak RSS MB |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| algo | arms | seed | learner ms / update | × DA-RL | CPU ms / update | × DA-RL (CPU) "
+        "| params | episodes | final success | episodes to 80% / 90% | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "refused" in r:
-            cost = f"refused: {r['refused'][:60]}… | – | –"
+            cost = f"refused: {r['refused'][:60]}… | – | – | – | –"
         else:
-            ratio = r.get("learner_ratio_vs_da_rl")
+            ratio, cpu_ratio = r.get("learner_ratio_vs_da_rl"), r.get("learner_cpu_ratio_vs_da_rl")
+            cpu = r.get("learner_cpu_ms")  # absent from files written before the CPU column
             cost = (
                 f"{r['learner_ms']:.1f} | {'–' if ratio is None else f'{ratio:.1f}'} "
-                f"| {r['parameters']:,}"
+                f"| {'–' if cpu is None else f'{cpu:.1f}'} "
+                f"| {'–' if cpu_ratio is None else f'{cpu_ratio:.1f}'} | {r['parameters']:,}"
             )
         if r.get("trained"):
             run = (

@@ -61,6 +61,10 @@ def test_learner_times_are_measured_and_ratios_follow_from_them(quick_results):
         assert base > 0 and rows["da_rl", n]["learner_ratio_vs_da_rl"] == 1.0
         pair = rows["gt_rl:pairwise", n]
         assert pair["learner_ratio_vs_da_rl"] == pytest.approx(pair["learner_ms"] / base)
+        cpu = rows["da_rl", n]["learner_cpu_ms"]
+        assert cpu > 0 and pair["learner_cpu_ms"] > 0
+        assert pair["learner_cpu_ratio_vs_da_rl"] == pytest.approx(pair["learner_cpu_ms"] / cpu)
+        assert "times_ms" not in pair and "cpu_times_ms" not in pair
         assert 0.0 <= pair["nash_converged_frac"] <= 1.0
     assert "refused" in rows["gt_rl:full", 4] and "learner_ms" not in rows["gt_rl:full", 4]
     assert rows["gt_rl:full", 2]["parameters"] > rows["da_rl", 2]["parameters"]
