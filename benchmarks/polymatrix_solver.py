@@ -1,0 +1,159 @@
+"""solve_polymatrix on the learner's stage games: cost per call and how many games it verifies.
+
+Run::
+
+    python benchmarks/polymatrix_solver.py              # N = 4 and 6, 15 repeats per setting
+    python benchmarks/polymatrix_solver.py --quick      # N = 4, batch 32, 3 repeats (tests)
+
+Writes ``benchmarks/results/polymatrix_solver.json`` (``--out-dir``/``--name`` to change) through
+``results_io.write_results`` and prints the BENCHMARKS.md table rendered from it (:func:`render`;
+``--table FILE`` renders a file).
+
+The games: the ``--batch`` next-state stage games of the first learner batch that
+``benchmarks/scaling.py`` times, i.e. the GT-RL pairwise target network at initialisation (seed 0)
+on transitions of the N-Sawyer kinematic task under its own exploration policy, in float32 as the
+learner passes them. These are learner-like only at the start of learning (no trained network is
+used). Each setting solves that batch in one call, repeated ``--repeats`` times with the settings
+interleaved; ``cpu_ms`` is the median CPU time (``time.thread_time``, torch on one thread: load
+from other processes does not count), ``wall_ms`` the median wall time. ``pure_frac`` /
+``converged_frac``: verified pure equilibria / games whose returned profile passes the Nash-gap
+check (``NASH_TOL``); ``gap_mean``: the mean Nash gap in reward units. ``agree_with_torch``: share
+of games where the profile equals the torch backend's of the same setting (the numba search runs
+in float64 on the raw payoffs, torch in the input dtype on normalised ones, so float32 near-ties
+can resolve differently).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import read_results, write_results  # noqa: E402
+from scaling import cell_overrides  # noqa: E402
+
+from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
+from marl_manip.nash import solve_polymatrix  # noqa: E402
+from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
+from marl_manip.trainers.config import load_config  # noqa: E402
+
+#: (backend, random_starts, br_rounds, max_iter); the first two are the learner's setting
+#: (solver defaults, algo.polymatrix_max_iter = 100) on each backend.
+SETTINGS = (
+    ("torch", 4, 20, 100),
+    ("numba", 4, 20, 100),
+    ("numba", 4, 10, 100),
+    ("numba", 8, 10, 100),
+    ("numba", 16, 20, 100),
+    ("numba", 4, 20, 1000),
+)
+
+
+def learner_games(n: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(utility [batch, N, A], pairwise [batch, N, N, A, A])`` of the first learner batch."""
+    torch.manual_seed(0)
+    cfg = load_config(cell_overrides("gt_rl:pairwise", n, 0))
+    env = CooperativeCarryEnv(num_envs=batch, seed=0, **cfg.carry_kwargs())
+    alg = build_algorithm(cfg, env)
+    data = env.rollout(1, alg.policy, break_when_any_done=False)[:, 0]
+    env.close()
+    loss = alg.loss
+    with torch.no_grad():
+        return loss._payoffs(data["next"].clone(), loss.target_value_network_params)
+
+
+def measure(n: int, batch: int, repeats: int) -> list[dict]:
+    utility, pairwise = learner_games(n, batch)
+    calls = {}
+    for backend, starts, rounds, iters in SETTINGS:
+        calls[(backend, starts, rounds, iters)] = lambda b=backend, s=starts, r=rounds, i=iters: (
+            solve_polymatrix(utility, pairwise, backend=b, random_starts=s, br_rounds=r, max_iter=i)
+        )
+    times = {key: ([], []) for key in calls}
+    solutions = {key: call() for key, call in calls.items()}  # also compiles the kernels
+    for _ in range(repeats):
+        for key, call in calls.items():
+            wall, cpu = time.perf_counter(), time.thread_time()
+            call()
+            times[key][0].append(1e3 * (time.perf_counter() - wall))
+            times[key][1].append(1e3 * (time.thread_time() - cpu))
+    rows = []
+    for key, sol in solutions.items():
+        backend, starts, rounds, iters = key
+        ref = solutions.get(("torch", starts, rounds, iters)) if backend != "torch" else None
+        row = {
+            "n_agents": n,
+            "batch": batch,
+            "backend": backend,
+            "random_starts": starts,
+            "br_rounds": rounds,
+            "max_iter": iters,
+            "wall_ms": statistics.median(times[key][0]),
+            "cpu_ms": statistics.median(times[key][1]),
+            "pure_frac": float(sol.pure.float().mean()),
+            "converged_frac": float(sol.converged.float().mean()),
+            "gap_mean": float(sol.nash_gap.double().mean()),
+        }
+        if ref is not None:
+            same = torch.isclose(sol.strategies, ref.strategies, atol=1e-5).all(-1).all(-1)
+            row["agree_with_torch"] = float(same.float().mean())
+        rows.append(row)
+    return rows
+
+
+def render(rows: list[dict]) -> str:
+    lines = [
+        "| arms | backend | random starts | BR rounds | FP iters | CPU ms / call | × numba "
+        "default | pure | converged | mean gap | same as torch |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        base = next(  # the learner's setting on the numba backend, at the same N
+            b["cpu_ms"] for b in rows if b["n_agents"] == r["n_agents"] and b["backend"] == "numba"
+        )
+        agree = r.get("agree_with_torch")
+        lines.append(
+            f"| {r['n_agents']} | {r['backend']} | {r['random_starts']} | {r['br_rounds']} "
+            f"| {r['max_iter']} | {r['cpu_ms']:.1f} | {r['cpu_ms'] / base:.2f} "
+            f"| {r['pure_frac']:.3f} | {r['converged_frac']:.3f} | {r['gap_mean']:.4f} "
+            f"| {'–' if agree is None else f'{agree:.3f}'} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--arms", type=int, nargs="+")
+    parser.add_argument("--batch", type=int)
+    parser.add_argument("--repeats", type=int)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out-dir", default=None)
+    parser.add_argument("--name", default="polymatrix_solver")
+    parser.add_argument("--table", metavar="RESULTS", help="print the table of a results file")
+    args = parser.parse_args(argv)
+    if args.table:
+        print(render(read_results(args.table)["results"]))
+        return Path(args.table)
+    arms = args.arms or ([4] if args.quick else [4, 6])
+    batch = args.batch or (32 if args.quick else 256)
+    repeats = args.repeats or (3 if args.quick else 15)
+    torch.set_num_threads(1)
+    rows = [row for n in arms for row in measure(n, batch, repeats)]
+    path = write_results(
+        args.name,
+        rows,
+        out_dir=args.out_dir,
+        settings={"arms": arms, "batch": batch, "repeats": repeats, "torch_threads": 1},
+    )
+    print(render(rows))
+    print(f"wrote {path}")
+    return path
+
+
+if __name__ == "__main__":
+    main()
