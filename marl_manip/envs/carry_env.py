@@ -349,10 +349,11 @@ class CooperativeCarryEnv(EnvBase):
         obs = state.new_empty((b, n, state.shape[1] + n))
         obs[..., : state.shape[1]] = state.unsqueeze(1)
         obs[..., state.shape[1] :] = self._agent_onehot
-        # (done, terminated, truncated) in one tensor [3, B], and its own copy per agent [3, B, N]
-        # (writable per agent); each key gets its row as a view [B, 1] (or [B, N, 1]).
-        flags = torch.stack([success | truncated, success, truncated]).unsqueeze(-1)
-        per_agent = flags.expand(3, b, n).clone().unsqueeze(-1)
+        # (done, terminated, truncated, physics failure) in one tensor [4, B], the first three
+        # copied per agent [3, B, N] (writable per agent); each key gets its row as a view [B, 1]
+        # (or [B, N, 1]); success is the terminated row.
+        flags = torch.stack([success | truncated, success, truncated, self._failed]).unsqueeze(-1)
+        per_agent = flags[:3].expand(3, b, n).clone().unsqueeze(-1)
         group = {
             "observation": obs,
             KEYS.done: per_agent[0],
@@ -370,8 +371,8 @@ class CooperativeCarryEnv(EnvBase):
                 KEYS.group: TensorDict._new_unsafe(group, batch_size=(b, n), device=self.device),
                 KEYS.state: state,
                 KEYS.system_reward: system,
-                KEYS.success: success.unsqueeze(-1),
-                KEYS.physics_failure: self._failed.unsqueeze(-1).clone(),
+                KEYS.success: flags[1],
+                KEYS.physics_failure: flags[3],
                 KEYS.done: flags[0],
                 KEYS.terminated: flags[1],
                 KEYS.truncated: flags[2],

@@ -144,10 +144,8 @@ def object_rotation_angle(points: torch.Tensor, target: torch.Tensor) -> torch.T
         )
     if points.shape[-2] < 2:
         raise ValueError(f"need at least 2 grasp points, got shape {tuple(points.shape)}")
-    if points.shape[-2] == 2:
-        return posture_angle(
-            points[..., 0, :], points[..., 1, :], target[..., 0, :], target[..., 1, :]
-        )
+    if points.shape[-2] == 2:  # posture_angle, as p^2 - p^1 against its target: the same angle
+        return _angle_between(points.diff(dim=-2).squeeze(-2), target.diff(dim=-2).squeeze(-2))
     rot = _kabsch_rotation(points, target)
     trace = rot.diagonal(dim1=-2, dim2=-1).sum(-1)
     # (trace - 1) / 2 is cos(angle); clamp float residue outside [-1, 1] instead of returning NaN.
