@@ -27,11 +27,12 @@ Every returned profile goes through :func:`~marl_manip.nash.polymatrix_game.veri
 phase's own bookkeeping.
 
 Backends (``backend=``): ``"torch"`` runs the three phases as batched tensor ops (CPU or CUDA);
-``"numba"`` (the default for CPU tensors, ``"auto"``) runs phases 2-3 as one compiled pass per game
-with incremental payoff vectors (``O(N A)`` per best-response move, ``O(N^2 A)`` per
-fictitious-play iteration) and verifies with the compiled twin of ``verify_profiles``
-(:mod:`marl_manip.nash.polymatrix_numba`, which says what it does differently); phase 1 is torch
-on both. ``benchmarks/scaling.py`` measures the learner update it serves.
+``"numba"`` (the default for CPU tensors, ``"auto"``) runs the three phases as one compiled pass
+per game with incremental payoff vectors (``O(N A)`` per best-response move, ``O(N^2 A)`` per
+fictitious-play iteration, one payoff vector per player and profile of the others when
+enumerating) and verifies with the compiled twin of ``verify_profiles``
+(:mod:`marl_manip.nash.polymatrix_numba`, which says what it does differently).
+``benchmarks/polymatrix_solver.py`` and ``benchmarks/scaling.py`` measure it.
 """
 
 from __future__ import annotations
@@ -235,11 +236,9 @@ def solve_polymatrix(
             ``POLYMATRIX_ENUMERATE_MAX = 4096``.
         random_starts: random starts of best-response dynamics, ``POLYMATRIX_RANDOM_STARTS = 4``.
         br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 20``.
-        backend: where phases 2-3 (best-response dynamics, fictitious play) run: ``"torch"``
-            (batched tensor ops, CPU or CUDA), ``"numba"`` (CPU only, one compiled pass per game
-            with incremental payoff vectors, :mod:`marl_manip.nash.polymatrix_numba`) or
-            ``"auto"`` (numba for CPU tensors where it is installed, torch otherwise). Phase 1
-            (exact enumeration) and the verification are torch on both.
+        backend: ``"torch"`` (batched tensor ops, CPU or CUDA), ``"numba"`` (CPU only, one
+            compiled pass per game, :mod:`marl_manip.nash.polymatrix_numba`) or ``"auto"``
+            (numba for CPU tensors where it is installed, torch otherwise).
 
     Returns:
         :class:`~marl_manip.nash.PolymatrixSolution` (``strategies [*B, N, A]``,
@@ -275,18 +274,19 @@ def solve_polymatrix(
     # games); the returned profile is verified in float64 from the payoffs.
     raw_u = utility.detach().reshape(g, n, a)
     exhaustive = a**n <= enumerate_max
-    if backend == "numba" and not exhaustive:
+    if backend == "numba":
         # The kernel ignores the diagonal blocks and normalises by the ranges itself.
         raw_p = pairwise.detach().reshape(g, n, n, a, a)
         strategies, found, num_iter = polymatrix_search_numba(
             raw_u,
             raw_p,
-            _random_starts(g, n, a, random_starts, utility.device),
+            _random_starts(g, n, a, 0 if exhaustive else random_starts, utility.device),
             selection=selection,
             tie_tol=tie_tol,
             tol=tol,
             br_rounds=br_rounds,
             max_iter=max_iter,
+            exhaustive=exhaustive,
         )
         values, gap, converged = verify_profiles_numba(raw_u, raw_p, strategies, tol)
         return _solution(

@@ -1,29 +1,35 @@
-"""CPU backend of :func:`~marl_manip.nash.solve_polymatrix`'s search: one compiled pass per game.
+"""CPU backend of :func:`~marl_manip.nash.solve_polymatrix`: one compiled pass per game.
 
-:func:`polymatrix_search_numba` runs phases 2 and 3 of the torch search
-(:mod:`marl_manip.nash.polymatrix`: best-response dynamics from the same starts, then fictitious
-play on the games without a pure equilibrium) with the same rules: the same start profiles (the
-random ones are drawn by the caller with the torch generator), players best-responding in turn and
-keeping their action within ``tie_tol`` of the best, a game stopping after the first round in which
-some start did not move, the same selection among the settled starts, the same fictitious-play
-update and best-iterate rule. What differs:
+:func:`polymatrix_search_numba` runs the three phases of the torch search
+(:mod:`marl_manip.nash.polymatrix`: exact pure enumeration where ``A^N <= enumerate_max``, else
+best-response dynamics from the same starts; then fictitious play on the games without a pure
+equilibrium) with the same rules: the same regrets and selection over the enumerated joint actions
+(row-major order), the same start profiles (the random ones are drawn by the caller with the torch
+generator), players best-responding in turn and keeping their action within ``tie_tol`` of the
+best, a game stopping after the first round in which some start did not move, the same selection
+among the settled starts, the same fictitious-play update and best-iterate rule. What differs:
 
 - **Incremental payoff vectors.** A start keeps every player's payoff vector
   ``v_k = u_k + sum_j f^{kj}[:, b_j]``; when player ``j`` switches from ``b`` to ``b'`` each other
   player's vector changes by ``f^{kj}[:, b'] - f^{kj}[:, b]``: ``O(N A)`` per move instead of the
   torch path's ``O(N^2 A^2)`` matmul per player. Fictitious play keeps ``v`` of the empirical
   mixtures, which is affine in them: ``v <- (1 - 1/(t+1)) v + (u + sum_j f^{kj}[:, br_j])/(t+1)``,
-  ``O(N^2 A)`` per iteration instead of ``O(N^2 A^2)``. The selection and the returned regrets are
-  recomputed from the payoffs, not from the running vectors.
+  ``O(N^2 A)`` per iteration instead of ``O(N^2 A^2)``. Enumeration computes one vector per player
+  and profile of the others, which gives that player's payoff and regret at ``A`` joint actions at
+  once (the torch path builds the ``N * A^N`` normal form). Starts whose end-of-round profile
+  repeats are cycling and are no longer iterated (their last-round profile is read back from the
+  cycle). The selection and the returned regrets are recomputed from the payoffs, not from the
+  running vectors.
 - **Float64 and per game.** The search reads float32 or float64 payoffs and computes in float64 on
   the raw payoffs (the torch path searches the normalised payoffs in the input dtype; tolerances are
   the same relative ones, ``tie_tol`` and ``tol`` times each player's payoff range). Each game stops
   on its own: fictitious play ends once that game's best iterate has a relative gap ``<= tol``
   (the torch path iterates until all games of the batch have).
 
-The returned profiles are not trusted: :func:`~marl_manip.nash.solve_polymatrix` verifies them from
-the payoffs with :func:`~marl_manip.nash.polymatrix_game.verify_profiles`, as it does the torch
-path's. Large calls spread games over numba threads with the bimatrix kernels' policy
+The returned profiles are not trusted: :func:`~marl_manip.nash.solve_polymatrix` verifies them with
+:func:`verify_profiles_numba`, a separate pass that recomputes, from the payoffs and the profile
+alone, what :func:`~marl_manip.nash.polymatrix_game.verify_profiles` computes (tested against it).
+Large calls spread games over numba threads with the bimatrix kernels' policy
 (:func:`~marl_manip.nash.numba_backend.launch_threads`).
 """
 
@@ -240,6 +246,90 @@ def _select_start(u, pt, scale, tie_tol, code, profiles, vec):
 
 
 @njit(cache=True)
+def _pure_search(
+    u,
+    pt,
+    scale,
+    uniform,
+    optimistic,
+    random_starts,
+    tie_tol,
+    code,
+    max_rounds,
+    profiles,
+    vecs,
+    history,
+    period,
+):
+    """Phase 2 on one game: best-response dynamics from the best responses to the uniform profile,
+    the optimistic actions and ``random_starts [R, N]`` (into ``profiles [R + 2, N]``), then the
+    selection. Returns ``(start index, found, least regret, rounds)``."""
+    n = u.shape[0]
+    for k in range(n):
+        profiles[0, k] = _argmax(uniform[k])
+        profiles[1, k] = _argmax(optimistic[k])
+    profiles[2:] = random_starts
+    for s in range(profiles.shape[0]):
+        _pure_vectors(u, pt, profiles[s], vecs[s])
+    rounds = _best_response_rounds(pt, scale, tie_tol, max_rounds, profiles, vecs, history, period)
+    index, ok, regret = _select_start(u, pt, scale, tie_tol, code, profiles, optimistic)
+    return index, ok, regret, rounds
+
+
+@njit(cache=True)
+def _enumerate_pure(u, pt, scale, tie_tol, code, regret, score, digits, vec):
+    """Phase 1 of the torch search (exact pure enumeration) on one game: every joint action's
+    largest relative regret into ``regret [A^N]`` and its selection score into ``score [A^N]``
+    (row-major joint order, player 0 most significant), then ``(index, found, least regret)`` as
+    :func:`_select_start` picks them. ``digits int64[N]``, ``vec [A]``: workspaces.
+
+    For each player ``k`` and each profile of the others (an odometer over their digits), the
+    payoff vector ``u_k + sum_j f^{kj}[:, b_j]`` gives ``k``'s payoff and regret at all ``A``
+    joint actions that extend that profile: ``O(N^2 A^N)`` per game.
+    """
+    n, a = u.shape
+    joint = regret.shape[0]
+    regret[:] = 0.0
+    score[:] = 0.0
+    for k in range(n):
+        stride = a ** (n - 1 - k)
+        digits[:] = 0
+        for _ in range(joint // a):
+            base = 0
+            for x in range(a):
+                vec[x] = u[k, x]
+            for j in range(n):
+                if j != k:
+                    base += digits[j] * a ** (n - 1 - j)
+                    col = pt[k, j, digits[j]]
+                    for x in range(a):
+                        vec[x] += col[x]
+            top = vec[_argmax(vec)]
+            for x in range(a):
+                at = base + x * stride
+                regret[at] = max(regret[at], (top - vec[x]) / scale[k])
+                if code == 0 or code == k + 2:
+                    score[at] += vec[x]
+            for j in range(n - 1, -1, -1):  # next profile of the others
+                if j == k:
+                    continue
+                digits[j] += 1
+                if digits[j] < a:
+                    break
+                digits[j] = 0
+    pick = -1
+    least = 0
+    for i in range(joint):
+        if regret[i] < regret[least]:
+            least = i
+        if regret[i] <= tie_tol and (pick < 0 or score[i] > score[pick]):
+            pick = i
+    if pick >= 0:
+        return pick, True, 0.0
+    return least, False, regret[least]
+
+
+@njit(cache=True)
 def _fictitious_play(u, pt, scale, uniform, tol, max_iter, cur, best, vec, target, br):
     """Simultaneous fictitious play from the uniform profile (payoff vectors ``uniform [N, A]``);
     the best iterate goes to ``best [N, A]``. Returns ``(relative gap, iteration)`` of it.
@@ -287,6 +377,7 @@ def _search_batch_impl(
     utility,
     pairwise,
     random_starts,
+    exhaustive,
     code,
     tie_tol,
     tol,
@@ -297,13 +388,18 @@ def _search_batch_impl(
     found,
     num_iter,
 ):
-    """Search games ``utility [G, N, A]``, ``pairwise [G, N, N, A, A]`` from ``random_starts
-    int64[G, R, N]``; writes ``strategies [G, N, A]`` (float64), ``found bool[G]`` (a pure profile
-    within ``tie_tol``) and ``num_iter int64[G]``. ``prange`` over ``n_chunks`` chunks of games that
-    share their workspaces."""
+    """Search games ``utility [G, N, A]``, ``pairwise [G, N, N, A, A]`` by exact enumeration
+    (``exhaustive``) or best-response dynamics from ``random_starts int64[G, R, N]``, then
+    fictitious play where no pure profile was found; writes ``strategies [G, N, A]`` (float64),
+    ``found bool[G]`` (a pure profile within ``tie_tol``) and ``num_iter int64[G]``. ``prange``
+    over ``n_chunks`` chunks of games that share their workspaces."""
     g_count, n, a = utility.shape
     s_count = 2 + random_starts.shape[1]
+    joint = a**n if exhaustive else 1
     for c in prange(n_chunks):
+        regret_all = np.empty(joint)
+        score_all = np.empty(joint)
+        digits = np.empty(n, np.int64)
         scale = np.empty(n)
         pt = np.empty((n, n, a, a))
         profiles = np.empty((s_count, n), np.int64)
@@ -319,17 +415,30 @@ def _search_batch_impl(
         for g in range(c * g_count // n_chunks, (c + 1) * g_count // n_chunks):
             u, p = utility[g], pairwise[g]
             _prepare(u, p, pt, scale, uniform, vec)
-            for k in range(n):
-                # Starts: best responses to the uniform profile, optimistic actions, random ones.
-                profiles[0, k] = _argmax(uniform[k])
-                profiles[1, k] = _argmax(vec[k])
-            profiles[2:] = random_starts[g]
-            for s in range(s_count):
-                _pure_vectors(u, pt, profiles[s], vecs[s])
-            rounds = _best_response_rounds(
-                pt, scale, tie_tol, max_rounds, profiles, vecs, history, period
-            )
-            index, ok, regret = _select_start(u, pt, scale, tie_tol, code, profiles, vec)
+            if exhaustive:
+                index, ok, regret = _enumerate_pure(
+                    u, pt, scale, tie_tol, code, regret_all, score_all, digits, vec[0]
+                )
+                for k in range(n - 1, -1, -1):  # the joint index's digits: player 0 first
+                    profiles[0, k] = index % a
+                    index //= a
+                index, rounds = 0, 0
+            else:
+                index, ok, regret, rounds = _pure_search(
+                    u,
+                    pt,
+                    scale,
+                    uniform,
+                    vec,
+                    random_starts[g],
+                    tie_tol,
+                    code,
+                    max_rounds,
+                    profiles,
+                    vecs,
+                    history,
+                    period,
+                )
             found[g] = ok
             num_iter[g] = rounds
             out = strategies[g]
@@ -411,18 +520,21 @@ def polymatrix_search_numba(
     tol: float,
     br_rounds: int,
     max_iter: int,
+    exhaustive: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Phases 2-3 of the search on CPU games ``utility [G, N, A]``, ``pairwise [G, N, N, A, A]``
-    (float32 or float64, finite; diagonal blocks ignored) from ``random_starts int64[G, R, N]``.
+    """The search on CPU games ``utility [G, N, A]``, ``pairwise [G, N, N, A, A]`` (float32 or
+    float64, finite; diagonal blocks ignored): phase 1 (exact pure enumeration, ``exhaustive``) or
+    phase 2 (best-response dynamics, from ``random_starts int64[G, R, N]`` besides the two
+    deterministic starts), then phase 3 (fictitious play) where no pure profile was found.
 
     Returns ``(strategies float64 [G, N, A], found bool[G], num_iter int64[G])``: the selected
-    pure profile where ``found`` (best-response rounds in ``num_iter``), else the fictitious-play
-    iterate of least gap or the least-regret pure profile, whichever is smaller (iterations or
-    rounds in ``num_iter``). Unverified: the caller verifies.
+    pure profile where ``found`` (best-response rounds in ``num_iter``, 0 when enumerated), else
+    the fictitious-play iterate of least gap or the least-regret pure profile, whichever is
+    smaller (iterations or rounds in ``num_iter``). Unverified: the caller verifies.
     """
     u = utility.contiguous().numpy()
     p = pairwise.contiguous().numpy()
-    starts = random_starts.to(torch.int64).contiguous().numpy()
+    starts = random_starts.to(torch.int64).contiguous().numpy()  # [G, 0, N] when exhaustive
     g, n, a = u.shape
     strategies = np.empty((g, n, a))
     found = np.empty(g, np.bool_)
@@ -435,6 +547,7 @@ def polymatrix_search_numba(
         u,
         p,
         starts,
+        exhaustive,
         selection_code(selection),
         float(tie_tol),
         float(tol),

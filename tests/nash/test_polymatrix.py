@@ -112,11 +112,12 @@ def test_unconverged_mixed_profile_reports_its_true_gap():
     assert float(sol.nash_gap) <= float(_full_regret(full, uniform)) + 1e-12
 
 
-def test_agrees_with_the_exact_n_player_solver_at_three_players():
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_agrees_with_the_exact_n_player_solver_at_three_players(backend):
     utility, pairwise = _random_games(64, 3, 4, seed=1)
     full = polymatrix_to_normal_form(utility, pairwise)
     exact = solve_normal_form(full, n_players=3)
-    sol = solve_polymatrix(utility, pairwise)
+    sol = solve_polymatrix(utility, pairwise, backend=backend)
     assert sol.exhaustive
     assert torch.equal(sol.pure, exact.pure), "pure equilibria exist in the same games"
     assert sol.pure.any() and not sol.pure.all(), "the sample should hold both kinds of game"
@@ -136,8 +137,8 @@ def _ranges(full: torch.Tensor) -> torch.Tensor:
 def test_best_response_dynamics_only_returns_true_equilibria():
     utility, pairwise = _random_games(64, 3, 4, seed=2)
     full = polymatrix_to_normal_form(utility, pairwise)
-    exact = solve_polymatrix(utility, pairwise)
-    dyn = solve_polymatrix(utility, pairwise, enumerate_max=1, max_iter=50)
+    exact = solve_polymatrix(utility, pairwise, backend="torch")
+    dyn = solve_polymatrix(utility, pairwise, enumerate_max=1, max_iter=50, backend="torch")
     assert not dyn.exhaustive
     assert not (dyn.pure & ~exact.pure).any(), "a pure profile where none exists"
     regret = _full_regret(full, dyn.strategies)

@@ -62,6 +62,21 @@ def test_numba_search_matches_the_torch_search_game_for_game(n, a, kwargs):
     assert 0 < pure < 16, "the sample should hold games with and without a pure equilibrium"
 
 
+@pytest.mark.parametrize(
+    ("n", "a", "selection"),
+    [(3, 4, "welfare"), (3, 15, "player2"), (2, 7, "first"), (4, 3, "player4")],
+)
+def test_numba_enumeration_matches_the_torch_enumeration(n, a, selection):
+    utility, pairwise = _random_games(32, n, a, seed=20 + n * a)
+    ref = solve_polymatrix(utility, pairwise, backend="torch", selection=selection, max_iter=30)
+    got = solve_polymatrix(utility, pairwise, backend="numba", selection=selection, max_iter=30)
+    assert ref.exhaustive and got.exhaustive
+    assert torch.equal(got.pure, ref.pure) and 0 < int(got.pure.sum()) < 32
+    assert torch.allclose(got.strategies, ref.strategies, atol=1e-9)
+    assert torch.allclose(got.values, ref.values, atol=1e-9)
+    assert torch.equal(got.num_iter, ref.num_iter) and torch.equal(got.converged, ref.converged)
+
+
 def _plain_rounds(u, p, profiles, max_rounds, tie):
     """Reference best-response rounds without cycle detection (numpy, vectors recomputed)."""
     n = u.shape[0]
