@@ -4,12 +4,19 @@
     python benchmarks/paper_reproduction.py [--runs runs/paper] [--out-dir benchmarks/results] \
         [--docs docs]
     python benchmarks/paper_reproduction.py --quick --runs R --out-dir D   # no figures
+    marl-manip sweep config=paper_dynamic             # the same experiment in physics
+    python benchmarks/paper_reproduction.py --sweep paper_dynamic   # -> paper_dynamic.json
+
+``--sweep NAME`` (default ``paper``) names the sweep config whose runs are collected: runs from
+``runs/NAME``, results file ``NAME.json`` (``paper_reproduction.json`` for ``paper``), figures
+``docs/NAME_figure*.png``.
 
 Writes ``paper_reproduction.json`` through ``results_io.write_results`` (the command, date and the
 machine detected) and prints the table BENCHMARKS.md shows, rendered from that file.
 
 Per run: ``algo, reward, seed, episodes, episodes_to_80`` (first greedy evaluation with success
-ratio >= 0.8, ``null`` if never), ``final_success`` and ``wall_clock_s``; per (algo, reward): the
+ratio >= 0.8, ``null`` if never), ``episodes_to_90`` (likewise), ``final_success`` and
+``wall_clock_s``; per (algo, reward): the
 mean and 95% interval across seeds of Figure 2's system reward and Figure 3's success ratio.
 """
 
@@ -29,7 +36,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
 
 PAPER_ALGOS = ("da_rl", "gt_rl")
-SWEEP_COMMAND = "marl-manip sweep config=paper"
+#: sweep config -> (results file name, figure prefix)
+OUTPUTS = {
+    "paper": ("paper_reproduction", "paper_"),
+    "paper_dynamic": ("paper_dynamic", "paper_dynamic_"),
+}
 
 
 def run_entry(run: Path) -> dict | None:
@@ -45,6 +56,7 @@ def run_entry(run: Path) -> dict | None:
         "seed": cfg["seed"],
         "episodes": summary["episodes"],
         "episodes_to_80": first_episode_reaching(evals, 0.8),
+        "episodes_to_90": first_episode_reaching(evals, 0.9),
         "final_success": summary["final_success"],
         "wall_clock_s": round(summary["wall_clock_s"], 1),
     }
@@ -52,17 +64,21 @@ def run_entry(run: Path) -> dict | None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", default="runs/paper")
+    parser.add_argument("--sweep", default="paper", choices=sorted(OUTPUTS), help="sweep config")
+    parser.add_argument("--runs", default=None, help="run directories (default runs/SWEEP)")
     parser.add_argument(
         "--out-dir", default=None, help="results folder (default benchmarks/results)"
     )
     parser.add_argument("--docs", default="docs")
     parser.add_argument("--quick", action="store_true", help="no figures (a smoke run)")
     args = parser.parse_args()
+    name, prefix = OUTPUTS[args.sweep]
+    sweep_command = f"marl-manip sweep config={args.sweep}"
+    args.runs = args.runs or f"runs/{args.sweep}"
     runs = find_runs(args.runs)
     finished = [run for run in runs if (run / "summary.json").is_file()]
     if not finished:
-        sys.exit(f"no finished runs under {args.runs!r}; run `{SWEEP_COMMAND}` first")
+        sys.exit(f"no finished runs under {args.runs!r}; run `{sweep_command}` first")
     entries = [e for e in map(run_entry, finished) if e is not None]
     curves = aggregate_curves(finished)
     results = {
@@ -70,16 +86,17 @@ def main() -> None:
         "curves": curves,
     }
     path = write_results(
-        "paper_reproduction",
+        name,
         results,
         out_dir=args.out_dir,
-        settings={"runs_dir": args.runs, "sweep_command": SWEEP_COMMAND},
+        settings={"runs_dir": args.runs, "sweep_command": sweep_command},
     )
     if not args.quick:
         paper = {k: v for k, v in curves.items() if k.split("/")[0] in PAPER_ALGOS}
         baselines = {k: v for k, v in curves.items() if k.split("/")[1] == "rs1"}
-        plot_curves(paper, args.docs, prefix="paper_")
-        plot_curves(baselines, args.docs, prefix="baselines_rs1_")
+        plot_curves(paper, args.docs, prefix=prefix)
+        if args.sweep == "paper":
+            plot_curves(baselines, args.docs, prefix="baselines_rs1_")
     print(render(read_results(path)))
     print(f"wrote {path}")
 

@@ -75,19 +75,28 @@ def test_learner_step_quick(tmp_path):
     assert importlib.import_module("learner_step").render(payload) in proc.stdout
 
 
-def test_paper_reproduction_collects_finished_runs(tmp_path):
+@pytest.mark.parametrize(
+    "sweep, name", [("paper", "paper_reproduction"), ("paper_dynamic", "paper_dynamic")]
+)
+def test_paper_reproduction_collects_finished_runs(sweep, name, tmp_path):
     runs = tmp_path / "runs"
     for seed in (0, 1):
         train(load_config([*TINY, f"seed={seed}", f"run_dir={runs / f'da_rl_rs1_s{seed}'}"]))
-    proc = _run("paper_reproduction.py", "--quick", "--runs", str(runs), "--out-dir", str(tmp_path))
-    payload = read_results(tmp_path / "paper_reproduction.json")
-    _check_header(payload, "paper_reproduction", "paper_reproduction.py")
+    args = ("--quick", "--sweep", sweep, "--runs", str(runs), "--out-dir", str(tmp_path))
+    proc = _run("paper_reproduction.py", *args)
+    payload = read_results(tmp_path / f"{name}.json")
+    _check_header(payload, name, "paper_reproduction.py")
+    assert payload["settings"]["sweep_command"] == f"marl-manip sweep config={sweep}"
     entries = payload["results"]["runs"]
     assert [(e["algo"], e["reward"], e["seed"]) for e in entries] == [
         ("da_rl", "rs1", 0),
         ("da_rl", "rs1", 1),
     ]
     assert all(e["episodes"] >= 12 and 0 <= e["final_success"] <= 1 for e in entries)
+    assert all(
+        e["episodes_to_90"] is None or e["episodes_to_90"] >= (e["episodes_to_80"] or 0)
+        for e in entries
+    )
     assert "da_rl/rs1" in payload["results"]["curves"]
     assert importlib.import_module("paper_reproduction").render(payload) in proc.stdout
 
@@ -127,3 +136,28 @@ def test_committed_results_are_the_tables_in_benchmarks_md(name, script):
     missing = [row for row in rows if row not in text]
     assert not missing, f"BENCHMARKS.md lacks rows of {name}.json: {missing[:3]}"
     assert payload["command"] in text, f"BENCHMARKS.md does not print {name}'s command"
+
+
+def test_dynamic_diagnosis_measures_the_servo_lag(tmp_path):
+    proc = _run("dynamic_diagnosis.py", "--num-envs", "4", "--out-dir", str(tmp_path))
+    payload = read_results(tmp_path / "dynamic_diagnosis.json")
+    assert payload["name"] == "dynamic_diagnosis" and "dynamic_diagnosis.py" in payload["command"]
+    res = payload["results"]
+    joints = res["tracking"]["joints"]
+    assert [r["joint"] for r in joints] == list(range(7))
+    # Servo lag: no joint completes its first commanded move, every one moves the right way.
+    assert all(0 < r["per_step"][0] < 0.5 and r["lag_moves"] > 0.5 for r in joints), joints
+    assert res["markov"]["r2_servo_state"] > res["markov"]["r2_paper_state"] + 0.3, res["markov"]
+    oracle = res["episodes"]["kinematic/oracle"]
+    assert oracle["success"] == oracle["episodes"] == 4
+    assert importlib.import_module("dynamic_diagnosis").render(payload) in proc.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["dynamic_learning", "dynamic_transfer"])
+def test_dynamic_learning_scripts_quick(script, tmp_path):
+    args = ("--quick", "--out-dir", str(tmp_path), "--runs", str(tmp_path / "r"))
+    proc = _run(f"{script}.py", *args)
+    payload = read_results(tmp_path / f"{script}.json")
+    _check_header(payload, script, f"{script}.py")
+    assert importlib.import_module(script).render(payload) in proc.stdout

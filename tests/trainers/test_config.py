@@ -50,6 +50,13 @@ def test_defaults_are_the_paper_default_job():
     assert cfg.run_dir == "runs/da_rl_rs1_sawyer2_kinematic_s0"
 
 
+def test_dynamic_env_defaults_to_the_servo_state_and_kinematic_to_the_papers():
+    dynamic, kinematic = load_config(["env=sawyer2_dynamic"]), load_config()
+    assert (dynamic.env.dynamics, dynamic.env.observation) == ("dynamic", "servo")
+    assert (kinematic.env.dynamics, kinematic.env.observation) == ("kinematic", "paper")
+    assert CarryConfig().observation == "paper"
+
+
 def test_overrides_reach_the_config():
     cfg = load_config(
         [

@@ -74,3 +74,15 @@ def test_da_rl_learns_planar2(tmp_path):
 @pytest.mark.parametrize("algo", ["gt_rl", "vdn", "qmix", "central_dqn"])
 def test_algorithm_learns_planar2(algo, tmp_path):
     _learns(algo, tmp_path)
+
+
+@pytest.mark.slow
+def test_da_rl_learns_the_sawyer_carry_in_physics(tmp_path):
+    """``env=sawyer2_dynamic`` with its defaults (the servo state): DA-RL seed 0 reaches 1.00 at
+    episode 1,004 and ends 1,500 episodes at 1.00 (BENCHMARKS.md, about 80-160 s here)."""
+    run = tmp_path / "run"
+    overrides = ["env=sawyer2_dynamic", "env.physics_threads=1", "episodes=1500"]
+    overrides += ["eval_every_episodes=100", "logger=csv", "logger.video=false", "progress=false"]
+    summary = train(load_config([*overrides, f"run_dir={run}"]))
+    curve = [r["success_ratio"] for r in read_csv(run / "eval.csv")]
+    assert curve[0] == 0.0 and summary["final_success"] >= 0.8, curve

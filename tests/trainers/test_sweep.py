@@ -28,6 +28,26 @@ def test_paper_sweep_is_the_papers_grid():
     assert len({r.run_dir for r in runs}) == len(runs), "two runs share a directory"
 
 
+def test_paper_dynamic_sweep_is_the_papers_grid_in_physics():
+    from marl_manip.trainers.config import load_config
+    from marl_manip.trainers.sweep import check_sweep
+
+    cfg = load_sweep("paper_dynamic")
+    runs = sweep_runs(cfg)
+    assert {(r.algo, r.reward) for r in runs} == {
+        (a, r) for a in ("da_rl", "gt_rl") for r in ("rs1", "rs2")
+    }
+    assert sorted({r.seed for r in runs}) == [0, 1, 2, 3, 4] and len(runs) == 4 * 5
+    check_sweep(cfg)  # every run's config composes
+    train = load_config(runs[0].train_overrides(cfg.overrides))
+    assert (train.env.name, train.env.dynamics, train.env.observation) == (
+        "sawyer2_dynamic",
+        "dynamic",
+        "servo",
+    )
+    assert train.episodes == 8000 and train.resume
+
+
 def test_unknown_sweep_key_fails_naming_it():
     with pytest.raises(
         ConfigError, match="unknown config key 'seedz' \\(did you mean 'seeds'\\?\\)"
