@@ -156,9 +156,12 @@ class CooperativeCarryEnv(EnvBase):
         )
         self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self._device)
         self._failed = torch.zeros(num_envs, dtype=torch.bool, device=self._device)
-        self._agent_onehot = torch.eye(n, dtype=torch.float32, device=self._device).expand(
-            num_envs, n, n
+        # Every step's observation starts as a copy of this one [B, N, state_dim + N]: zeros, and
+        # the one-hot agent index in the last N columns.
+        self._obs_template = torch.zeros(
+            (num_envs, n, self.task.state_dim + n), dtype=torch.float32, device=self._device
         )
+        self._obs_template[..., self.task.state_dim :] = torch.eye(n, device=self._device)
         self._make_specs()
         self._renderer: mujoco.Renderer | None = None
         self._render_data: mujoco.MjData | None = None  # kinematic mode: the rendered instance
@@ -346,9 +349,8 @@ class CooperativeCarryEnv(EnvBase):
         servo = {} if self.physics is None else {"command": self._command, "qvel": self._qvel}
         state = self._q.new_empty((b, self.task.state_dim), dtype=torch.float32)
         self.task.state(self._q, self._ee, self._targets, **servo, out=state)
-        obs = state.new_empty((b, n, state.shape[1] + n))
+        obs = self._obs_template.clone()
         obs[..., : state.shape[1]] = state.unsqueeze(1)
-        obs[..., state.shape[1] :] = self._agent_onehot
         # (done, terminated, truncated, physics failure) in one tensor [4, B], the first three
         # copied per agent [3, B, N] (writable per agent); each key gets its row as a view [B, 1]
         # (or [B, N, 1]); success is the terminated row.

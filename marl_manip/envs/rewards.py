@@ -189,7 +189,7 @@ def rs2(p: torch.Tensor, p_target: torch.Tensor, kappa: float) -> torch.Tensor:
 
 def rs1_from_terms(dist: torch.Tensor, angle: torch.Tensor, kappas: torch.Tensor) -> torch.Tensor:
     """RS-1 from its constituents: distances ``[*B, N]``, posture angle ``[*B]``, ``kappas [N]``."""
-    return -dist - kappas * angle.unsqueeze(-1)
+    return torch.addcmul(dist, kappas, angle.unsqueeze(-1)).neg_()  # -(d + kappa a): 2 ops, not 3
 
 
 def rs2_from_terms(dist: torch.Tensor, angle: torch.Tensor, kappa: float) -> torch.Tensor:
