@@ -2,7 +2,7 @@
 
 Run::
 
-    python benchmarks/polymatrix_solver.py              # N = 4 and 6, 15 repeats per setting
+    python benchmarks/polymatrix_solver.py              # N = 3, 4 and 6, 15 repeats per setting
     python benchmarks/polymatrix_solver.py --quick      # N = 4, batch 32, 3 repeats (tests)
 
 Writes ``benchmarks/results/polymatrix_solver.json`` (``--out-dir``/``--name`` to change) through
@@ -43,14 +43,14 @@ from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
 from marl_manip.trainers.config import load_config  # noqa: E402
 
 #: (backend, random_starts, br_rounds, max_iter); the first two are the learner's setting
-#: (solver defaults, algo.polymatrix_max_iter = 100) on each backend.
+#: (solver defaults, algo.polymatrix_max_iter = 100) on each backend; (4, 20) the defaults before.
 SETTINGS = (
-    ("torch", 4, 20, 100),
+    ("torch", 8, 10, 100),
+    ("numba", 8, 10, 100),
     ("numba", 4, 20, 100),
     ("numba", 4, 10, 100),
-    ("numba", 8, 10, 100),
     ("numba", 16, 20, 100),
-    ("numba", 4, 20, 1000),
+    ("numba", 8, 10, 1000),
 )
 
 
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> Path:
     if args.table:
         print(render(read_results(args.table)["results"]))
         return Path(args.table)
-    arms = args.arms or ([4] if args.quick else [4, 6])
+    arms = args.arms or ([4] if args.quick else [3, 4, 6])
     batch = args.batch or (32 if args.quick else 256)
     repeats = args.repeats or (3 if args.quick else 15)
     torch.set_num_threads(1)

@@ -234,8 +234,8 @@ def solve_polymatrix(
         max_iter: fictitious-play iterations, ``FICTITIOUS_PLAY_ITERS = 2000``.
         enumerate_max: enumerate pure equilibria exactly when ``A^N`` is at most this,
             ``POLYMATRIX_ENUMERATE_MAX = 4096``.
-        random_starts: random starts of best-response dynamics, ``POLYMATRIX_RANDOM_STARTS = 4``.
-        br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 20``.
+        random_starts: random starts of best-response dynamics, ``POLYMATRIX_RANDOM_STARTS = 8``.
+        br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 10``.
         backend: ``"torch"`` (batched tensor ops, CPU or CUDA), ``"numba"`` (CPU only, one
             compiled pass per game, :mod:`marl_manip.nash.polymatrix_numba`) or ``"auto"``
             (numba for CPU tensors where it is installed, torch otherwise).

@@ -28,9 +28,15 @@ Values:
 - ``POLYMATRIX_ENUMERATE_MAX = 4096``: ``solve_polymatrix`` enumerates pure equilibria exactly
   when the joint space ``A^N`` has at most this many actions (3 x 15 actions: 3,375), else it runs
   best-response dynamics.
-- ``POLYMATRIX_RANDOM_STARTS = 4``: random starts of those best-response dynamics (beside two
+- ``POLYMATRIX_RANDOM_STARTS = 8``: random starts of those best-response dynamics (beside two
   deterministic ones).
-- ``POLYMATRIX_BR_ROUNDS = 20``: best-response rounds per start.
+- ``POLYMATRIX_BR_ROUNDS = 10``: best-response rounds per start. With (8, 10) instead of the
+  earlier (4, 20), ``benchmarks/polymatrix_solver.py`` on the learner's first stage games
+  (``benchmarks/results/polymatrix_solver.json``) verifies more games: 6 arms 53.5% instead of
+  46.9%, 4 arms 98.8% instead of 98.0% (a start that settles does so within a few rounds; more
+  rounds mostly iterate cycling starts, more starts find more equilibria), for 1.17x (6 arms) and
+  1.43x (4 arms) the solve's CPU time in that file (a run before it, on the loaded machine: 0.93x
+  and 0.92x).
 """
 
 from __future__ import annotations
@@ -45,8 +51,8 @@ SUPPORT_ENUMERATION_MAX_PAIRS: int = 70_000
 FALLBACK_SUPPORT_ENUMERATION_MAX_ACTIONS: int = 6
 FICTITIOUS_PLAY_ITERS: int = 2000
 POLYMATRIX_ENUMERATE_MAX: int = 4096
-POLYMATRIX_RANDOM_STARTS: int = 4
-POLYMATRIX_BR_ROUNDS: int = 20
+POLYMATRIX_RANDOM_STARTS: int = 8
+POLYMATRIX_BR_ROUNDS: int = 10
 
 __all__ = [
     "NASH_TOL",

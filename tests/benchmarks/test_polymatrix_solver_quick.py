@@ -56,4 +56,4 @@ def test_table_prints_every_row(results, tmp_path, capsys):
     _load_script().main(["--table", str(path)])
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert len(lines) == 1 + len(results["results"])
-    assert "| 4 | numba | 4 | 20 | 100 |" in lines[2] and "| 1.00 |" in lines[2]
+    assert "| 4 | numba | 8 | 10 | 100 |" in lines[2] and "| 1.00 |" in lines[2]
