@@ -273,7 +273,7 @@ class CooperativeCarryEnv(EnvBase):
         # The episode state is updated in place: EnvBase.__setattr__ is costly per step.
         actions = self._check_actions(tensordict.get(KEYS.action, None))
         if self.physics is None:
-            self.task.next_joints(self._q, actions, self._generator, out=self._q)
+            self._next_joints(self._q, actions)
             self._fk(self._q, out=self._ee)
             self._steps.add_(1)
             rewards, success = self.task.evaluate(self._ee, self._targets)
@@ -281,7 +281,7 @@ class CooperativeCarryEnv(EnvBase):
             return self._output(rewards, success, self._steps >= self.config.horizon)
         # The servo reference integrates the increments (as a joint position controller does); the
         # state is the measured joints.
-        self.task.next_joints(self._command, actions, self._generator, out=self._command)
+        self._next_joints(self._command, actions)
         failed = self.physics.step_servos(
             self._command.view(self.batch_size[0], -1).cpu().numpy(),
             self.config.substeps,
@@ -328,16 +328,35 @@ class CooperativeCarryEnv(EnvBase):
             )
         if actions.dtype.is_floating_point or actions.dtype in (torch.bool, torch.complex64):
             raise ValueError(f"{KEYS.action} must be an integer tensor, got dtype {actions.dtype}")
-        actions = actions.to(self._device, torch.int64)
-        low, high = torch.aminmax(actions)
-        if low.item() < 0 or high.item() >= self.num_actions:
-            bad = (actions < 0) | (actions >= self.num_actions)
-            env, agent = (int(i) for i in torch.nonzero(bad)[0])
-            raise ValueError(
-                f"action {int(actions[env, agent])} of env {env}, agent {agent} is out of range; "
-                f"expected an index in [0, {self.num_actions})"
-            )
-        return actions
+        return actions.to(self._device, torch.int64)  # the range: see _next_joints
+
+    def _next_joints(self, q: torch.Tensor, actions: torch.Tensor) -> None:
+        """``q [B, N, J]`` <- the task's next joints under ``actions [B, N]``, in place.
+
+        On the CPU the increment lookup checks the action range itself (``embedding`` raises
+        ``IndexError`` on any index outside its table, negatives included, before ``q`` or the
+        generator is touched): no op per step for it. On other devices an index out of range is
+        a device-side assert, so one ``aminmax`` checks first.
+
+        Raises:
+            ValueError: an action outside ``[0, num_actions)``, naming the first such env and agent.
+        """
+        if self._device.type != "cpu":
+            low, high = torch.aminmax(actions)
+            if low.item() < 0 or high.item() >= self.num_actions:
+                raise self._action_range_error(actions)
+        try:
+            self.task.next_joints(q, actions, self._generator, out=q)
+        except IndexError:
+            raise self._action_range_error(actions) from None
+
+    def _action_range_error(self, actions: torch.Tensor) -> ValueError:
+        bad = (actions < 0) | (actions >= self.num_actions)
+        env, agent = (int(i) for i in torch.nonzero(bad)[0])
+        return ValueError(
+            f"action {int(actions[env, agent])} of env {env}, agent {agent} is out of range; "
+            f"expected an index in [0, {self.num_actions})"
+        )
 
     def _output(
         self, rewards: torch.Tensor | None, success: torch.Tensor, truncated: torch.Tensor

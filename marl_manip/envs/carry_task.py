@@ -290,8 +290,9 @@ class CooperativeCarry(composer.Task):
 
         Args:
             q: joints ``[B, N, J]`` float64.
-            actions: action indices ``[B, N]`` int64 in ``[0, num_actions)`` (validated by the
-                caller).
+            actions: action indices ``[B, N]`` int64 in ``[0, num_actions)``: on the CPU an
+                index outside raises ``IndexError`` before anything is drawn or written; on other
+                devices the caller validates them.
             generator: source of ``eps ~ N(0, noise_std^2)`` (``torch.randn``'s values).
             out: ``[B, N, J]`` float64 to write the result into (``q`` itself is allowed);
                 default a new tensor.

@@ -42,6 +42,20 @@ def test_action_out_of_range(env, value, match):
         step_with(env, actions)
 
 
+@pytest.mark.parametrize("kw", [{}, {"dynamics": "dynamic", "robot": "planar3"}], ids=str)
+def test_rejected_action_leaves_the_episode_unchanged(kw):
+    env = CooperativeCarryEnv(num_envs=B, seed=0, **kw)
+    env.reset()
+    before = env.get_episode_state()
+    actions = torch.zeros(B, N, dtype=torch.int64)
+    actions[1, 0] = env.num_actions
+    with pytest.raises(ValueError, match=r"action \d+ of env 1, agent 0 is out of range"):
+        env.step(TensorDict({KEYS.action: actions}, batch_size=[B]))
+    after = env.get_episode_state()
+    for name, value in before.items():
+        assert torch.equal(after[name], value), f"a rejected step changed the episode's {name}"
+
+
 def test_float_action_dtype(env):
     with pytest.raises(ValueError, match=r"integer.*torch\.float32"):
         step_with(env, torch.zeros(B, N))
