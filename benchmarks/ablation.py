@@ -28,7 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
 
 # The baseline is the default job as it stood before this ablation (hard target copies every 100
-# updates); "soft target updates" is what the defaults use now.
+# updates); "soft target updates" is what the defaults use now. Every variant ran with one network
+# shared by the robots (the default then; DA-RL's is one per robot now), which `run` pins.
+SHARED = "algo.share_params=true"
 HARD = ["algo.target_update=hard"]
 VARIANTS = {
     "hard target updates, the baseline (DA-RL)": HARD,
@@ -64,6 +66,7 @@ def run(
         "-m",
         "marl_manip.cli",
         "train",
+        SHARED,
         *overrides,
         f"seed={seed}",
         f"episodes={episodes}",

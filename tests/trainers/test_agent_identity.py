@@ -1,4 +1,5 @@
-"""Every shared-parameter network the trainer builds tells the agents apart by itself.
+"""Every shared-parameter network the trainer builds tells the agents apart by itself, and DA-RL's
+default learns one network per robot.
 
 The carry env's observation ends with a one-hot agent index; the networks must not rely on it
 (other envs have none), so these tests give both agents the same observation, index included.
@@ -19,7 +20,7 @@ from .conftest import TINY
 OBS = ("agents", "observation")
 # algo -> (overrides, the per-agent output the shared network writes)
 VALUES = {
-    "da_rl": (["algo=da_rl"], ("agents", "action_value")),
+    "da_rl": (["algo=da_rl", "algo.share_params=true"], ("agents", "action_value")),
     "vdn": (["algo=vdn"], ("agents", "action_value")),
     "qmix": (["algo=qmix"], ("agents", "action_value")),
     "gt_rl": (["algo=gt_rl", "algo.joint_q=full"], ("agents", "joint_action_value")),
@@ -32,7 +33,7 @@ def test_shared_networks_give_agents_with_equal_observations_their_own_values(al
     torch.manual_seed(0)
     overrides, key = VALUES[algo]
     cfg = load_config([*TINY, *overrides])
-    assert cfg.algo.share_params, "the default should share parameters"
+    assert cfg.algo.share_params, f"{overrides} should share parameters"
     env = CooperativeCarryEnv(num_envs=cfg.env.num_envs, seed=0, **cfg.carry_kwargs())
     alg = build_algorithm(cfg, env)
     td = env.reset()
@@ -43,3 +44,23 @@ def test_shared_networks_give_agents_with_equal_observations_their_own_values(al
         f"{algo}: both agents got the same {key[-1]} from the same observation; "
         "the shared network does not know which agent it computes for"
     )
+
+
+def test_da_rl_default_gives_each_robot_its_own_q_network():
+    """DA-RL's default (``configs/algo/da_rl.yaml``: ``share_params: false``) is the paper's
+    distributed learner: changing robot 1's network leaves robot 0's action values untouched."""
+    torch.manual_seed(0)
+    cfg = load_config(TINY)
+    assert cfg.algo.name == "da_rl" and not cfg.algo.share_params
+    env = CooperativeCarryEnv(num_envs=cfg.env.num_envs, seed=0, **cfg.carry_kwargs())
+    alg = build_algorithm(cfg, env)
+    td = env.reset()
+    key = ("agents", "action_value")
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        before = alg.policy(td.clone())[key]
+        for name, param in alg.policy.named_parameters():
+            assert param.shape[0] == env.n_agents, f"{name} {tuple(param.shape)} is shared"
+            param[1].add_(0.1)  # robot 1's network only
+        after = alg.policy(td.clone())[key]
+    assert torch.equal(after[:, 0], before[:, 0]), "robot 0's values moved with robot 1's network"
+    assert not torch.allclose(after[:, 1], before[:, 1]), "robot 1's values did not move"

@@ -8,7 +8,8 @@ seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
 extra:
   algos: [central_dqn, vdn, qmix]
   rewards: [rs1]
-# algo.target_update=hard: the setting these runs were made with (BENCHMARKS.md); the tuned default is soft.
-overrides: [episodes=8000, eval_every_episodes=200, checkpoint_every_episodes=500, logger.video=false, algo.target_update=hard]
+# algo.target_update=hard and algo.share_params=true: the settings these runs were made with
+# (BENCHMARKS.md); the tuned defaults are soft updates and, for DA-RL, one network per robot.
+overrides: [episodes=8000, eval_every_episodes=200, checkpoint_every_episodes=500, logger.video=false, algo.target_update=hard, algo.share_params=true]
 runs_dir: runs/paper
 parallel: 1
