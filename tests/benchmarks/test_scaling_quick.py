@@ -34,7 +34,8 @@ def quick_results(tmp_path_factory):
     (run / "eval.csv").write_text(
         "episode,frames,success_ratio,system_return\n0,0,0.0,-1\n20,2,0.85,-1\n40,4,0.5,-1\n"
     )
-    argv = ["--quick", "--arms", "2", "4", "--algos", "da_rl", "gt_rl:full", "gt_rl:pairwise"]
+    algos = ["da_rl", "da_rl:shared", "gt_rl:full", "gt_rl:pairwise"]
+    argv = ["--quick", "--arms", "2", "4", "--algos", *algos]
     path = scaling.main(
         [*argv, "--seeds", "0", "--runs", str(runs), "--out-dir", str(out), "--no-plot"]
     )
@@ -48,10 +49,11 @@ def test_file_has_the_common_header_and_every_cell(quick_results):
         "batch": 16,
         "updates": 3,
         "arms": [2, 4],
-        "algos": ["da_rl", "gt_rl:full", "gt_rl:pairwise"],
+        "algos": ["da_rl", "da_rl:shared", "gt_rl:full", "gt_rl:pairwise"],
     }
     cells = {(r["algo"], r["n_agents"]) for r in quick_results["results"]}
-    assert cells == {(a, n) for a in ("da_rl", "gt_rl:full", "gt_rl:pairwise") for n in (2, 4)}
+    algos = ("da_rl", "da_rl:shared", "gt_rl:full", "gt_rl:pairwise")
+    assert cells == {(a, n) for a in algos for n in (2, 4)}
 
 
 def test_learner_times_are_measured_and_ratios_follow_from_them(quick_results):
@@ -68,6 +70,9 @@ def test_learner_times_are_measured_and_ratios_follow_from_them(quick_results):
         assert 0.0 <= pair["nash_converged_frac"] <= 1.0
     assert "refused" in rows["gt_rl:full", 4] and "learner_ms" not in rows["gt_rl:full", 4]
     assert rows["gt_rl:full", 2]["parameters"] > rows["da_rl", 2]["parameters"]
+    for n in (2, 4):  # one network per robot (the default) against one for all
+        shared = rows["da_rl:shared", n]["parameters"]
+        assert n * 0.9 * shared < rows["da_rl", n]["parameters"] < n * shared
     assert "learner_ms_note" not in json.dumps(quick_results)
 
 
