@@ -6,6 +6,7 @@
     python benchmarks/paper_reproduction.py --quick --runs R --out-dir D   # no figures
     marl-manip sweep config=paper_dynamic             # the same experiment in physics
     python benchmarks/paper_reproduction.py --sweep paper_dynamic   # -> paper_dynamic.json
+    python benchmarks/paper_reproduction.py --runs R --name NAME --quick   # other runs -> NAME.json
 
 ``--sweep NAME`` (default ``paper``) names the sweep config whose runs are collected: runs from
 ``runs/NAME``, results file ``NAME.json`` (``paper_reproduction.json`` for ``paper``), figures
@@ -71,8 +72,10 @@ def main() -> None:
     )
     parser.add_argument("--docs", default="docs")
     parser.add_argument("--quick", action="store_true", help="no figures (a smoke run)")
+    parser.add_argument("--name", default=None, help="results file name (default: the sweep's)")
     args = parser.parse_args()
     name, prefix = OUTPUTS[args.sweep]
+    name = args.name or name
     sweep_command = f"marl-manip sweep config={args.sweep}"
     args.runs = args.runs or f"runs/{args.sweep}"
     runs = find_runs(args.runs)
