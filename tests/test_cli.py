@@ -145,7 +145,10 @@ def test_the_installed_command_prints_one_line_and_exits_2():
         ("train", ["algo=central_dqn|da_rl|gt_rl|qmix|vdn", "algo.lr: float = 0.001", "init_from"]),
         ("eval", ["checkpoint: str (required)", "episodes: int = 100", "env.KEY=VALUE"]),
         ("render", ["checkpoint: str (required)", "out: str (required)", "seed: int = 0"]),
-        ("sweep", ["config: default|paper = 'default'", "parallel: int = 1", "extra.algos"]),
+        (
+            "sweep",
+            ["config: default|paper|paper_dynamic = 'default'", "parallel: int = 1", "extra.algos"],
+        ),
         ("plot", ["runs_dir: str (required)", "out_dir: str | None = None"]),
         ("demo", ["episodes: int = 20", "seed: int = 0", "out: str = 'runs/demo'"]),
     ],
