@@ -66,7 +66,10 @@ def test_a_network_of_other_widths_fails_in_one_line_naming_the_setting(source):
         init_weights(alg.loss, load_checkpoint(source["checkpoint"]), cfg, source["checkpoint"])
     message = str(err.value)
     assert "\n" not in message and "does not fit this run's networks" in message
-    assert re.search(r"e\.g\. value_network_params\.\S+ is \[32\] there, \[16\] here", message)
+    # DA-RL: one network per robot, so the shapes start with the robot axis (2)
+    assert re.search(
+        r"e\.g\. value_network_params\.\S+ is \[2, 32\] there, \[2, 16\] here", message
+    )
     assert "algo.hidden=[32, 32] -> [16]" in message
     env.close()
 
