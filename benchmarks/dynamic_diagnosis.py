@@ -13,7 +13,9 @@ On the two-Sawyer task in ``dynamics="dynamic"`` (physics on one thread), measur
   ``(q, p)`` and the action's increment, and from that plus the servo state
   ``(q_ref - q, qvel dt)`` (``observation="servo"``);
 * **oracle**: the scripted :class:`~marl_manip.envs.oracle.JacobianOracle`'s success and steps per
-  episode in both modes, and how random-action episodes end (success, horizon, physics failure).
+  episode in both modes, and how random-action episodes end (success, horizon, physics failure);
+* tracking and the oracle again with ``configs/env/sawyer2_dynamic.yaml``'s control period
+  (:data:`SLOW`: ``dt`` 0.08 s at ``delta`` 0.5 rad/s, 40 substeps: the same move, twice the time).
 
 Writes ``benchmarks/results/dynamic_diagnosis.json`` through ``results_io.write_results`` and
 prints the tables BENCHMARKS.md shows, rendered from that file.
@@ -37,6 +39,7 @@ from results_io import read_results, write_results  # noqa: E402
 
 KEYS = CarryKeys()
 TRACK_STEPS = 6
+SLOW = {"dt": 0.08, "delta": 0.5, "substeps": 40}
 MARKOV_STEPS = 60
 
 
@@ -44,8 +47,8 @@ def make(num_envs: int, dynamics: str, **kw) -> CooperativeCarryEnv:
     return CooperativeCarryEnv(num_envs, seed=0, dynamics=dynamics, physics_threads=1, **kw)
 
 
-def tracking(num_envs: int) -> dict:
-    env = make(num_envs, "dynamic", observation="servo")
+def tracking(num_envs: int, **kw) -> dict:
+    env = make(num_envs, "dynamic", observation="servo", **kw)
     table, j_count = env.task.increments, env.task.num_joints
     rows = []
     for j in range(j_count):
@@ -104,10 +107,10 @@ def markov(num_envs: int) -> dict:
     }
 
 
-def episodes(num_envs: int, dynamics: str, policy: str) -> dict:
+def episodes(num_envs: int, dynamics: str, policy: str, **kw) -> dict:
     """One episode per instance under the oracle or uniformly random actions: how they end and
     the mean steps of the successful ones."""
-    env = make(num_envs, dynamics)
+    env = make(num_envs, dynamics, **kw)
     td = env.reset()
     oracle = JacobianOracle(env)
     gen = torch.Generator().manual_seed(2)
@@ -145,12 +148,13 @@ def render(payload: dict) -> str:
     res = payload["results"]
     head = " | ".join(f"step {i + 1}" for i in range(TRACK_STEPS))
     lines = [
-        f"| joint (arm 0 drives it, arm 1 holds) | {head} | lag q_ref - q after, in moves |",
-        "|---" * (TRACK_STEPS + 2) + "|",
+        f"| dt s | joint (arm 0 drives it, arm 1 holds) | {head} | lag q_ref - q after, in moves |",
+        "|---" * (TRACK_STEPS + 3) + "|",
     ]
-    for row in res["tracking"]["joints"]:
-        cells = " | ".join(f"{r:.2f}" for r in row["per_step"])
-        lines.append(f"| {row['joint']} | {cells} | {row['lag_moves']:.1f} |")
+    for dt, key in (("0.04", "tracking"), (str(SLOW["dt"]), "tracking_slow")):
+        for row in res[key]["joints"]:
+            cells = " | ".join(f"{r:.2f}" for r in row["per_step"])
+            lines.append(f"| {dt} | {row['joint']} | {cells} | {row['lag_moves']:.1f} |")
     reset, mk = res["tracking"]["reset_lag_rad"], res["markov"]
     lines += [
         "",
@@ -169,8 +173,10 @@ def render(payload: dict) -> str:
     for key, ep in res["episodes"].items():
         mode, policy = key.split("/")
         mean = ep["mean_steps_of_successes"]
+        slow = f" (dt {SLOW['dt']})"
         lines.append(
-            f"| {mode} | {policy} | {ep['success']}/{ep['episodes']} | {ep['horizon']} "
+            f"| {mode.replace('_slow', slow)} | {policy} "
+            f"| {ep['success']}/{ep['episodes']} | {ep['horizon']} "
             f"| {ep['physics_failure']} | {'–' if mean is None else f'{mean:.1f}'} |"
         )
     return "\n".join(lines)
@@ -188,6 +194,7 @@ def main() -> None:
     results = {
         "move_rad": probe.config.delta * probe.config.dt,
         "tracking": tracking(args.num_envs),
+        "tracking_slow": tracking(args.num_envs, **SLOW),
         "markov": markov(args.num_envs),
         "episodes": {
             f"{mode}/{policy}": episodes(args.num_envs, mode, policy)
@@ -195,6 +202,9 @@ def main() -> None:
             for policy in ("oracle", "random")
         },
     }
+    results["episodes"]["dynamic_slow/oracle"] = episodes(
+        args.num_envs, "dynamic", "oracle", **SLOW
+    )
     path = write_results(
         "dynamic_diagnosis", results, out_dir=args.out_dir, settings={"num_envs": args.num_envs}
     )

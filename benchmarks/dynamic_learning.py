@@ -29,10 +29,12 @@ from results_io import RESULTS_DIR, read_results, write_results  # noqa: E402
 DYNAMIC = ["env=sawyer2_dynamic", "env.physics_threads=1"]
 # The settings before this study, spelled out so that the rows stay what they say when the
 # defaults of configs/env/sawyer2_dynamic.yaml move.
-BEFORE = ["env.observation=paper"]
+BEFORE = ["env.observation=paper", "env.dt=0.04", "env.delta=1.0", "env.substeps=20"]
+# The control period of the variants before it doubled (the same move per action).
+DT04 = ["env.dt=0.04", "env.delta=1.0", "env.substeps=20"]
 VARIANTS = {
     "the paper's state (q, p), the former default (DA-RL)": [*DYNAMIC, *BEFORE],
-    "servo state: + (q_ref - q, qvel dt) (DA-RL)": [*DYNAMIC, "env.observation=servo"],
+    "servo state: + (q_ref - q, qvel dt) (DA-RL)": [*DYNAMIC, "env.observation=servo", *DT04],
     "servo state, lr 5e-4 (was 1e-3) (DA-RL)": [
         *DYNAMIC,
         "env.observation=servo",
@@ -50,6 +52,15 @@ VARIANTS = {
         *DYNAMIC,
         "algo=gt_rl",
         "env.observation=servo",
+        *DT04,
+    ],
+    "servo state, dt 0.08 s at 0.5 rad/s, 40 substeps (the same move, twice the time) (GT-RL)": [
+        *DYNAMIC,
+        "algo=gt_rl",
+        "env.observation=servo",
+        "env.dt=0.08",
+        "env.delta=0.5",
+        "env.substeps=40",
     ],
 }
 QUICK = [

@@ -6,10 +6,12 @@
 Per seed and observation (the paper's ``(q, p)``, and ``servo``, whose servo entries are 0 in the
 kinematic model): DA-RL with RS-1 trains ``--pretrain`` episodes on ``env=sawyer2_kinematic``; its
 checkpoint is evaluated greedily on 64 episodes in the kinematic model and in physics
-(``marl-manip eval RUN env.dynamics=dynamic``; transfer ratio = physics / kinematic success); then
+(``marl-manip eval RUN env.dynamics=dynamic ...``; transfer ratio = physics / kinematic
+success); then
 ``marl-manip train env=sawyer2_dynamic init_from=<checkpoint>`` fine-tunes it for ``--finetune``
-episodes with the fine-tuning exploration below, and ``--scratch`` adds the same short run from
-random weights. Every run steps its physics on one thread. Writes
+episodes, and ``--scratch`` adds the same short run from random weights. "In physics" is
+``env=sawyer2_dynamic`` with its defaults (:data:`PHYSICS`: its dynamics, ``dt``, ``delta`` and
+``substeps`` override the checkpoint's). Every run steps its physics on one thread. Writes
 ``benchmarks/results/dynamic_transfer.json`` through ``results_io.write_results`` and prints the
 table BENCHMARKS.md shows, rendered from that file.
 """
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from marl_manip.trainers.config import load_config
 from marl_manip.trainers.evaluate import evaluate_checkpoint
 from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
 
@@ -33,13 +36,14 @@ from results_io import read_results, write_results  # noqa: E402
 THRESHOLD = 0.9
 EVAL_EPISODES = 64
 COMMON = ["logger=csv", "logger.video=false", "progress=false", "resume=true"]
-#: A fine-tuned policy already acts well: explore little, and start learning after one batch.
-FINETUNE = [
-    "algo.eps_start=0.2",
-    "algo.eps_anneal_frames=10000",
-    "collector.init_random_frames=320",
-]
+#: Fine-tuning runs with the training defaults (epsilon from 1.0 over 40k frames): measured once
+#: at dt 0.04 (seed 0), a start at epsilon 0.2 annealed over 10k frames with learning after one
+#: batch took the kinematic policy from 0.66 to 0.00 in 64 episodes and 0.16 at 300.
+FINETUNE: list[str] = []
 OBSERVATIONS = ("paper", "servo")
+#: The kinematic checkpoint evaluated in the physics of ``env=sawyer2_dynamic`` (its defaults).
+_DYNAMIC_ENV = load_config(["env=sawyer2_dynamic"]).env
+PHYSICS = [f"env.{k}={getattr(_DYNAMIC_ENV, k)}" for k in ("dynamics", "dt", "delta", "substeps")]
 QUICK = [
     "env.num_envs=4",
     "env.horizon=10",
@@ -58,7 +62,7 @@ def train(run_dir: Path, overrides: list[str]) -> dict:
     summary = json.loads((run_dir / "summary.json").read_text())
     evals = read_csv(run_dir / "eval.csv")
     return {
-        "episodes_to_90": first_episode_reaching(evals, THRESHOLD),
+        "episodes_to_90": first_episode_reaching(evals, THRESHOLD),  # episode 0 included
         "final_success": summary["final_success"],
         "wall_clock_s": round(summary["wall_clock_s"], 1),
         "curve": [[int(r["episode"]), r["success_ratio"]] for r in evals],
@@ -91,7 +95,7 @@ def main() -> None:
                 kin_dir, ["env=sawyer2_kinematic", *base, f"episodes={args.pretrain}", every_kin]
             )
             ckpt = str(kin_dir / "checkpoint.pt")
-            physics = ["env.dynamics=dynamic", "env.physics_threads=1"]
+            physics = [*PHYSICS, "env.physics_threads=1"]
             zero_shot = {
                 mode: evaluate_checkpoint(ckpt, EVAL_EPISODES, overrides=ov)["success_ratio"]
                 for mode, ov in (("kinematic", []), ("dynamic", physics))
@@ -129,6 +133,10 @@ def main() -> None:
     print(f"wrote {path}")
 
 
+def _first_after_start(curve: list, settings: dict) -> int | None:
+    return next((e for e, ratio in curve if e > 0 and ratio >= settings["threshold"]), None)
+
+
 def render(payload: dict) -> str:
     """The markdown table of a ``dynamic_transfer`` results file (what BENCHMARKS.md shows)."""
     st, rows = payload["settings"], payload["results"]["rows"]
@@ -136,12 +144,14 @@ def render(payload: dict) -> str:
         f"| observation | seeds | kinematic success after {st['pretrain_episodes']} "
         "| zero-shot in physics | transfer ratio "
         f"| fine-tuned {st['finetune_episodes']} episodes: reached {st['threshold']} "
+        "after episode 0 "
         "| final (per seed) | from scratch, final |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for obs in sorted({r["observation"] for r in rows}):
         rs = [r for r in rows if r["observation"] == obs]
-        hit = [h for r in rs if (h := r["finetune"]["episodes_to_90"]) is not None]
+        # The first evaluation after fine-tuning started (episode 0 is the checkpoint as it came).
+        hit = [h for r in rs if (h := _first_after_start(r["finetune"]["curve"], st)) is not None]
         med = f"median {np.median(hit):.0f}" if hit else "never"
         finals = ", ".join(f"{r['finetune']['final_success']:.2f}" for r in rs)
         scratch = ", ".join(f"{r['scratch']['final_success']:.2f}" for r in rs if "scratch" in r)

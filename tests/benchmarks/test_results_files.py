@@ -125,6 +125,9 @@ def test_run_all_forwards_flags_and_checks_the_file(tmp_path):
         ("nash_throughput_2threads", "nash_throughput"),
         ("learner_step", "learner_step"),
         ("learner_step_independent", "learner_step"),
+        ("dynamic_diagnosis", "dynamic_diagnosis"),
+        ("dynamic_learning", "dynamic_learning"),
+        ("dynamic_transfer", "dynamic_transfer"),
     ],
 )
 def test_committed_results_are_the_tables_in_benchmarks_md(name, script):
@@ -148,6 +151,9 @@ def test_dynamic_diagnosis_measures_the_servo_lag(tmp_path):
     # Servo lag: no joint completes its first commanded move, every one moves the right way.
     assert all(0 < r["per_step"][0] < 0.5 and r["lag_moves"] > 0.5 for r in joints), joints
     assert res["markov"]["r2_servo_state"] > res["markov"]["r2_paper_state"] + 0.3, res["markov"]
+    # Twice the control period for the same move: every joint gets further in its first step.
+    slow = res["tracking_slow"]["joints"]
+    assert all(s["per_step"][0] > r["per_step"][0] for s, r in zip(slow, joints)), (slow, joints)
     oracle = res["episodes"]["kinematic/oracle"]
     assert oracle["success"] == oracle["episodes"] == 4
     assert importlib.import_module("dynamic_diagnosis").render(payload) in proc.stdout

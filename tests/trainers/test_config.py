@@ -53,6 +53,11 @@ def test_defaults_are_the_paper_default_job():
 def test_dynamic_env_defaults_to_the_servo_state_and_kinematic_to_the_papers():
     dynamic, kinematic = load_config(["env=sawyer2_dynamic"]), load_config()
     assert (dynamic.env.dynamics, dynamic.env.observation) == ("dynamic", "servo")
+    # Twice the control period at half the speed: the kinematic task's move per action.
+    assert (dynamic.env.dt, dynamic.env.delta, dynamic.env.substeps) == (0.08, 0.5, 40)
+    move = kinematic.env.delta * kinematic.env.dt
+    assert dynamic.env.delta * dynamic.env.dt == move
+    assert dynamic.env.dt / dynamic.env.substeps == kinematic.env.dt / kinematic.env.substeps
     assert (kinematic.env.dynamics, kinematic.env.observation) == ("kinematic", "paper")
     assert CarryConfig().observation == "paper"
 

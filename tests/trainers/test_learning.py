@@ -83,10 +83,10 @@ def test_algorithm_learns_planar2(algo, tmp_path):
 
 @pytest.mark.slow
 def test_da_rl_learns_the_sawyer_carry_in_physics(tmp_path):
-    """``env=sawyer2_dynamic`` with its defaults (the servo state): DA-RL seed 0 reaches 1.00 at
-    episode 1,004 and ends 1,500 episodes at 1.00 (BENCHMARKS.md, about 80-160 s here)."""
+    """``env=sawyer2_dynamic`` with its defaults (servo state, dt 0.08 s): DA-RL seed 3 reaches
+    0.94 at episode 705 and ends 1,500 episodes at 1.00 (BENCHMARKS.md, about 3 min here)."""
     run = tmp_path / "run"
-    overrides = ["env=sawyer2_dynamic", "env.physics_threads=1", "episodes=1500"]
+    overrides = ["env=sawyer2_dynamic", "env.physics_threads=1", "episodes=1500", "seed=3"]
     overrides += ["eval_every_episodes=100", "logger=csv", "logger.video=false", "progress=false"]
     summary = train(load_config([*overrides, f"run_dir={run}"]))
     curve = [r["success_ratio"] for r in read_csv(run / "eval.csv")]

@@ -1,6 +1,6 @@
 # The paper's experiment in physics (Ding et al., Figures 2 and 3; MuJoCo for their Gazebo):
 # DA-RL and GT-RL x RS-1 and RS-2 x 5 seeds x 8,000 episodes on the two-Sawyer task in
-# dynamics=dynamic (env=sawyer2_dynamic and its tuned defaults: the servo-state observation).
+# dynamics=dynamic (env=sawyer2_dynamic and its tuned defaults: servo state, dt 0.08 s).
 #   marl-manip sweep config=paper_dynamic                # all of it (resumes unfinished runs)
 #   marl-manip sweep config=paper_dynamic seeds=[0,1,2,3,4,5,6,7,8,9] parallel=2   # 10 seeds
 #   python benchmarks/paper_reproduction.py --sweep paper_dynamic
