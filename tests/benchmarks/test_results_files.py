@@ -153,7 +153,7 @@ def test_dynamic_diagnosis_measures_the_servo_lag(tmp_path):
     assert res["markov"]["r2_servo_state"] > res["markov"]["r2_paper_state"] + 0.3, res["markov"]
     # Twice the control period for the same move: every joint gets further in its first step.
     slow = res["tracking_slow"]["joints"]
-    assert all(s["per_step"][0] > r["per_step"][0] for s, r in zip(slow, joints)), (slow, joints)
+    assert all(s["per_step"][0] > r["per_step"][0] for s, r in zip(slow, joints, strict=True))
     oracle = res["episodes"]["kinematic/oracle"]
     assert oracle["success"] == oracle["episodes"] == 4
     assert importlib.import_module("dynamic_diagnosis").render(payload) in proc.stdout
