@@ -26,7 +26,9 @@ from ablation import THRESHOLD, run  # noqa: E402
 from ablation import render as render_summary  # noqa: E402
 from results_io import RESULTS_DIR, read_results, write_results  # noqa: E402
 
-DYNAMIC = ["env=sawyer2_dynamic", "env.physics_threads=1"]
+# algo.share_params=true: one network for both robots, DA-RL's default when these runs were made
+# (issue 10 has since made DA-RL's default one network per robot; GT-RL ignores it here).
+DYNAMIC = ["env=sawyer2_dynamic", "env.physics_threads=1", "algo.share_params=true"]
 # The settings before this study, spelled out so that the rows stay what they say when the
 # defaults of configs/env/sawyer2_dynamic.yaml move.
 BEFORE = ["env.observation=paper", "env.dt=0.04", "env.delta=1.0", "env.substeps=20"]

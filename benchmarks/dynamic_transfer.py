@@ -35,7 +35,9 @@ from results_io import read_results, write_results  # noqa: E402
 
 THRESHOLD = 0.9
 EVAL_EPISODES = 64
+# algo.share_params=true: DA-RL's default (one network for both robots) when these runs were made.
 COMMON = ["logger=csv", "logger.video=false", "progress=false", "resume=true"]
+COMMON += ["algo.share_params=true"]
 #: Fine-tuning runs with the training defaults (epsilon from 1.0 over 40k frames): measured once
 #: at dt 0.04 (seed 0), a start at epsilon 0.2 annealed over 10k frames with learning after one
 #: batch took the kinematic policy from 0.66 to 0.00 in 64 episodes and 0.16 at 300.

@@ -87,6 +87,7 @@ def test_da_rl_learns_the_sawyer_carry_in_physics(tmp_path):
     0.94 at episode 705 and ends 1,500 episodes at 1.00 (BENCHMARKS.md, about 3 min here)."""
     run = tmp_path / "run"
     overrides = ["env=sawyer2_dynamic", "env.physics_threads=1", "episodes=1500", "seed=3"]
+    overrides += ["algo.share_params=true"]  # as measured (DA-RL's default then)
     overrides += ["eval_every_episodes=100", "logger=csv", "logger.video=false", "progress=false"]
     summary = train(load_config([*overrides, f"run_dir={run}"]))
     curve = [r["success_ratio"] for r in read_csv(run / "eval.csv")]
