@@ -49,6 +49,12 @@ VARIANTS = {
         "env.delta=0.5",
         "env.substeps=40",
     ],
+    # ablation.run puts its shared-network pin first; the later share_params=false wins.
+    "servo state, dt 0.08 s, one network per robot (today's DA-RL default) (DA-RL)": [
+        "env=sawyer2_dynamic",
+        "env.physics_threads=1",
+        "algo.share_params=false",
+    ],
     "the paper's state (q, p), the former default (GT-RL)": [*DYNAMIC, "algo=gt_rl", *BEFORE],
     "servo state: + (q_ref - q, qvel dt) (GT-RL)": [
         *DYNAMIC,
