@@ -13,18 +13,11 @@ from marl_manip.nash.numba_backend import AVAILABLE
 from marl_manip.nash.polymatrix_game import verify_profiles
 from marl_manip.nash.polymatrix_numba import verify_profiles_numba
 
+from .test_polymatrix import _random_games
+
 pytestmark = pytest.mark.skipif(not AVAILABLE, reason="numba is not installed")
 
 F64 = torch.float64
-
-
-def _random_games(g: int, n: int, a: int, seed: int, team: bool = False):
-    gen = torch.Generator().manual_seed(seed)
-    utility = torch.randn(g, n, a, generator=gen, dtype=F64)
-    pairwise = torch.randn(g, n, n, a, a, generator=gen, dtype=F64)
-    if team:  # one shared edge table per unordered pair: an exact potential game
-        pairwise = (pairwise + pairwise.transpose(1, 2).transpose(-1, -2)) / 2
-    return utility, pairwise
 
 
 def _both(utility, pairwise, **kwargs):
