@@ -277,7 +277,7 @@ def solve_polymatrix(
     if backend == "numba":
         # The kernel ignores the diagonal blocks and normalises by the ranges itself.
         raw_p = pairwise.detach().reshape(g, n, n, a, a)
-        strategies, found, num_iter = polymatrix_search_numba(
+        strategies, _, num_iter = polymatrix_search_numba(
             raw_u,
             raw_p,
             _random_starts(g, n, a, 0 if exhaustive else random_starts, utility.device),
@@ -289,21 +289,34 @@ def solve_polymatrix(
             exhaustive=exhaustive,
         )
         values, gap, converged = verify_profiles_numba(raw_u, raw_p, strategies, tol)
-        return _solution(
-            strategies,
-            values,
-            gap,
-            converged,
-            num_iter,
-            batch,
-            utility.dtype,
-            exhaustive,
-            tol,
-            tie_tol,
-            max_iter,
+    else:
+        keep = ~torch.eye(n, dtype=torch.bool, device=utility.device)
+        raw_p = pairwise.detach().reshape(g, n, n, a, a) * keep[:, :, None, None].to(utility.dtype)
+        strategies, num_iter = _search_torch(
+            raw_u, raw_p, selection, tol, tie_tol, max_iter, exhaustive, random_starts, br_rounds
         )
-    keep = ~torch.eye(n, dtype=torch.bool, device=utility.device)
-    raw_p = pairwise.detach().reshape(g, n, n, a, a) * keep[:, :, None, None].to(utility.dtype)
+        values, gap, converged = verify_profiles(raw_u, raw_p, strategies, tol)
+    pure = (strategies == 1).any(-1).all(-1) & converged  # a verified pure equilibrium
+    return PolymatrixSolution(
+        strategies=strategies.to(utility.dtype).reshape(*batch, n, a),
+        values=values.to(utility.dtype).reshape(*batch, n),
+        nash_gap=gap.to(utility.dtype).reshape(batch),
+        converged=converged.reshape(batch),
+        pure=pure.reshape(batch),
+        num_iter=num_iter.reshape(batch),
+        exhaustive=exhaustive,
+        tol=tol,
+        tie_tol=tie_tol,
+        max_iter=max_iter,
+    )
+
+
+def _search_torch(
+    raw_u, raw_p, selection, tol, tie_tol, max_iter, exhaustive, random_starts, br_rounds
+):
+    """The torch backend's profiles ``(strategies float64 [G, N, A], num_iter [G])`` of games
+    ``raw_u [G, N, A]`` / ``raw_p [G, N, N, A, A]`` (diagonal blocks zero), before verification."""
+    a = raw_u.shape[-1]
     norm_u, norm_p = _normalized(raw_u, raw_p)
     if exhaustive:
         search = _enumerate_pure(norm_u, norm_p, raw_u, raw_p, selection, tie_tol)
@@ -331,39 +344,4 @@ def solve_polymatrix(
         mixed = mixed / mixed.sum(-1, keepdim=True)  # float32 iterates drift off the simplex
         strategies[todo] = torch.where(better[:, None, None], mixed, strategies[todo])
         num_iter[todo] = torch.where(better, spent, num_iter[todo])
-
-    values, gap, converged = verify_profiles(raw_u, raw_p, strategies, tol)
-    return _solution(
-        strategies,
-        values,
-        gap,
-        converged,
-        num_iter,
-        batch,
-        utility.dtype,
-        exhaustive,
-        tol,
-        tie_tol,
-        max_iter,
-    )
-
-
-def _solution(
-    strategies, values, gap, converged, num_iter, batch, dtype, exhaustive, tol, tie_tol, max_iter
-) -> PolymatrixSolution:
-    """The solution of the float64 ``strategies [G, N, A]`` with their verification (``values
-    [G, N]``, ``gap``, ``converged [G]``), shaped to the caller's ``batch`` and ``dtype``."""
-    n, a = strategies.shape[-2:]
-    pure = (strategies == 1).any(-1).all(-1) & converged  # a verified pure equilibrium
-    return PolymatrixSolution(
-        strategies=strategies.to(dtype).reshape(*batch, n, a),
-        values=values.to(dtype).reshape(*batch, n),
-        nash_gap=gap.to(dtype).reshape(batch),
-        converged=converged.reshape(batch),
-        pure=pure.reshape(batch),
-        num_iter=num_iter.reshape(batch),
-        exhaustive=exhaustive,
-        tol=tol,
-        tie_tol=tie_tol,
-        max_iter=max_iter,
-    )
+    return strategies, num_iter
