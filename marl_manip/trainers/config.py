@@ -419,13 +419,14 @@ def config_error(exc: Exception) -> ConfigError:
 def _reject_unknown_keys(node, schema: type, prefix: str = "") -> None:
     """Struct mode still lets a ``+key=value`` override add a key; reject any key of ``node``
     that the dataclass ``schema`` (recursively) does not declare."""
-    declared = {f.name: f for f in dataclasses.fields(schema)}
+    declared = {f.name for f in dataclasses.fields(schema)}
+    hints = typing.get_type_hints(schema)
     for key in node:
         if key not in declared:
             raise ConfigError(
                 f"config key {prefix}{key} is unknown; expected one of {sorted(declared)}"
             )
-        child = typing.get_type_hints(schema)[key]
+        child = hints[key]
         if dataclasses.is_dataclass(child):
             _reject_unknown_keys(node[key], child, f"{prefix}{key}.")
 
