@@ -20,8 +20,9 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   alone).
   GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused where
   that exceeds ``MAX_JOINT_ACTIONS``, the refusal recorded) and ``gt_rl:pairwise``
-  (``algo.joint_q=pairwise``). ``da_rl:shared``: DA-RL with one network for all robots
-  (``algo.share_params=true``; the default is one per robot).
+  (``algo.joint_q=pairwise``). ``da_rl:shared`` and ``gt_rl:pairwise_shared``: DA-RL and GT-RL
+  pairwise with one network for all robots (``algo.share_params=true``; the default of both is
+  one per robot).
 - **Learning runs**: a cell (algo, N, seed) is read from ``<runs>/<cell>_s<seed>_e<episodes>/``
   (``summary.json``, ``eval.csv``) where a ``marl-manip train`` run left one (the largest budget
   found is used and reported, with its directory); with ``--train`` a missing ``--episodes`` run
@@ -54,13 +55,22 @@ from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
 from marl_manip.trainers.config import load_config  # noqa: E402
 from marl_manip.trainers.run_logger import first_episode_reaching, read_csv  # noqa: E402
 
-ALGOS = ("da_rl", "da_rl:shared", "gt_rl:full", "gt_rl:pairwise", "vdn", "qmix")
-# algo:VARIANT -> the override it stands for: GT-RL's representations, and DA-RL with one network
-# shared by the robots (its default before it became one network per robot).
+ALGOS = (
+    "da_rl",
+    "da_rl:shared",
+    "gt_rl:full",
+    "gt_rl:pairwise",
+    "gt_rl:pairwise_shared",
+    "vdn",
+    "qmix",
+)
+# algo:VARIANT -> the overrides it stands for: GT-RL's representations, and DA-RL / GT-RL pairwise
+# with one network shared by the robots (their default before it became one network per robot).
 VARIANTS = {
-    "full": "algo.joint_q=full",
-    "pairwise": "algo.joint_q=pairwise",
-    "shared": "algo.share_params=true",
+    "full": ("algo.joint_q=full",),
+    "pairwise": ("algo.joint_q=pairwise",),
+    "shared": ("algo.share_params=true",),
+    "pairwise_shared": ("algo.joint_q=pairwise", "algo.share_params=true"),
 }
 ENV_FOR_ARMS = {2: "sawyer2_kinematic", 3: "sawyer3_kinematic"}
 
@@ -70,9 +80,7 @@ def cell_overrides(algo: str, n: int, seed: int) -> list[str]:
     name, _, variant = algo.partition(":")
     env = ENV_FOR_ARMS.get(n, f"sawyer{n}_kinematic")
     out = [f"algo={name}", f"env={env}", f"env.n_agents={n}", f"seed={seed}"]
-    if variant:
-        out.append(VARIANTS[variant])
-    return out
+    return [*out, *(VARIANTS[variant] if variant else ())]
 
 
 def cell_name(algo: str, n: int) -> str:

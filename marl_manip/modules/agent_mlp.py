@@ -98,27 +98,44 @@ class AgentMLP(nn.Module):
     def hidden_and_head(
         self, observation: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The last hidden layer and the output layer of a shared network, for callers that need
-        only some outputs: ``forward(obs) == hidden @ weight.T + bias``.
+        """The last hidden layer and the output layer, for callers that need only some outputs.
 
-        Returns ``(hidden [*B, n_agents, num_cells[-1]], weight [n_agent_outputs, num_cells[-1]],
-        bias [n_agent_outputs])``, differentiable in the parameters (the current ones, also
-        under a loss's functional parameters).
+        Returns ``(hidden [*B, n_agents, num_cells[-1]], weight, bias)``: with shared parameters
+        ``weight [n_agent_outputs, num_cells[-1]]`` and ``bias [n_agent_outputs]`` (one output
+        layer, ``forward(obs) == hidden @ weight.T + bias``); with one network per agent
+        ``weight [n_agents, n_agent_outputs, num_cells[-1]]`` and ``bias [n_agents,
+        n_agent_outputs]`` (agent ``k``'s output is ``hidden[..., k, :] @ weight[k].T +
+        bias[k]``). Differentiable in the parameters (the current ones, also under a loss's
+        functional parameters).
 
         Raises:
-            ValueError: the parameters are not shared (each agent has its own output layer).
+            ValueError: the network's last layer is not ``nn.Linear``.
         """
-        if not self.mlp.share_params:
-            raise ValueError("hidden_and_head needs share_params=True (one output layer)")
         net = self.mlp._empty_net  # TorchRL's MLP: [..., Linear, activation, Linear]
-        with self.mlp.params.to_module(net, preserve_module_state=False):
-            *body, head = net
-            if not isinstance(head, nn.Linear):
-                raise ValueError(f"the network's last layer is {type(head).__name__}, not Linear")
-            hidden = self._inputs(observation)
-            for layer in body:
+        *body, (head_name, head) = net.named_children()
+        if not isinstance(head, nn.Linear):
+            raise ValueError(f"the network's last layer is {type(head).__name__}, not Linear")
+        hidden = self._inputs(observation)
+        if self.mlp.share_params:
+            with self.mlp.params.to_module(net, preserve_module_state=False):
+                for _, layer in body:
+                    hidden = layer(hidden)
+                return hidden, head.weight, head.bias
+        # One network per agent: the stacked parameters [n_agents, ...] as batched products
+        # (what MultiAgentMLP's vmap computes, without vmap).
+        params = self.mlp.params
+        for name, layer in body:
+            if isinstance(layer, nn.Linear):
+                hidden = per_agent_linear(hidden, params[name, "weight"], params[name, "bias"])
+            else:
                 hidden = layer(hidden)
-            return hidden, head.weight, head.bias
+        return hidden, params[head_name, "weight"], params[head_name, "bias"]
+
+
+def per_agent_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """Agent ``k``'s linear layer on its row: ``x [*B, N, in]``, ``weight [N, out, in]``,
+    ``bias [N, out]`` -> ``[*B, N, out]``."""
+    return torch.einsum("...ni,noi->...no", x, weight) + bias
 
 
 def check_observation(observation: torch.Tensor, n_agents: int, obs_dim: int | None = None) -> None:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from marl_manip.modules.agent_mlp import AgentMLP, check_observation
+from marl_manip.modules.agent_mlp import AgentMLP, check_observation, per_agent_linear
 
 __all__ = ["PairwiseQNet", "pairwise_output_count"]
 
@@ -36,7 +36,10 @@ class PairwiseQNet(nn.Module):
     Maps ``obs [*B, n_agents, obs_dim]`` to ``(utility [*B, n_agents, A],
     pairwise [*B, n_agents, n_agents, A, A])`` through :class:`~marl_manip.modules.AgentMLP`
     (TorchRL's ``MultiAgentMLP``; a shared one appends the agent index itself) with
-    ``A + (N-1) A^2`` outputs per agent.
+    ``A + (N-1) A^2`` outputs per agent. ``share_params=False``: each agent has its own network,
+    trunk and both heads (its utility ``u^k`` and its pair tables ``f^{kj}``), so no robot's
+    payoff shares a weight with another's; the learner's default (``configs/algo/gt_rl.yaml``),
+    as DA-RL's, measured in BENCHMARKS.md ("Scaling").
     ``pairwise[..., k, j, a, b]`` is :math:`f^{kj}(s, a, b)`; the diagonal blocks ``k == j`` are
     zero. The layout is the one :func:`~marl_manip.nash.solve_polymatrix` reads.
 
@@ -91,15 +94,11 @@ class PairwiseQNet(nn.Module):
         """``obs [*B, N, obs_dim]`` -> ``(utility [*B, N, A], pairwise [*B, N, N, A, A])``."""
         check_observation(observation, self.n_agents)
         n, a = self.n_agents, self.n_actions
-        if self.mlp.mlp.share_params:
-            # The utility and the pair outputs as two products, so that the pair block comes out
-            # contiguous ([*B, N, (N-1) A^2]) and is copied once, into the tables.
-            hidden, weight, bias = self.mlp.hidden_and_head(observation)
-            utility = torch.nn.functional.linear(hidden, weight[:a], bias[:a])
-            pairs = torch.nn.functional.linear(hidden, weight[a:], bias[a:])
-        else:
-            out = self.mlp(observation)  # [*B, N, A + (N-1) A^2]
-            utility, pairs = out[..., :a], out[..., a:]
+        # The utility and the pair outputs as two products, so that the pair block comes out
+        # in one piece ([*B, N, (N-1) A^2]) and is copied once, into the tables.
+        hidden, weight, bias = self.mlp.hidden_and_head(observation)
+        utility = _head(hidden, weight[..., :a, :], bias[..., :a])
+        pairs = _head(hidden, weight[..., a:, :], bias[..., a:])
         lead = utility.shape[:-2]
         # Row by row, the N*N blocks are [0, N pair blocks, 0, N pair blocks, ..., 0]: the
         # diagonal blocks sit every N + 1 and the pair blocks (partners in increasing order)
@@ -114,25 +113,34 @@ class PairwiseQNet(nn.Module):
 
         Equal to :func:`~marl_manip.nash.polymatrix_game.polymatrix_joint_payoff` of
         ``self(observation)`` (values and gradients), but computes only the ``N`` outputs per
-        agent that the joint action selects: the selected rows of the output layer are summed
-        (``embedding_bag``) and dotted with the last hidden layer, instead of the
-        ``A + (N-1) A^2``-wide head and its ``[*B, N, N, A, A]`` tables. With
-        ``share_params=False`` (one output layer per agent) it falls back to that computation.
-        The action is not range-checked here (the loss checks it).
+        agent that the joint action selects: the selected rows of the output layer (agent ``k``'s
+        own layer when each agent has one) are summed (``embedding_bag``) and dotted with the
+        last hidden layer, instead of the ``A + (N-1) A^2``-wide head and its
+        ``[*B, N, N, A, A]`` tables. The action is not range-checked here (the loss checks it).
         """
         n, a = self.n_agents, self.n_actions
-        if not self.mlp.mlp.share_params:
-            from marl_manip.nash.polymatrix_game import polymatrix_joint_payoff
-
-            return polymatrix_joint_payoff(*self(observation), action)
         hidden, weight, bias = self.mlp.hidden_and_head(observation)
         lead = action.shape[:-1]
         own = action.unsqueeze(-1)  # [*B, N, 1]: a_k
         partner = action[..., self.partners]  # [*B, N, N-1]: a_j for the partners j of k
         slot = torch.arange(n - 1, device=action.device) * (a * a) + a  # pair block offsets
         columns = torch.cat([own, slot + own * a + partner], -1)  # [*B, N, N]
+        if weight.ndim == 3:  # one output layer per agent [N, outputs, H]: agent k's rows
+            columns = (
+                columns + torch.arange(n, device=action.device).unsqueeze(-1) * weight.shape[1]
+            )
+            weight, bias = weight.flatten(0, 1), bias.flatten()
         flat = columns.reshape(-1, n)
         rows = torch.nn.functional.embedding_bag(flat, weight, mode="sum")  # [*B * N, H]
         offset = torch.nn.functional.embedding_bag(flat, bias.unsqueeze(-1), mode="sum")
         q = (rows * hidden.reshape(-1, hidden.shape[-1])).sum(-1) + offset.squeeze(-1)
         return q.reshape(*lead, n)
+
+
+def _head(hidden: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """Rows of :meth:`AgentMLP.hidden_and_head`'s output layer: ``hidden [*B, N, H]`` with a
+    shared ``weight [O, H]``, ``bias [O]`` or per-agent ``[N, O, H]``, ``[N, O]``
+    -> ``[*B, N, O]``."""
+    if weight.ndim == 2:
+        return torch.nn.functional.linear(hidden, weight, bias)
+    return per_agent_linear(hidden, weight, bias)

@@ -70,15 +70,45 @@ def test_joint_payoff_equals_the_tables_at_the_joint_action(options):
         assert torch.allclose(g_got, g_want, atol=1e-12)
 
 
-def test_hidden_and_head_reproduce_the_shared_network_and_refuse_separate_ones():
+@pytest.mark.parametrize("share_params", [True, False])
+def test_hidden_and_head_reproduce_the_network(share_params):
     torch.manual_seed(0)
-    mlp = AgentMLP(4, 7, n_agents=3, num_cells=[8, 5])
+    mlp = AgentMLP(4, 7, n_agents=3, num_cells=[8, 5], share_params=share_params)
     obs = torch.randn(6, 3, 4)
     hidden, weight, bias = mlp.hidden_and_head(obs)
-    assert hidden.shape == (6, 3, 5) and weight.shape == (7, 5) and bias.shape == (7,)
-    assert torch.allclose(hidden @ weight.T + bias, mlp(obs), atol=1e-6)
-    with pytest.raises(ValueError, match="share_params=True"):
-        AgentMLP(4, 7, n_agents=3, share_params=False).hidden_and_head(obs)
+    assert hidden.shape == (6, 3, 5)
+    if share_params:
+        assert weight.shape == (7, 5) and bias.shape == (7,)
+        out = hidden @ weight.T + bias
+    else:  # agent k's own output layer on its own hidden row
+        assert weight.shape == (3, 7, 5) and bias.shape == (3, 7)
+        out = torch.stack([hidden[:, k] @ weight[k].T + bias[k] for k in range(3)], 1)
+    assert torch.allclose(out, mlp(obs), atol=1e-6)
+
+
+def test_per_robot_networks_are_independent():
+    # One network per robot: robot k's utility and pair tables depend on robot k's parameters
+    # only, and the shapes and table layout are those of the shared network.
+    torch.manual_seed(0)
+    n, a = 4, 3
+    separate = PairwiseQNet(5, a, n, num_cells=16, share_params=False)
+    shared = PairwiseQNet(5, a, n, num_cells=16)
+    obs = torch.randn(7, n, 5)
+    (u, p), (u_shared, p_shared) = separate(obs), shared(obs)
+    assert u.shape == u_shared.shape == (7, n, a)
+    assert p.shape == p_shared.shape == (7, n, n, a, a)
+    assert (p.diagonal(dim1=-4, dim2=-3) == 0).all(), "self-pairs are zero"
+    stacked = [q for q in separate.parameters() if q.shape[:1] == (n,)]
+    assert stacked and len(stacked) == len(list(separate.parameters())), "[n_agents, ...] each"
+    for k in range(n):
+        utility, pairwise = separate(obs)
+        grads = torch.autograd.grad(
+            utility[:, k].sum() + pairwise[:, k].sum(), stacked, allow_unused=True
+        )
+        for grad in grads:
+            others = [j for j in range(n) if j != k]
+            assert grad[k].abs().sum() > 0, f"robot {k}'s Q does not reach its own parameters"
+            assert (grad[others] == 0).all(), f"robot {k}'s Q reaches another robot's parameters"
 
 
 def test_gradients_reach_every_pair_output():
@@ -102,9 +132,15 @@ def test_bad_sizes_are_refused(kwargs, match):
         PairwiseQNet(**args)
 
 
-def test_wrong_agent_count_in_the_observation_is_refused():
-    with pytest.raises(ValueError, match=r"n_agents=3"):
-        PairwiseQNet(3, 2, 3)(torch.zeros(4, 2, 3))
+@pytest.mark.parametrize("share_params", [True, False])
+def test_wrong_observation_shape_is_refused(share_params):
+    net = PairwiseQNet(3, 2, 3, share_params=share_params)
+    action = torch.zeros(4, 3, dtype=torch.int64)
+    for obs, match in [(torch.zeros(4, 2, 3), r"n_agents=3"), (torch.zeros(4, 3, 5), "obs_dim=3")]:
+        with pytest.raises(ValueError, match=match):
+            net(obs)
+        with pytest.raises(ValueError, match=match):
+            net.joint_payoff(obs, action)
 
 
 def _games():
