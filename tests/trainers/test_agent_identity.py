@@ -1,5 +1,5 @@
-"""Every shared-parameter network the trainer builds tells the agents apart by itself, and DA-RL's
-default learns one network per robot.
+"""Every shared-parameter network the trainer builds tells the agents apart by itself, and the
+defaults of DA-RL and GT-RL learn one network per robot.
 
 The carry env's observation ends with a one-hot agent index; the networks must not rely on it
 (other envs have none), so these tests give both agents the same observation, index included.
@@ -18,13 +18,17 @@ from marl_manip.trainers.config import load_config
 from .conftest import TINY
 
 OBS = ("agents", "observation")
+JOINT_Q = ("agents", "joint_action_value")
 # algo -> (overrides, the per-agent output the shared network writes)
 VALUES = {
     "da_rl": (["algo=da_rl", "algo.share_params=true"], ("agents", "action_value")),
     "vdn": (["algo=vdn"], ("agents", "action_value")),
     "qmix": (["algo=qmix"], ("agents", "action_value")),
-    "gt_rl": (["algo=gt_rl", "algo.joint_q=full"], ("agents", "joint_action_value")),
-    "gt_rl_pairwise": (["algo=gt_rl", "algo.joint_q=pairwise"], ("agents", "utility")),
+    "gt_rl": (["algo=gt_rl", "algo.joint_q=full", "algo.share_params=true"], JOINT_Q),
+    "gt_rl_pairwise": (
+        ["algo=gt_rl", "algo.joint_q=pairwise", "algo.share_params=true"],
+        ("agents", "utility"),
+    ),
 }
 
 
@@ -46,16 +50,26 @@ def test_shared_networks_give_agents_with_equal_observations_their_own_values(al
     )
 
 
-def test_da_rl_default_gives_each_robot_its_own_q_network():
-    """DA-RL's default (``configs/algo/da_rl.yaml``: ``share_params: false``) is the paper's
-    distributed learner: changing robot 1's network leaves robot 0's action values untouched."""
+# algo -> (overrides, a per-robot output of its value network)
+PER_ROBOT = {
+    "da_rl": ([], ("agents", "action_value")),
+    "gt_rl": (["algo=gt_rl"], JOINT_Q),
+    "gt_rl_pairwise": (["algo=gt_rl", "algo.joint_q=pairwise"], ("agents", "pairwise")),
+}
+
+
+@pytest.mark.parametrize("algo", sorted(PER_ROBOT))
+def test_default_gives_each_robot_its_own_q_network(algo):
+    """DA-RL's and GT-RL's default (``configs/algo/{da_rl,gt_rl}.yaml``: ``share_params: false``)
+    is the paper's distributed learner: changing robot 1's network leaves robot 0's values
+    untouched."""
     torch.manual_seed(0)
-    cfg = load_config(TINY)
-    assert cfg.algo.name == "da_rl" and not cfg.algo.share_params
+    overrides, key = PER_ROBOT[algo]
+    cfg = load_config([*TINY, *overrides])
+    assert not cfg.algo.share_params
     env = CooperativeCarryEnv(num_envs=cfg.env.num_envs, seed=0, **cfg.carry_kwargs())
     alg = build_algorithm(cfg, env)
     td = env.reset()
-    key = ("agents", "action_value")
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         before = alg.policy(td.clone())[key]
         for name, param in alg.policy.named_parameters():
