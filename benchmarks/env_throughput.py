@@ -4,9 +4,11 @@ Kinematic mode (torch forward kinematics on ``--device``) is compared with a bar
 Python loop calling ``mujoco.mj_kinematics`` on as many ``MjData``; dynamic mode (MuJoCo stepped
 by ``mujoco.rollout`` on ``physics_threads`` threads) with a bare single-threaded loop calling
 ``mujoco.mj_step(model, data, substeps)``. Nothing else runs in the baselines: ratio = env / bare
-(1.0 = the env costs nothing beyond the physics, above 1 = faster than the bare loop). A timed
-env step is ``env.step(td)`` on a tensordict holding the observation and action only, as in a
-rollout (the ``"next"`` it returns is popped before the next call). Env and
+(1.0 = the env costs nothing beyond the physics, above 1 = faster than the bare loop). Beside each
+dynamic row, the env's physics alone on as many threads (one bare ``mujoco.rollout`` call as the
+env makes it, from the env's reset states: ``rollout_steps_per_s``) bounds what that env can reach.
+A timed env step is ``env.step(td)`` on a tensordict holding the observation and action only, as in
+a rollout (the ``"next"`` it returns is popped before the next call). Env and
 bare loop alternate three times and the medians are kept, so drifts of the machine's speed hit
 both. Writes ``benchmarks/results/env_throughput.json`` (with the load average before and after).
 
@@ -30,6 +32,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mujoco import rollout  # noqa: E402
 from results_io import read_results, write_results  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
@@ -109,24 +112,36 @@ def measure_dynamic(num_envs: int, threads: list[int], device: str, min_time: fl
     env0 = envs[threads[0]][0]
     model, substeps = env0.model, env0.config.substeps
     datas = [mujoco.MjData(model) for _ in range(num_envs)]
-    for src, dst in zip(env0.physics.datas, datas, strict=True):
-        dst.qpos[:], dst.qvel[:], dst.ctrl[:] = src.qpos, src.qvel, src.ctrl
+    rollouts = {t: _BareRollout(model, num_envs, substeps, t) for t in threads}
+
+    def start_from_the_envs_reset():  # the bare loop's and the bare rollouts' states
+        for src, dst in zip(env0.physics.datas, datas, strict=True):
+            dst.qpos[:], dst.qvel[:], dst.ctrl[:] = src.qpos, src.qvel, src.ctrl
+        for r in rollouts.values():
+            r.load(datas)
+
+    start_from_the_envs_reset()
 
     def bare():
         for data in datas:
             mujoco.mj_step(model, data, substeps)
 
-    fns = {"bare": bare, **{t: (lambda e=e, d=d: _step(e, d)) for t, (e, d) in envs.items()}}
+    fns = {
+        "bare": bare,
+        **{t: (lambda e=e, d=d: _step(e, d)) for t, (e, d) in envs.items()},
+        **{("rollout", t): r for t, r in rollouts.items()},
+    }
 
     def reset_all():  # keep the episodes alive and the arms in their workspace
         for env, _ in envs.values():
             env.reset()
-        for src, dst in zip(env0.physics.datas, datas, strict=True):
-            dst.qpos[:], dst.qvel[:], dst.ctrl[:] = src.qpos, src.qvel, src.ctrl
+        start_from_the_envs_reset()
 
     rates = _interleaved(fns, num_envs, min_time, between=reset_all)
     for env, _ in envs.values():
         env.close()
+    for r in rollouts.values():
+        r.close()
     return [
         {
             "dynamics": "dynamic",
@@ -135,24 +150,70 @@ def measure_dynamic(num_envs: int, threads: list[int], device: str, min_time: fl
             "env_steps_per_s": rates[t],
             "bare_steps_per_s": rates["bare"],
             "ratio": rates[t] / rates["bare"],
+            "rollout_steps_per_s": rates[("rollout", t)],
         }
         for t in threads
     ]
 
 
+class _BareRollout:
+    """The dynamic env's physics with nothing else: one ``mujoco.rollout`` call of ``substeps``
+    on ``threads`` threads (as the env's :class:`~marl_manip.envs.batched_physics.BatchedPhysics`
+    makes it: persistent pool, preallocated arrays, ``skip_checks``, ``chunk_size=1``, a cold
+    solver start) from fixed states: what an env step on that many threads cannot beat."""
+
+    def __init__(self, model, num_envs: int, substeps: int, threads: int) -> None:
+        self.model, self.nstep = model, substeps
+        nstate = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        self.pool = rollout.Rollout(nthread=threads if threads > 1 else 0)
+        self.scratch = [mujoco.MjData(model) for _ in range(threads)]
+        self.models = [model] * num_envs
+        self.state0 = np.zeros((num_envs, nstate))
+        self.ctrl = np.zeros((num_envs, substeps, model.nu))
+        self.states = np.zeros((num_envs, substeps, nstate))
+        self.warmstart = np.zeros((num_envs, model.nv))
+
+    def load(self, datas: list) -> None:
+        for i, data in enumerate(datas):
+            mujoco.mj_getState(
+                self.model, data, self.state0[i], mujoco.mjtState.mjSTATE_FULLPHYSICS
+            )
+            self.ctrl[i] = data.ctrl
+
+    def __call__(self) -> None:
+        self.pool.rollout(
+            self.models,
+            self.scratch,
+            self.state0,
+            self.ctrl,
+            skip_checks=True,
+            nstep=self.nstep,
+            initial_warmstart=self.warmstart,
+            state=self.states,
+            sensordata=None,
+            chunk_size=1,
+        )
+
+    def close(self) -> None:
+        self.pool.close()
+
+
 def markdown(rows: list) -> str:
     """The results as the table BENCHMARKS.md shows."""
     lines = [
-        "| dynamics | num_envs | physics threads | env steps/s | bare loop steps/s | env / bare |",
-        "|---|---|---|---|---|---|",
+        "| dynamics | num_envs | physics threads | env steps/s | bare loop steps/s | env / bare "
+        "| bare rollout / bare |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         bare = f"{r['bare_steps_per_s']:,.0f}" if r["bare_steps_per_s"] else "-"
         ratio = f"{r['ratio']:.2f}" if r["ratio"] else "-"
         threads = r["physics_threads"] or "-"
+        ceiling = r.get("rollout_steps_per_s")  # dynamic rows from 2026-12-15 08:00 on
+        ceiling = f"{ceiling / r['bare_steps_per_s']:.2f}" if ceiling else "-"
         lines.append(
             f"| {r['dynamics']} | {r['num_envs']:,} | {threads} | {r['env_steps_per_s']:,.0f} "
-            f"| {bare} | {ratio} |"
+            f"| {bare} | {ratio} | {ceiling} |"
         )
     return "\n".join(lines)
 

@@ -46,9 +46,12 @@ def test_every_row_has_a_rate_a_baseline_and_their_ratio(results):
     rows = results["results"]
     assert {r["dynamics"] for r in rows} == {"kinematic", "dynamic"}
     for r in rows:
-        assert set(r) == ROW_KEYS, f"row keys {sorted(r)}"
+        # Dynamic rows also give the env's physics alone (a bare threaded rollout): its ceiling.
+        extra = {"rollout_steps_per_s"} if r["dynamics"] == "dynamic" else set()
+        assert set(r) == ROW_KEYS | extra, f"row keys {sorted(r)}"
         assert r["env_steps_per_s"] > 0 and r["bare_steps_per_s"] > 0, r
         assert r["ratio"] == pytest.approx(r["env_steps_per_s"] / r["bare_steps_per_s"]), r
+        assert not extra or r["rollout_steps_per_s"] > 0, r
 
 
 def test_dynamic_rows_compare_one_thread_with_several_against_one_baseline(results):
