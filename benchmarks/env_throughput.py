@@ -50,9 +50,9 @@ def _rate(fn, batch: int, min_time: float) -> float:
     return batch * n / elapsed
 
 
-def _interleaved(fns: dict, batch: int, min_time: float, between=None) -> dict:
+def _interleaved(fns: dict, batch: int, min_time: float, between=None, rounds: int = 3) -> dict:
     rates = {name: [] for name in fns}
-    for _ in range(3):
+    for _ in range(rounds):
         for name, fn in fns.items():
             rates[name].append(_rate(fn, batch, min_time))
             if between is not None:
@@ -104,9 +104,13 @@ def measure_kinematic(num_envs: int, device: str, datas: list | None, min_time: 
     }
 
 
-def measure_dynamic(num_envs: int, threads: list[int], device: str, min_time: float) -> list:
+def measure_dynamic(
+    num_envs: int, threads: list[int], device: str, min_time: float, rounds: int, **env_kw
+) -> list:
+    """Dynamic rows at ``num_envs``, one per physics thread count; ``env_kw``: the task's
+    settings (default: :class:`~marl_manip.envs.carry_task.CarryConfig`'s)."""
     envs = {
-        t: _env_and_actions(num_envs, device, dynamics="dynamic", physics_threads=t)
+        t: _env_and_actions(num_envs, device, dynamics="dynamic", physics_threads=t, **env_kw)
         for t in threads
     }
     env0 = envs[threads[0]][0]
@@ -137,7 +141,7 @@ def measure_dynamic(num_envs: int, threads: list[int], device: str, min_time: fl
             env.reset()
         start_from_the_envs_reset()
 
-    rates = _interleaved(fns, num_envs, min_time, between=reset_all)
+    rates = _interleaved(fns, num_envs, min_time, between=reset_all, rounds=rounds)
     for env, _ in envs.values():
         env.close()
     for r in rollouts.values():
@@ -242,6 +246,15 @@ def main() -> None:
         default=4096,
         help="largest batch given a bare mj_kinematics baseline (an MjData per instance)",
     )
+    parser.add_argument(
+        "--dynamic-env",
+        default=None,
+        help="dynamic rows in this env config's task (configs/env/NAME.yaml, e.g. sawyer2_dynamic; "
+        "default: CarryConfig's, 20 substeps) and results file env_throughput_NAME.json",
+    )
+    parser.add_argument(
+        "--dynamic-rounds", type=int, default=3, help="dynamic rows: alternations (medians kept)"
+    )
     parser.add_argument("--table", default=None, help="print a results file's table and exit")
     args = parser.parse_args()
     if args.table:
@@ -267,13 +280,22 @@ def main() -> None:
         rows.append(r)
         print(markdown([r]).splitlines()[-1], flush=True)
     del datas
+    env_kw = {}
+    if args.dynamic_env:
+        from marl_manip.trainers.config import load_config
+
+        env_kw = load_config([f"env={args.dynamic_env}"]).carry_kwargs()
+        env_kw = {k: v for k, v in env_kw.items() if k not in ("dynamics", "physics_threads")}
+    dynamic_config = CooperativeCarryEnv(num_envs=1, dynamics="dynamic", **env_kw).config
     for num_envs in dynamic:
-        for r in measure_dynamic(num_envs, threads, args.device, min_time):
+        for r in measure_dynamic(
+            num_envs, threads, args.device, min_time, args.dynamic_rounds, **env_kw
+        ):
             rows.append(r)
             print(markdown([r]).splitlines()[-1], flush=True)
     load_after = os.getloadavg()
     path = write_results(
-        NAME,
+        NAME if not args.dynamic_env else f"{NAME}_{args.dynamic_env}",
         rows,
         device=args.device,
         out_dir=args.out_dir,
@@ -282,6 +304,11 @@ def main() -> None:
             "torch_threads": args.threads,
             "min_time_s": min_time,
             "substeps": proto.config.substeps,
+            "dynamic_env": args.dynamic_env,
+            "dynamic_rounds": args.dynamic_rounds,
+            "dynamic_substeps": dynamic_config.substeps,
+            "dynamic_dt": dynamic_config.dt,
+            "dynamic_observation": dynamic_config.observation,
             "robot": proto.config.robot,
             "n_agents": proto.config.n_agents,
         },
