@@ -45,6 +45,7 @@ from torchrl.envs import EnvBase
 from marl_manip.checks import is_int
 from marl_manip.envs.batched_physics import BatchedPhysics
 from marl_manip.envs.carry_task import CarryConfig, CooperativeCarry
+from marl_manip.envs.fused_step import FusedKinematicStep, StepOutputs, supports
 from marl_manip.envs.kinematics import ForwardKinematics
 
 __all__ = ["CooperativeCarryEnv", "CarryKeys"]
@@ -71,6 +72,7 @@ class CarryKeys:
 KEYS = CarryKeys()
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION  # a physics instance's full state (resume)
 _SETTLE_TIME = 0.2  # s of simulated time after a dynamic reset (servos hold the initial joints)
+STEP_BACKENDS = ("auto", "torch", "fused")
 
 
 class CooperativeCarryEnv(EnvBase):
@@ -87,10 +89,15 @@ class CooperativeCarryEnv(EnvBase):
             runs there entirely (torch forward kinematics, no NumPy); dynamic mode steps MuJoCo on
             the CPU and moves its joints there.
         seed: seeds the env's generator (initial joints, targets, noise).
+        step_backend: how a kinematic step computes: ``"torch"`` (batched torch ops on the env's
+            device), ``"fused"`` (one compiled CPU pass, :mod:`marl_manip.envs.fused_step`: CPU,
+            two arms, numba) or ``"auto"`` (default: ``"fused"`` where it can run, else
+            ``"torch"``). Both give the same rollouts up to float rounding.
 
     Raises:
-        ValueError: an unknown keyword, an invalid config value, ``num_envs < 1``; at ``step``, an
-            action of the wrong shape, dtype or range.
+        ValueError: an unknown keyword, an invalid config value, ``num_envs < 1``, an unknown
+            ``step_backend`` or ``"fused"`` where it cannot run; at ``step``, an action of the
+            wrong shape, dtype or range.
 
     Example:
         >>> env = CooperativeCarryEnv(num_envs=4, robot="planar3", seed=0)
@@ -111,10 +118,15 @@ class CooperativeCarryEnv(EnvBase):
         config: CarryConfig | None = None,
         device=None,
         seed: int | None = None,
+        step_backend: str = "auto",
         **config_kwargs,
     ) -> None:
         if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if step_backend not in STEP_BACKENDS:
+            raise ValueError(
+                f"unknown step_backend {step_backend!r}; expected one of {STEP_BACKENDS}"
+            )
         self.config = _make_config(config, config_kwargs)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self._device = torch.device("cpu") if self.device is None else self.device
@@ -162,11 +174,27 @@ class CooperativeCarryEnv(EnvBase):
             (num_envs, n, self.task.state_dim + n), dtype=torch.float32, device=self._device
         )
         self._obs_template[..., self.task.state_dim :] = torch.eye(n, device=self._device)
+        self._fused = self._make_fused_step(step_backend)
         self._make_specs()
         self._renderer: mujoco.Renderer | None = None
         self._render_data: mujoco.MjData | None = None  # kinematic mode: the rendered instance
         # Dynamic resets let the arms settle into the welds for this long before the episode starts.
         self._settle_steps = round(_SETTLE_TIME / self.model.opt.timestep)
+
+    def _make_fused_step(self, backend: str) -> FusedKinematicStep | None:
+        reason = supports(self.task, self._device)
+        if backend == "torch" or (backend == "auto" and reason is not None):
+            return None
+        if reason is not None:
+            raise ValueError(f"step_backend='fused' cannot run this env: {reason}")
+        return FusedKinematicStep(
+            self.task, self._fk, self._q, self._ee, self._targets, self._steps, self._failed
+        )
+
+    @property
+    def step_backend(self) -> str:
+        """``"fused"`` or ``"torch"``: how this env's kinematic steps compute."""
+        return "torch" if self._fused is None else "fused"
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -272,6 +300,11 @@ class CooperativeCarryEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         # The episode state is updated in place: EnvBase.__setattr__ is costly per step.
         actions = self._check_actions(tensordict.get(KEYS.action, None))
+        if self._fused is not None:
+            actions = actions.contiguous().numpy()
+            if self._fused.check_actions(actions) >= 0:
+                raise self._action_range_error(torch.from_numpy(actions))
+            return self._pack(self._fused(actions, self._generator))
         if self.physics is None:
             self._next_joints(self._q, actions)
             self._fk(self._q, out=self._ee)
@@ -370,33 +403,40 @@ class CooperativeCarryEnv(EnvBase):
         self.task.state(self._q, self._ee, self._targets, **servo, out=state)
         obs = self._obs_template.clone()
         obs[..., : state.shape[1]] = state.unsqueeze(1)
-        # (done, terminated, truncated, physics failure) in one tensor [4, B], the first three
-        # copied per agent [3, B, N] (writable per agent); each key gets its row as a view [B, 1]
-        # (or [B, N, 1]); success is the terminated row.
         flags = torch.stack([success | truncated, success, truncated, self._failed]).unsqueeze(-1)
-        per_agent = flags[:3].expand(3, b, n).clone().unsqueeze(-1)
-        group = {
-            "observation": obs,
-            KEYS.done: per_agent[0],
-            KEYS.terminated: per_agent[1],
-            KEYS.truncated: per_agent[2],
-        }
+        agent_flags = flags[:3].expand(3, b, n).clone().unsqueeze(-1)  # writable per agent
         if rewards is None:
-            system = torch.zeros(b, 1, device=self._device)
+            reward, system = None, torch.zeros(b, 1, device=self._device)
         else:
-            group["reward"] = rewards.to(torch.float32).unsqueeze(-1)
-            system = group["reward"].sum(1)
-        # Every entry is built here, on the env's device, with the right shape: skip the checks.
+            reward = rewards.to(torch.float32).unsqueeze(-1)
+            system = reward.sum(1)
+        return self._pack(StepOutputs(obs, state, reward, system, flags, agent_flags))
+
+    def _pack(self, out: StepOutputs) -> TensorDictBase:
+        """The step's TensorDict of ``out``'s tensors (no reward at a reset). Each flag key gets
+        its row of ``flags`` (or ``agent_flags``) as a view; success is the terminated row."""
+        b, n = self.batch_size[0], self.n_agents
+        done, terminated, truncated, failure = out.flags.unbind(0)
+        agent_done, agent_terminated, agent_truncated = out.agent_flags.unbind(0)
+        group = {
+            "observation": out.obs,
+            KEYS.done: agent_done,
+            KEYS.terminated: agent_terminated,
+            KEYS.truncated: agent_truncated,
+        }
+        if out.reward is not None:
+            group["reward"] = out.reward
+        # Every entry is built on the env's device with the right shape: skip the checks.
         return TensorDict._new_unsafe(
             {
                 KEYS.group: TensorDict._new_unsafe(group, batch_size=(b, n), device=self.device),
-                KEYS.state: state,
-                KEYS.system_reward: system,
-                KEYS.success: flags[1],
-                KEYS.physics_failure: flags[3],
-                KEYS.done: flags[0],
-                KEYS.terminated: flags[1],
-                KEYS.truncated: flags[2],
+                KEYS.state: out.state,
+                KEYS.system_reward: out.system,
+                KEYS.success: terminated,
+                KEYS.physics_failure: failure,
+                KEYS.done: done,
+                KEYS.terminated: terminated,
+                KEYS.truncated: truncated,
             },
             batch_size=self.batch_size,
             device=self.device,

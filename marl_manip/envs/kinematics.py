@@ -98,6 +98,11 @@ class ForwardKinematics:
         # Link i: weights [L, N, 3 * terms, 4] on the homogeneous point (v, 1).
         stacked = coeffs[..., :3, :].reshape(length, n, 3 * terms, 4)
         tip = stacked[-1] @ points[..., None]  # the last link acts on the fixed site point
+        # The constants as float64 NumPy arrays, the one source of both backends (this module's
+        # torch path and the fused CPU step, marl_manip/envs/fused_step.py): the links but the last
+        # [L - 1, N, 3 * terms, 4], the last link's terms on the site point [N, 3 * terms], the
+        # joint column of every link [L, N].
+        self.link_weights, self.tip_terms, self.link_columns = stacked[:-1], tip[..., 0], columns
         self.device = torch.device("cpu") if device is None else torch.device(device)
         self.dtype = dtype
 
@@ -106,8 +111,8 @@ class ForwardKinematics:
 
         # Per link, split once here (indexing costs a dispatch per call): weights [N, 3 * terms, 4];
         # the last link acts on the constant site point: its terms [N, 3, 1] each.
-        self._weights = list(constant(stacked[:-1]).unbind(0))
-        self._tip = constant(tip).split(3, dim=1)
+        self._weights = list(constant(self.link_weights).unbind(0))
+        self._tip = constant(self.tip_terms[..., None]).split(3, dim=1)
         self._terms = terms
         self._columns = torch.as_tensor(columns).to(self.device)  # [L, N]: q[..., k, column]
         self._identity_columns = bool((columns == np.arange(length)[:, None]).all())

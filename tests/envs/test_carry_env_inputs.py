@@ -42,7 +42,20 @@ def test_action_out_of_range(env, value, match):
         step_with(env, actions)
 
 
-@pytest.mark.parametrize("kw", [{}, {"dynamics": "dynamic", "robot": "planar3"}], ids=str)
+@pytest.mark.parametrize("backend", ["torch", "fused"])
+def test_action_out_of_range_with_either_step_backend(backend):
+    env = CooperativeCarryEnv(num_envs=B, seed=0, step_backend=backend)
+    actions = torch.zeros(B, N, dtype=torch.int64)
+    actions[1, 0] = -3
+    with pytest.raises(ValueError, match=r"action -3 of env 1, agent 0 is out of range"):
+        step_with(env, actions)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"step_backend": "torch"}, {"dynamics": "dynamic", "robot": "planar3"}],
+    ids=str,
+)
 def test_rejected_action_leaves_the_episode_unchanged(kw):
     env = CooperativeCarryEnv(num_envs=B, seed=0, **kw)
     env.reset()

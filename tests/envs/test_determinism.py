@@ -38,10 +38,16 @@ def rollout(env: CooperativeCarryEnv, action_seed: int = 0):
     return torch.stack(steps, 1)
 
 
-VARIANTS = [dict(), dict(target="random"), dict(dynamics="dynamic", robot="planar3")]
+VARIANTS = [
+    dict(),
+    dict(target="random"),
+    dict(target="random", step_backend="torch"),
+    dict(dynamics="dynamic", robot="planar3"),
+]
+IDS = ["default", "random-target", "random-target-torch-step", "dynamic"]
 
 
-@pytest.mark.parametrize("kw", VARIANTS, ids=["default", "random-target", "dynamic"])
+@pytest.mark.parametrize("kw", VARIANTS, ids=IDS)
 def test_same_seed_same_rollout(kw):
     a = rollout(CooperativeCarryEnv(num_envs=B, seed=7, **kw))
     b = rollout(CooperativeCarryEnv(num_envs=B, seed=7, **kw))
@@ -49,7 +55,7 @@ def test_same_seed_same_rollout(kw):
         assert torch.equal(a[key], b[key]), f"{key} differs between two envs seeded 7"
 
 
-@pytest.mark.parametrize("kw", VARIANTS, ids=["default", "random-target", "dynamic"])
+@pytest.mark.parametrize("kw", VARIANTS, ids=IDS)
 def test_different_seed_different_rollout(kw):
     a = rollout(CooperativeCarryEnv(num_envs=B, seed=7, **kw))
     b = rollout(CooperativeCarryEnv(num_envs=B, seed=8, **kw))

@@ -191,11 +191,16 @@ def test_rejects_chains_it_cannot_compute():
 # ---------------------------------------------------------------------- in the env
 
 
+@pytest.mark.parametrize("backend", ["torch", "fused"])
 @pytest.mark.parametrize("robot", ["sawyer", "planar3"])
-def test_env_rollout_matches_mujoco_kinematics(robot):
+def test_env_rollout_matches_mujoco_kinematics(robot, backend):
     """Every step of a kinematic rollout (with resets) reports the end effectors, rewards and
-    success that ``mj_kinematics`` gives at its joints: the env's numbers are MuJoCo's."""
-    env = CooperativeCarryEnv(num_envs=6, robot=robot, seed=3, target="random", horizon=7)
+    success that ``mj_kinematics`` gives at its joints: the env's numbers are MuJoCo's (with
+    either step backend)."""
+    env = CooperativeCarryEnv(
+        num_envs=6, robot=robot, seed=3, target="random", horizon=7, step_backend=backend
+    )
+    assert env.step_backend == backend
     model, sites, qpos_adr = env.model, env._idx["ee_site_ids"], env._idx["qpos_adr"]
     gen = torch.Generator().manual_seed(0)
     td = env.reset()

@@ -1,0 +1,351 @@
+"""The kinematic step of :class:`~marl_manip.envs.CooperativeCarryEnv` on the CPU as one compiled
+(numba) pass: joints, forward kinematics, rewards, success, state and observation.
+
+The torch step is about 60 small ops of a few microseconds each at 64 envs; this pass does the
+same arithmetic per env in one call that writes into the step's output tensors. It computes
+exactly what these do, in the same order of operations:
+
+- :meth:`~marl_manip.envs.carry_task.CooperativeCarry.next_joints`:
+  ``q' = clip(q + move[a] + noise_std * eps)``; ``eps`` is drawn by the caller with
+  :func:`~marl_manip.envs.noise.standard_normal` (the generator stays the torch one);
+- :class:`~marl_manip.envs.kinematics.ForwardKinematics` (its float64 constants
+  ``link_weights``, ``tip_terms``, ``link_columns``: one source for both);
+- :meth:`~marl_manip.envs.carry_task.CooperativeCarry.evaluate` (RS-1 or RS-2, success) for two
+  arms (the posture angle of two points, :func:`~marl_manip.envs.rewards.posture_angle`);
+- :meth:`~marl_manip.envs.carry_task.CooperativeCarry.state` and the env's observation and flags.
+
+It differs from the torch path by rounding only: scalar ``sin``, ``cos``, ``atan2`` and dot
+products round differently from torch's vectorised ones (the float64 end effectors agree to
+~1e-16 m, tested to 1e-9 together with the rewards; float32 outputs to an ulp). Used for CPU envs
+in kinematic mode with two arms when numba imports (``step_backend="auto"``); every other case
+runs the torch step.
+
+Shapes: ``B`` envs, ``N`` arms, ``J`` joints per arm, ``L`` links per chain, ``R = 3 * terms``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from marl_manip.envs import rewards as rewards_lib
+from marl_manip.envs.carry_task import CooperativeCarry
+from marl_manip.envs.kinematics import ForwardKinematics
+from marl_manip.envs.noise import standard_normal
+
+try:  # numba is a dependency; the torch step runs where it does not import
+    import numba
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = None
+    AVAILABLE = False
+
+__all__ = ["AVAILABLE", "FusedKinematicStep", "StepOutputs", "supports"]
+
+# Codes of the reward structures in the kernel.
+_RS = {name: code for code, name in enumerate(rewards_lib.REWARD_STRUCTURES)}
+
+
+def supports(task: CooperativeCarry, device: torch.device) -> str | None:
+    """``None`` where the fused step can run this task on ``device``, else why not."""
+    if not AVAILABLE:
+        return "numba does not import"
+    if device.type != "cpu":
+        return f"the env's device is {device}, not the CPU"
+    if task.config.dynamics != "kinematic":
+        return "dynamics is not 'kinematic'"
+    if task.n_agents != 2:
+        return f"n_agents is {task.n_agents}, not 2 (the object's angle needs Kabsch above 2)"
+    return None
+
+
+class StepOutputs(NamedTuple):
+    """One step's output tensors: ``obs [B, N, O]``, ``state [B, S]``, ``reward [B, N, 1]``
+    (``None`` at a reset), ``system [B, 1]`` float32; ``flags [4, B, 1]`` (done, terminated,
+    truncated, physics failure) and ``agent_flags [3, B, N, 1]`` (the first three per agent)
+    bool."""
+
+    obs: torch.Tensor
+    state: torch.Tensor
+    reward: torch.Tensor | None
+    system: torch.Tensor
+    flags: torch.Tensor
+    agent_flags: torch.Tensor
+
+    @classmethod
+    def empty(cls, b: int, n: int, state_dim: int) -> StepOutputs:
+        """Fresh CPU tensors for ``b`` envs of ``n`` arms (a rollout keeps every step's)."""
+        f32 = torch.float32
+        return cls(
+            torch.empty((b, n, state_dim + n), dtype=f32),
+            torch.empty((b, state_dim), dtype=f32),
+            torch.empty((b, n, 1), dtype=f32),
+            torch.empty((b, 1), dtype=f32),
+            torch.empty((4, b, 1), dtype=torch.bool),
+            torch.empty((3, b, n, 1), dtype=torch.bool),
+        )
+
+
+class FusedKinematicStep:
+    """The kinematic step of one env's episode state, on the CPU, in one compiled pass.
+
+    Args:
+        task: the env's task (its config, increments, joint limits and kappas are read here).
+        fk: the env's forward kinematics (its constants are read here).
+        q: the env's joints ``[B, N, J]`` float64, updated in place.
+        ee: the env's end effectors ``[B, N, 3]`` float64 (``[N, 3, B]`` memory), written.
+        targets: the env's targets ``[B, N, 3]`` float64 (``[N, 3, B]`` memory).
+        steps: the env's step counters ``[B]`` int64, incremented.
+        failed: the env's physics-failure flags ``[B]`` bool (read into the failure flag).
+
+    Raises:
+        ValueError: a task :func:`supports` rejects.
+    """
+
+    def __init__(
+        self,
+        task: CooperativeCarry,
+        fk: ForwardKinematics,
+        q: torch.Tensor,
+        ee: torch.Tensor,
+        targets: torch.Tensor,
+        steps: torch.Tensor,
+        failed: torch.Tensor,
+    ) -> None:
+        reason = supports(task, q.device)
+        if reason is not None:
+            raise ValueError(f"the fused kinematic step cannot run this env: {reason}")
+        cfg = task.config
+        self._task, self._generator_shape = task, tuple(q.shape)
+        self._state_dim, self._noise_std = task.state_dim, float(cfg.noise_std)
+        # NumPy views of the env's state (the tensors are updated in place, never replaced).
+        self._q, self._steps, self._failed = q.numpy(), steps.numpy(), failed.numpy()
+        self._ee = ee.permute(1, 2, 0).numpy()  # [N, 3, B], contiguous
+        self._targets = targets.permute(1, 2, 0).numpy()
+        self._moves = task._moves.numpy()  # [A, J]
+        self._low, self._high = task.joint_low.numpy(), task.joint_high.numpy()  # [N, J]
+        self._weights, self._tip = fk.link_weights, fk.tip_terms
+        self._columns = fk.link_columns
+        self._kappas = task._kappas.numpy()
+        self._scalars = np.array(
+            [cfg.pos_tol, cfg.ang_tol, cfg.kappa / (task.n_agents - 1)], dtype=np.float64
+        )
+        self._ints = np.array(
+            [cfg.horizon, _RS[cfg.reward], cfg.target == "random"], dtype=np.int64
+        )
+        self._no_noise = np.zeros((1, 1, 1))
+        # Every link's (angle, angle + pi / 2), then their sines [L, N, 2, B].
+        self._trig_tensor = q.new_empty((len(self._columns), task.n_agents, 2, q.shape[0]))
+        self._trig = self._trig_tensor.numpy()
+
+    def check_actions(self, actions: np.ndarray) -> int:
+        """``-1`` when every action is in ``[0, num_actions)``, else the flat index of the first
+        one outside."""
+        return _first_out_of_range(actions, self._moves.shape[0])
+
+    def __call__(self, actions: np.ndarray, generator: torch.Generator) -> StepOutputs:
+        """One step under ``actions`` ``int64 [B, N]`` (in range: :meth:`check_actions`), the
+        noise drawn from ``generator``; the env's state is updated in place."""
+        if self._noise_std > 0:
+            noise = standard_normal(self._generator_shape, generator).numpy()
+        else:
+            noise = self._no_noise
+        b, n, _ = self._generator_shape
+        out = StepOutputs.empty(b, n, self._state_dim)
+        _next_joints(
+            self._q,
+            actions,
+            noise,
+            self._noise_std,
+            self._moves,
+            self._low,
+            self._high,
+            self._columns,
+            self._trig,
+        )
+        self._trig_tensor.sin_()  # torch's vectorised sine: several times glibc's speed
+        _evaluate(
+            self._q,
+            self._trig,
+            self._weights,
+            self._tip,
+            self._columns,
+            self._ee,
+            self._targets,
+            self._steps,
+            self._failed,
+            self._kappas,
+            self._scalars,
+            self._ints,
+            out.obs.numpy(),
+            out.state.numpy(),
+            out.reward.numpy(),
+            out.system.numpy(),
+            out.flags.numpy(),
+            out.agent_flags.numpy(),
+        )
+        return out
+
+
+def _jit(fn):
+    return numba.njit(cache=True, nogil=True)(fn) if AVAILABLE else fn
+
+
+@_jit
+def _first_out_of_range(actions, num_actions):
+    flat = actions.reshape(-1)
+    for i in range(flat.shape[0]):
+        if flat[i] < 0 or flat[i] >= num_actions:
+            return i
+    return -1
+
+
+@_jit
+def _next_joints(q, actions, noise, noise_std, moves, low, high, columns, trig):
+    """``q [B, N, J]`` <- ``clip(q + moves[actions] + noise_std * noise, low, high)`` in place
+    (next_joints; ``noise`` unused where ``noise_std`` is 0), and every link's angle ``a`` into
+    ``trig [L, N, 2, B]`` as ``(a, a + pi / 2)``: their sines are the sines and cosines the
+    forward kinematics needs (its torch path's formulation)."""
+    b_size, n, j_size = q.shape
+    for b in range(b_size):
+        for k in range(n):
+            move = moves[actions[b, k]]
+            for j in range(j_size):
+                value = q[b, k, j] + move[j]
+                if noise_std > 0:
+                    value = value + noise[b, k, j] * noise_std
+                q[b, k, j] = min(max(value, low[k, j]), high[k, j])
+            for link in range(columns.shape[0]):
+                angle = q[b, k, columns[link, k]]
+                trig[link, k, 0, b] = angle
+                trig[link, k, 1, b] = angle + _HALF_PI
+
+
+_HALF_PI = math.pi / 2
+
+
+@_jit
+def _evaluate(
+    q,
+    trig,
+    weights,
+    tip,
+    columns,
+    ee,
+    targets,
+    steps,
+    failed,
+    kappas,
+    scalars,
+    ints,
+    obs,
+    state,
+    reward,
+    system,
+    flags,
+    agent_flags,
+):
+    """Forward kinematics, rewards, success, flags, state and observation of joints ``q [B, N, J]``
+    (already stepped) with ``trig [L, N, 2, B]`` the sines and cosines of every link's angle;
+    ``ee``/``targets [N, 3, B]``, ``weights [L - 1, N, R, 4]``, ``tip [N, R]``,
+    ``columns [L, N]``; ``scalars = (pos_tol, ang_tol, kappa / (N - 1))``,
+    ``ints = (horizon, reward code, random target)``; outputs as :class:`StepOutputs`."""
+    b_size, n, j_size = q.shape
+    links = columns.shape[0]
+    terms = tip.shape[1] // 3
+    pos_tol, ang_tol, posture_weight = scalars[0], scalars[1], scalars[2]
+    horizon, rs, random_target = ints[0], ints[1], ints[2]
+    state_dim = state.shape[1]
+    u = np.empty(tip.shape[1])
+    dist = np.empty(n)
+    for b in range(b_size):
+        for k in range(n):
+            # Forward kinematics from the tip: v = A' v + sin S v + cos C' v [+ q P v].
+            last = links - 1
+            v0, v1, v2 = 0.0, 0.0, 0.0
+            for link in range(last, -1, -1):
+                if link == last:
+                    for r in range(3 * terms):
+                        u[r] = tip[k, r]
+                else:
+                    w = weights[link, k]
+                    for r in range(3 * terms):
+                        u[r] = w[r, 0] * v0 + w[r, 1] * v1 + w[r, 2] * v2 + w[r, 3]
+                s, c = trig[link, k, 0, b], trig[link, k, 1, b]
+                v0 = u[0] + s * u[3] + c * u[6]
+                v1 = u[1] + s * u[4] + c * u[7]
+                v2 = u[2] + s * u[5] + c * u[8]
+                if terms == 4:
+                    angle = q[b, k, columns[link, k]]
+                    v0 += angle * u[9]
+                    v1 += angle * u[10]
+                    v2 += angle * u[11]
+            ee[k, 0, b], ee[k, 1, b], ee[k, 2, b] = v0, v1, v2
+            # ||p^k - p^k_target||_1, coordinates added in order (rewards.l1_distance).
+            d = abs(v0 - targets[k, 0, b]) + abs(v1 - targets[k, 1, b])
+            dist[k] = d + abs(v2 - targets[k, 2, b])
+        # Posture angle of two points: p^2 - p^1 against its target (object_rotation_angle).
+        a0, a1, a2 = ee[1, 0, b] - ee[0, 0, b], ee[1, 1, b] - ee[0, 1, b], ee[1, 2, b] - ee[0, 2, b]
+        t0 = targets[1, 0, b] - targets[0, 0, b]
+        t1 = targets[1, 1, b] - targets[0, 1, b]
+        t2 = targets[1, 2, b] - targets[0, 2, b]
+        c0, c1, c2 = a1 * t2 - a2 * t1, a2 * t0 - a0 * t2, a0 * t1 - a1 * t0
+        cross = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        posture = math.atan2(cross, a0 * t0 + a1 * t1 + a2 * t2)
+        # Rewards (rewards_from_terms) and their float32 sum.
+        total = np.float32(0.0)
+        for k in range(n):
+            if rs == 0:
+                r = -(dist[k] + kappas[k] * posture)
+            elif k == 0:
+                r = 0.0
+                for i in range(n):
+                    r -= dist[i]
+            else:
+                r = -posture_weight * posture
+            reward[b, k, 0] = np.float32(r)
+            total += np.float32(r)
+        system[b, 0] = total
+        # Flags: success terminates, the horizon truncates.
+        success = posture <= ang_tol
+        for k in range(n):
+            success = success and dist[k] <= pos_tol
+        steps[b] += 1
+        truncated = steps[b] >= horizon
+        done = success or truncated
+        flags[0, b, 0], flags[1, b, 0], flags[2, b, 0], flags[3, b, 0] = (
+            done,
+            success,
+            truncated,
+            failed[b],
+        )
+        for k in range(n):
+            agent_flags[0, b, k, 0] = done
+            agent_flags[1, b, k, 0] = success
+            agent_flags[2, b, k, 0] = truncated
+        # State (q, p[, targets], zero servo entries) and per-agent observations.
+        col = 0
+        for k in range(n):
+            for j in range(j_size):
+                state[b, col] = np.float32(q[b, k, j])
+                col += 1
+        for k in range(n):
+            for x in range(3):
+                state[b, col] = np.float32(ee[k, x, b])
+                col += 1
+        if random_target:
+            for k in range(n):
+                for x in range(3):
+                    state[b, col] = np.float32(targets[k, x, b])
+                    col += 1
+        for x in range(col, state_dim):
+            state[b, x] = 0.0
+        for k in range(n):
+            for x in range(state_dim):
+                obs[b, k, x] = state[b, x]
+            for i in range(n):
+                obs[b, k, state_dim + i] = 1.0 if i == k else 0.0
