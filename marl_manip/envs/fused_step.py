@@ -141,6 +141,7 @@ class FusedKinematicStep:
         # Every link's (angle, angle + pi / 2), then their sines [L, N, 2, B].
         self._trig_tensor = q.new_empty((len(self._columns), task.n_agents, 2, q.shape[0]))
         self._trig = self._trig_tensor.numpy()
+        self._u = np.empty((self._tip.shape[1], q.shape[0]))  # a link's terms [R, B]
 
     def check_actions(self, actions: np.ndarray) -> int:
         """``-1`` when every action is in ``[0, num_actions)``, else the flat index of the first
@@ -174,6 +175,7 @@ class FusedKinematicStep:
             self._weights,
             self._tip,
             self._columns,
+            self._u,
             self._ee,
             self._targets,
             self._steps,
@@ -235,6 +237,7 @@ def _evaluate(
     weights,
     tip,
     columns,
+    u,
     ee,
     targets,
     steps,
@@ -252,7 +255,7 @@ def _evaluate(
     """Forward kinematics, rewards, success, flags, state and observation of joints ``q [B, N, J]``
     (already stepped) with ``trig [L, N, 2, B]`` the sines and cosines of every link's angle;
     ``ee``/``targets [N, 3, B]``, ``weights [L - 1, N, R, 4]``, ``tip [N, R]``,
-    ``columns [L, N]``; ``scalars = (pos_tol, ang_tol, kappa / (N - 1))``,
+    ``columns [L, N]``, ``u [R, B]`` scratch; ``scalars = (pos_tol, ang_tol, kappa / (N - 1))``,
     ``ints = (horizon, reward code, random target)``; outputs as :class:`StepOutputs`."""
     b_size, n, j_size = q.shape
     links = columns.shape[0]
@@ -260,34 +263,42 @@ def _evaluate(
     pos_tol, ang_tol, posture_weight = scalars[0], scalars[1], scalars[2]
     horizon, rs, random_target = ints[0], ints[1], ints[2]
     state_dim = state.shape[1]
-    u = np.empty(tip.shape[1])
+    # Forward kinematics from the tip, every env at once per link (the loops over envs are
+    # innermost and vectorise): v = A' v + sin S v + cos C' v [+ q P v], u = W (v, 1).
+    last = links - 1
+    for k in range(n):
+        v = ee[k]  # [3, B]
+        for link in range(last, -1, -1):
+            if link == last:
+                for r in range(3 * terms):
+                    t = tip[k, r]
+                    for b in range(b_size):
+                        u[r, b] = t
+            else:
+                for r in range(3 * terms):
+                    w0, w1, w2, w3 = (
+                        weights[link, k, r, 0],
+                        weights[link, k, r, 1],
+                        weights[link, k, r, 2],
+                        weights[link, k, r, 3],
+                    )
+                    for b in range(b_size):
+                        u[r, b] = w0 * v[0, b] + w1 * v[1, b] + w2 * v[2, b] + w3
+            for x in range(3):
+                for b in range(b_size):
+                    v[x, b] = u[x, b] + trig[link, k, 0, b] * u[3 + x, b]
+                    v[x, b] += trig[link, k, 1, b] * u[6 + x, b]
+            if terms == 4:
+                column = columns[link, k]
+                for x in range(3):
+                    for b in range(b_size):
+                        v[x, b] += q[b, k, column] * u[9 + x, b]
     dist = np.empty(n)
     for b in range(b_size):
         for k in range(n):
-            # Forward kinematics from the tip: v = A' v + sin S v + cos C' v [+ q P v].
-            last = links - 1
-            v0, v1, v2 = 0.0, 0.0, 0.0
-            for link in range(last, -1, -1):
-                if link == last:
-                    for r in range(3 * terms):
-                        u[r] = tip[k, r]
-                else:
-                    w = weights[link, k]
-                    for r in range(3 * terms):
-                        u[r] = w[r, 0] * v0 + w[r, 1] * v1 + w[r, 2] * v2 + w[r, 3]
-                s, c = trig[link, k, 0, b], trig[link, k, 1, b]
-                v0 = u[0] + s * u[3] + c * u[6]
-                v1 = u[1] + s * u[4] + c * u[7]
-                v2 = u[2] + s * u[5] + c * u[8]
-                if terms == 4:
-                    angle = q[b, k, columns[link, k]]
-                    v0 += angle * u[9]
-                    v1 += angle * u[10]
-                    v2 += angle * u[11]
-            ee[k, 0, b], ee[k, 1, b], ee[k, 2, b] = v0, v1, v2
             # ||p^k - p^k_target||_1, coordinates added in order (rewards.l1_distance).
-            d = abs(v0 - targets[k, 0, b]) + abs(v1 - targets[k, 1, b])
-            dist[k] = d + abs(v2 - targets[k, 2, b])
+            d = abs(ee[k, 0, b] - targets[k, 0, b]) + abs(ee[k, 1, b] - targets[k, 1, b])
+            dist[k] = d + abs(ee[k, 2, b] - targets[k, 2, b])
         # Posture angle of two points: p^2 - p^1 against its target (object_rotation_angle).
         a0, a1, a2 = ee[1, 0, b] - ee[0, 0, b], ee[1, 1, b] - ee[0, 1, b], ee[1, 2, b] - ee[0, 2, b]
         t0 = targets[1, 0, b] - targets[0, 0, b]
