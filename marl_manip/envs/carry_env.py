@@ -410,19 +410,19 @@ class CooperativeCarryEnv(EnvBase):
         else:
             reward = rewards.to(torch.float32).unsqueeze(-1)
             system = reward.sum(1)
-        return self._pack(StepOutputs(obs, state, reward, system, flags, agent_flags))
+        return self._pack(
+            StepOutputs(obs, state, reward, system, *flags.unbind(0), *agent_flags.unbind(0))
+        )
 
     def _pack(self, out: StepOutputs) -> TensorDictBase:
-        """The step's TensorDict of ``out``'s tensors (no reward at a reset). Each flag key gets
-        its row of ``flags`` (or ``agent_flags``) as a view; success is the terminated row."""
+        """The step's TensorDict of ``out``'s tensors (no reward at a reset); success is the
+        terminated tensor."""
         b, n = self.batch_size[0], self.n_agents
-        done, terminated, truncated, failure = out.flags.unbind(0)
-        agent_done, agent_terminated, agent_truncated = out.agent_flags.unbind(0)
         group = {
             "observation": out.obs,
-            KEYS.done: agent_done,
-            KEYS.terminated: agent_terminated,
-            KEYS.truncated: agent_truncated,
+            KEYS.done: out.agent_done,
+            KEYS.terminated: out.agent_terminated,
+            KEYS.truncated: out.agent_truncated,
         }
         if out.reward is not None:
             group["reward"] = out.reward
@@ -432,11 +432,11 @@ class CooperativeCarryEnv(EnvBase):
                 KEYS.group: TensorDict._new_unsafe(group, batch_size=(b, n), device=self.device),
                 KEYS.state: out.state,
                 KEYS.system_reward: out.system,
-                KEYS.success: terminated,
-                KEYS.physics_failure: failure,
-                KEYS.done: done,
-                KEYS.terminated: terminated,
-                KEYS.truncated: truncated,
+                KEYS.success: out.terminated,
+                KEYS.physics_failure: out.failure,
+                KEYS.done: out.done,
+                KEYS.terminated: out.terminated,
+                KEYS.truncated: out.truncated,
             },
             batch_size=self.batch_size,
             device=self.device,

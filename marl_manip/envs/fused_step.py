@@ -65,29 +65,21 @@ def supports(task: CooperativeCarry, device: torch.device) -> str | None:
 
 class StepOutputs(NamedTuple):
     """One step's output tensors: ``obs [B, N, O]``, ``state [B, S]``, ``reward [B, N, 1]``
-    (``None`` at a reset), ``system [B, 1]`` float32; ``flags [4, B, 1]`` (done, terminated,
-    truncated, physics failure) and ``agent_flags [3, B, N, 1]`` (the first three per agent)
-    bool."""
+    (``None`` at a reset), ``system [B, 1]`` float32; the flags ``done``, ``terminated``,
+    ``truncated``, ``failure`` ``[B, 1]`` and per agent ``agent_done``, ``agent_terminated``,
+    ``agent_truncated`` ``[B, N, 1]`` bool."""
 
     obs: torch.Tensor
     state: torch.Tensor
     reward: torch.Tensor | None
     system: torch.Tensor
-    flags: torch.Tensor
-    agent_flags: torch.Tensor
-
-    @classmethod
-    def empty(cls, b: int, n: int, state_dim: int) -> StepOutputs:
-        """Fresh CPU tensors for ``b`` envs of ``n`` arms (a rollout keeps every step's)."""
-        f32 = torch.float32
-        return cls(
-            torch.empty((b, n, state_dim + n), dtype=f32),
-            torch.empty((b, state_dim), dtype=f32),
-            torch.empty((b, n, 1), dtype=f32),
-            torch.empty((b, 1), dtype=f32),
-            torch.empty((4, b, 1), dtype=torch.bool),
-            torch.empty((3, b, n, 1), dtype=torch.bool),
-        )
+    done: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    failure: torch.Tensor
+    agent_done: torch.Tensor
+    agent_terminated: torch.Tensor
+    agent_truncated: torch.Tensor
 
 
 class FusedKinematicStep:
@@ -156,7 +148,22 @@ class FusedKinematicStep:
         else:
             noise = self._no_noise
         b, n, _ = self._generator_shape
-        out = StepOutputs.empty(b, n, self._state_dim)
+        # Fresh arrays every step (a rollout keeps every step's); NumPy allocates them and torch
+        # wraps them, cheaper than torch.empty and .numpy() (the kernel needs arrays).
+        f32, flag = np.float32, np.bool_
+        out = (
+            np.empty((b, n, self._state_dim + n), f32),
+            np.empty((b, self._state_dim), f32),
+            np.empty((b, n, 1), f32),
+            np.empty((b, 1), f32),
+            np.empty((b, 1), flag),
+            np.empty((b, 1), flag),
+            np.empty((b, 1), flag),
+            np.empty((b, 1), flag),
+            np.empty((b, n, 1), flag),
+            np.empty((b, n, 1), flag),
+            np.empty((b, n, 1), flag),
+        )
         _next_joints(
             self._q,
             actions,
@@ -183,14 +190,9 @@ class FusedKinematicStep:
             self._kappas,
             self._scalars,
             self._ints,
-            out.obs.numpy(),
-            out.state.numpy(),
-            out.reward.numpy(),
-            out.system.numpy(),
-            out.flags.numpy(),
-            out.agent_flags.numpy(),
+            *out,
         )
-        return out
+        return StepOutputs._make(map(torch.from_numpy, out))
 
 
 def _jit(fn):
@@ -249,8 +251,13 @@ def _evaluate(
     state,
     reward,
     system,
-    flags,
-    agent_flags,
+    done_flags,
+    terminated_flags,
+    truncated_flags,
+    failure_flags,
+    agent_done,
+    agent_terminated,
+    agent_truncated,
 ):
     """Forward kinematics, rewards, success, flags, state and observation of joints ``q [B, N, J]``
     (already stepped) with ``trig [L, N, 2, B]`` the sines and cosines of every link's angle;
@@ -328,16 +335,12 @@ def _evaluate(
         steps[b] += 1
         truncated = steps[b] >= horizon
         done = success or truncated
-        flags[0, b, 0], flags[1, b, 0], flags[2, b, 0], flags[3, b, 0] = (
-            done,
-            success,
-            truncated,
-            failed[b],
-        )
+        done_flags[b, 0], terminated_flags[b, 0] = done, success
+        truncated_flags[b, 0], failure_flags[b, 0] = truncated, failed[b]
         for k in range(n):
-            agent_flags[0, b, k, 0] = done
-            agent_flags[1, b, k, 0] = success
-            agent_flags[2, b, k, 0] = truncated
+            agent_done[b, k, 0] = done
+            agent_terminated[b, k, 0] = success
+            agent_truncated[b, k, 0] = truncated
         # State (q, p[, targets], zero servo entries) and per-agent observations.
         col = 0
         for k in range(n):
