@@ -45,7 +45,12 @@ from torchrl.envs import EnvBase
 from marl_manip.checks import is_int
 from marl_manip.envs.batched_physics import BatchedPhysics
 from marl_manip.envs.carry_task import CarryConfig, CooperativeCarry
-from marl_manip.envs.fused_step import FusedKinematicStep, StepOutputs, supports
+from marl_manip.envs.fused_step import (
+    FusedDynamicStep,
+    FusedKinematicStep,
+    StepOutputs,
+    supports,
+)
 from marl_manip.envs.kinematics import ForwardKinematics
 
 __all__ = ["CooperativeCarryEnv", "CarryKeys"]
@@ -89,10 +94,11 @@ class CooperativeCarryEnv(EnvBase):
             runs there entirely (torch forward kinematics, no NumPy); dynamic mode steps MuJoCo on
             the CPU and moves its joints there.
         seed: seeds the env's generator (initial joints, targets, noise).
-        step_backend: how a kinematic step computes: ``"torch"`` (batched torch ops on the env's
-            device), ``"fused"`` (one compiled CPU pass, :mod:`marl_manip.envs.fused_step`: CPU,
-            two arms, numba) or ``"auto"`` (default: ``"fused"`` where it can run, else
-            ``"torch"``). Both give the same rollouts up to float rounding.
+        step_backend: how a step computes (in dynamic mode: all but the physics): ``"torch"``
+            (batched torch ops on the env's device), ``"fused"`` (compiled CPU passes,
+            :mod:`marl_manip.envs.fused_step`: CPU, two arms, numba) or ``"auto"`` (default:
+            ``"fused"`` where it can run, else ``"torch"``). Both give the same rollouts up to
+            float rounding.
 
     Raises:
         ValueError: an unknown keyword, an invalid config value, ``num_envs < 1``, an unknown
@@ -187,13 +193,14 @@ class CooperativeCarryEnv(EnvBase):
             return None
         if reason is not None:
             raise ValueError(f"step_backend='fused' cannot run this env: {reason}")
-        return FusedKinematicStep(
-            self.task, self._fk, self._q, self._ee, self._targets, self._steps, self._failed
-        )
+        state = (self.task, self._fk, self._q, self._ee, self._targets, self._steps, self._failed)
+        if self.physics is None:
+            return FusedKinematicStep(*state)
+        return FusedDynamicStep(*state, self._command, self._qvel)
 
     @property
     def step_backend(self) -> str:
-        """``"fused"`` or ``"torch"``: how this env's kinematic steps compute."""
+        """``"fused"`` or ``"torch"``: how this env's steps compute."""
         return "torch" if self._fused is None else "fused"
 
     @property
@@ -304,7 +311,14 @@ class CooperativeCarryEnv(EnvBase):
             actions = actions.contiguous().numpy()
             if self._fused.check_actions(actions) >= 0:
                 raise self._action_range_error(torch.from_numpy(actions))
-            return self._pack(self._fused(actions, self._generator))
+            if self.physics is None:
+                return self._pack(self._fused(actions, self._generator))
+            self._fused.move_references(actions, self._generator)
+            self._step_physics()
+            physics = self.physics
+            return self._pack(
+                self._fused.after_physics(physics.joints(), physics.joint_velocities())
+            )
         if self.physics is None:
             self._next_joints(self._q, actions)
             self._fk(self._q, out=self._ee)
@@ -315,12 +329,7 @@ class CooperativeCarryEnv(EnvBase):
         # The servo reference integrates the increments (as a joint position controller does); the
         # state is the measured joints.
         self._next_joints(self._command, actions)
-        failed = self.physics.step_servos(
-            self._command.view(self.batch_size[0], -1).cpu().numpy(),
-            self.config.substeps,
-            (~self._failed).cpu().numpy(),
-        )
-        self._failed.logical_or_(torch.from_numpy(failed).to(self._device))
+        self._step_physics()
         q = torch.from_numpy(self.physics.joints()).to(self._device).view_as(self._q)
         # A diverged instance keeps its last valid state and its episode is cut there (truncated):
         # the learner neither gains nor loses by the divergence, and bootstraps from a finite
@@ -334,6 +343,16 @@ class CooperativeCarryEnv(EnvBase):
         rewards, success = self.task.evaluate(self._ee, self._targets)
         truncated = (self._steps >= self.config.horizon) | self._failed
         return self._output(rewards, success & ~self._failed, truncated)
+
+    def _step_physics(self) -> None:
+        """The physics instances follow the servo references for a control period; the ones that
+        fail now join ``_failed`` (failed ones are not stepped again until their reset)."""
+        failed = self.physics.step_servos(
+            self._command.view(self.batch_size[0], -1).cpu().numpy(),
+            self.config.substeps,
+            (~self._failed).cpu().numpy(),
+        )
+        self._failed.logical_or_(torch.from_numpy(failed).to(self._device))
 
     def _step_proc_data(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         # _output writes every reward and done entry at its full shape and dtype: there is nothing

@@ -1,5 +1,7 @@
 """The kinematic step of :class:`~marl_manip.envs.CooperativeCarryEnv` on the CPU as one compiled
-(numba) pass: joints, forward kinematics, rewards, success, state and observation.
+(numba) pass: joints, forward kinematics, rewards, success, state and observation; in dynamic mode
+the same arithmetic around the physics (:class:`FusedDynamicStep`: the servo references before it,
+the measured joints and everything after).
 
 The torch step is about 60 small ops of a few microseconds each at 64 envs; this pass does the
 same arithmetic per env in one call that writes into the step's output tensors. It computes
@@ -17,8 +19,7 @@ exactly what these do, in the same order of operations:
 It differs from the torch path by rounding only: scalar ``sin``, ``cos``, ``atan2`` and dot
 products round differently from torch's vectorised ones (the float64 end effectors agree to
 ~1e-16 m, tested to 1e-9 together with the rewards; float32 outputs to an ulp). Used for CPU envs
-in kinematic mode with two arms when numba imports (``step_backend="auto"``); every other case
-runs the torch step.
+with two arms when numba imports (``step_backend="auto"``); every other case runs the torch step.
 
 Shapes: ``B`` envs, ``N`` arms, ``J`` joints per arm, ``L`` links per chain, ``R = 3 * terms``.
 """
@@ -44,7 +45,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None
     AVAILABLE = False
 
-__all__ = ["AVAILABLE", "FusedKinematicStep", "StepOutputs", "supports"]
+__all__ = ["AVAILABLE", "FusedDynamicStep", "FusedKinematicStep", "StepOutputs", "supports"]
 
 # Codes of the reward structures in the kernel.
 _RS = {name: code for code, name in enumerate(rewards_lib.REWARD_STRUCTURES)}
@@ -56,8 +57,6 @@ def supports(task: CooperativeCarry, device: torch.device) -> str | None:
         return "numba does not import"
     if device.type != "cpu":
         return f"the env's device is {device}, not the CPU"
-    if task.config.dynamics != "kinematic":
-        return "dynamics is not 'kinematic'"
     if task.n_agents != 2:
         return f"n_agents is {task.n_agents}, not 2 (the object's angle needs Kabsch above 2)"
     return None
@@ -124,11 +123,14 @@ class FusedKinematicStep:
         self._columns = fk.link_columns
         self._kappas = task._kappas.numpy()
         self._scalars = np.array(
-            [cfg.pos_tol, cfg.ang_tol, cfg.kappa / (task.n_agents - 1)], dtype=np.float64
+            [cfg.pos_tol, cfg.ang_tol, cfg.kappa / (task.n_agents - 1), cfg.dt], dtype=np.float64
         )
+        # The servo state columns: the kinematic model has no servo (zeros, as its torch step).
+        servo = cfg.dynamics == "dynamic" and cfg.observation == "servo"
         self._ints = np.array(
-            [cfg.horizon, _RS[cfg.reward], cfg.target == "random"], dtype=np.int64
+            [cfg.horizon, _RS[cfg.reward], cfg.target == "random", servo], dtype=np.int64
         )
+        self._command, self._qvel = self._q, self._q  # read only where the servo columns are
         self._no_noise = np.zeros((1, 1, 1))
         # Every link's (angle, angle + pi / 2), then their sines [L, N, 2, B].
         self._trig_tensor = q.new_empty((len(self._columns), task.n_agents, 2, q.shape[0]))
@@ -143,10 +145,30 @@ class FusedKinematicStep:
     def __call__(self, actions: np.ndarray, generator: torch.Generator) -> StepOutputs:
         """One step under ``actions`` ``int64 [B, N]`` (in range: :meth:`check_actions`), the
         noise drawn from ``generator``; the env's state is updated in place."""
+        self._move(self._q, actions, generator)
+        return self._evaluated()
+
+    def _move(self, q: np.ndarray, actions: np.ndarray, generator: torch.Generator) -> None:
+        """``q [B, N, J]`` <- the task's next joints under ``actions``, and its links' angles
+        into the trig buffer."""
         if self._noise_std > 0:
             noise = standard_normal(self._generator_shape, generator).numpy()
         else:
             noise = self._no_noise
+        _next_joints(
+            q,
+            actions,
+            noise,
+            self._noise_std,
+            self._moves,
+            self._low,
+            self._high,
+            self._columns,
+            self._trig,
+        )
+
+    def _evaluated(self) -> StepOutputs:
+        """The step's outputs from the joints and the trig buffer's angles."""
         b, n, _ = self._generator_shape
         # Fresh arrays every step (a rollout keeps every step's); NumPy allocates them and torch
         # wraps them, cheaper than torch.empty and .numpy() (the kernel needs arrays).
@@ -164,17 +186,6 @@ class FusedKinematicStep:
             np.empty((b, n, 1), flag),
             np.empty((b, n, 1), flag),
         )
-        _next_joints(
-            self._q,
-            actions,
-            noise,
-            self._noise_std,
-            self._moves,
-            self._low,
-            self._high,
-            self._columns,
-            self._trig,
-        )
         self._trig_tensor.sin_()  # torch's vectorised sine: several times glibc's speed
         _evaluate(
             self._q,
@@ -187,12 +198,64 @@ class FusedKinematicStep:
             self._targets,
             self._steps,
             self._failed,
+            self._command,
+            self._qvel,
             self._kappas,
             self._scalars,
             self._ints,
             *out,
         )
         return StepOutputs._make(map(torch.from_numpy, out))
+
+
+class FusedDynamicStep(FusedKinematicStep):
+    """Dynamic mode's step of one env's episode state around its physics, on the CPU:
+    :meth:`move_references` before the physics steps, :meth:`after_physics` after.
+
+    Args:
+        task, fk, q, ee, targets, steps, failed: as :class:`FusedKinematicStep` (``q``: the
+            measured joints, written from the physics; ``failed``: read for the newly failed
+            instances too).
+        command: the env's servo references ``[B, N, J]`` float64, updated in place.
+        qvel: the env's measured joint velocities ``[B, N, J]`` float64, written where the
+            observation is ``"servo"``.
+    """
+
+    def __init__(
+        self,
+        task: CooperativeCarry,
+        fk: ForwardKinematics,
+        q: torch.Tensor,
+        ee: torch.Tensor,
+        targets: torch.Tensor,
+        steps: torch.Tensor,
+        failed: torch.Tensor,
+        command: torch.Tensor,
+        qvel: torch.Tensor,
+    ) -> None:
+        super().__init__(task, fk, q, ee, targets, steps, failed)
+        self._command, self._qvel = command.numpy(), qvel.numpy()
+
+    def move_references(self, actions: np.ndarray, generator: torch.Generator) -> None:
+        """The servo references take the task's next joints under ``actions`` (in range), the
+        noise drawn from ``generator`` (as the kinematic step's joints do)."""
+        self._move(self._command, actions, generator)
+
+    def after_physics(self, joints: np.ndarray, velocities: np.ndarray) -> StepOutputs:
+        """The step's outputs once the physics stepped: ``joints``, ``velocities [B, N*J]`` the
+        instances' measured ones; a failed instance (``failed``, this step's failures included)
+        keeps its last valid joints and velocities, gets no success and is truncated."""
+        _take_joints(
+            self._q,
+            self._qvel,
+            joints,
+            velocities,
+            self._failed,
+            self._ints[3],
+            self._columns,
+            self._trig,
+        )
+        return self._evaluated()
 
 
 def _jit(fn):
@@ -223,10 +286,33 @@ def _next_joints(q, actions, noise, noise_std, moves, low, high, columns, trig):
                 if noise_std > 0:
                     value = value + noise[b, k, j] * noise_std
                 q[b, k, j] = min(max(value, low[k, j]), high[k, j])
-            for link in range(columns.shape[0]):
-                angle = q[b, k, columns[link, k]]
-                trig[link, k, 0, b] = angle
-                trig[link, k, 1, b] = angle + _HALF_PI
+            _link_angles(q, b, k, columns, trig)
+
+
+@_jit
+def _take_joints(q, qvel, joints, velocities, failed, servo, columns, trig):
+    """``q``, ``qvel [B, N, J]`` <- the measured ``joints``, ``velocities [B, N*J]`` where not
+    ``failed [B]`` (``qvel`` only with ``servo``); every link's angle into ``trig`` (as
+    :func:`_next_joints`)."""
+    b_size, n, j_size = q.shape
+    for b in range(b_size):
+        for k in range(n):
+            if not failed[b]:
+                for j in range(j_size):
+                    q[b, k, j] = joints[b, k * j_size + j]
+                    if servo:
+                        qvel[b, k, j] = velocities[b, k * j_size + j]
+            _link_angles(q, b, k, columns, trig)
+
+
+@_jit
+def _link_angles(q, b, k, columns, trig):
+    """Arm ``k`` of env ``b``: every link's angle ``a`` of ``q [B, N, J]`` into
+    ``trig [L, N, 2, B]`` as ``(a, a + pi / 2)``."""
+    for link in range(columns.shape[0]):
+        angle = q[b, k, columns[link, k]]
+        trig[link, k, 0, b] = angle
+        trig[link, k, 1, b] = angle + _HALF_PI
 
 
 _HALF_PI = math.pi / 2
@@ -244,6 +330,8 @@ def _evaluate(
     targets,
     steps,
     failed,
+    command,
+    qvel,
     kappas,
     scalars,
     ints,
@@ -262,13 +350,15 @@ def _evaluate(
     """Forward kinematics, rewards, success, flags, state and observation of joints ``q [B, N, J]``
     (already stepped) with ``trig [L, N, 2, B]`` the sines and cosines of every link's angle;
     ``ee``/``targets [N, 3, B]``, ``weights [L - 1, N, R, 4]``, ``tip [N, R]``,
-    ``columns [L, N]``, ``u [R, B]`` scratch; ``scalars = (pos_tol, ang_tol, kappa / (N - 1))``,
-    ``ints = (horizon, reward code, random target)``; outputs as :class:`StepOutputs`."""
+    ``columns [L, N]``, ``u [R, B]`` scratch; ``scalars = (pos_tol, ang_tol, kappa / (N - 1),
+    dt)``, ``ints = (horizon, reward code, random target, servo)``; the servo state columns
+    ``(command - q, qvel * dt)`` from ``command``, ``qvel [B, N, J]`` (zeros without ``servo``);
+    a ``failed`` env gets no success and is truncated; outputs as :class:`StepOutputs`."""
     b_size, n, j_size = q.shape
     links = columns.shape[0]
     terms = tip.shape[1] // 3
-    pos_tol, ang_tol, posture_weight = scalars[0], scalars[1], scalars[2]
-    horizon, rs, random_target = ints[0], ints[1], ints[2]
+    pos_tol, ang_tol, posture_weight, dt = scalars[0], scalars[1], scalars[2], scalars[3]
+    horizon, rs, random_target, servo = ints[0], ints[1], ints[2], ints[3]
     state_dim = state.shape[1]
     # Forward kinematics from the tip, every env at once per link (the loops over envs are
     # innermost and vectorise): v = A' v + sin S v + cos C' v [+ q P v], u = W (v, 1).
@@ -328,12 +418,12 @@ def _evaluate(
             reward[b, k, 0] = np.float32(r)
             total += np.float32(r)
         system[b, 0] = total
-        # Flags: success terminates, the horizon truncates.
-        success = posture <= ang_tol
+        # Flags: success terminates, the horizon truncates, and so does a physics failure.
+        success = posture <= ang_tol and not failed[b]
         for k in range(n):
             success = success and dist[k] <= pos_tol
         steps[b] += 1
-        truncated = steps[b] >= horizon
+        truncated = steps[b] >= horizon or failed[b]
         done = success or truncated
         done_flags[b, 0], terminated_flags[b, 0] = done, success
         truncated_flags[b, 0], failure_flags[b, 0] = truncated, failed[b]
@@ -341,7 +431,7 @@ def _evaluate(
             agent_done[b, k, 0] = done
             agent_terminated[b, k, 0] = success
             agent_truncated[b, k, 0] = truncated
-        # State (q, p[, targets], zero servo entries) and per-agent observations.
+        # State (q, p[, targets][, servo]) and per-agent observations.
         col = 0
         for k in range(n):
             for j in range(j_size):
@@ -355,6 +445,15 @@ def _evaluate(
             for k in range(n):
                 for x in range(3):
                     state[b, col] = np.float32(targets[k, x, b])
+                    col += 1
+        if servo:
+            for k in range(n):
+                for j in range(j_size):
+                    state[b, col] = np.float32(command[b, k, j] - q[b, k, j])
+                    col += 1
+            for k in range(n):
+                for j in range(j_size):
+                    state[b, col] = np.float32(qvel[b, k, j] * dt)
                     col += 1
         for x in range(col, state_dim):
             state[b, x] = 0.0

@@ -1,6 +1,7 @@
-"""The fused CPU kinematic step (marl_manip/envs/fused_step.py) gives the torch step's rollouts:
-the same outputs, the same episode state to 1e-9, on every configuration it runs; it is chosen
-where it can run and refused where it cannot; its outputs are fresh tensors every step."""
+"""The fused CPU step (marl_manip/envs/fused_step.py; in dynamic mode around the physics) gives the
+torch step's rollouts: the same outputs, the same episode state to 1e-9, on every configuration it
+runs; it is chosen where it can run and refused where it cannot; its outputs are fresh tensors
+every step."""
 
 from __future__ import annotations
 
@@ -12,18 +13,21 @@ from marl_manip.envs.fused_step import supports
 
 KEYS = CarryKeys()
 T = 20
-INTERNALS = ("q", "ee", "targets")  # the float64 episode state
+INTERNALS = ("q", "ee", "targets", "command", "qvel")  # the float64 episode state
 
 
-def rollout(backend: str, num_envs: int, **kw):
+def rollout(backend: str, num_envs: int, fail: tuple[int, int] | None = None, **kw):
     """``T`` steps with partial resets (short horizon, loose tolerances: episodes end by success
-    and by truncation): the stacked step TensorDicts and the episode state after every step."""
+    and by truncation): the stacked step TensorDicts and the episode state after every step.
+    ``fail = (t, i)``: dynamic instance ``i`` diverges at step ``t``."""
     kw = {"horizon": 7, "pos_tol": 0.2, "ang_tol": 0.5, **kw}
     env = CooperativeCarryEnv(num_envs=num_envs, seed=3, step_backend=backend, **kw)
     assert env.step_backend == backend
     gen = torch.Generator().manual_seed(1)
     td, steps, states = env.reset(), [], []
-    for _ in range(T):
+    for t in range(T):
+        if fail is not None and t == fail[0]:
+            env.physics.datas[fail[1]].qvel[:] = float("nan")
         actions = torch.randint(env.num_actions, (num_envs, env.n_agents), generator=gen)
         td.set(KEYS.action, actions)
         tr, td = env.step_and_maybe_reset(td)
@@ -39,6 +43,20 @@ CONFIGS = [
     dict(num_envs=9, robot="planar3", reward="rs2", pos_tol=0.1, ang_tol=0.3),
     dict(num_envs=5, observation="servo", noise_std=0.0),
     dict(num_envs=5, actions="factored", action_joints=(0, 3), kappas=(0.15, 0.05)),
+    # Dynamic mode: the servo references, the measured joints (and velocities) and the outputs;
+    # a failed instance (forced in `rollout`) keeps its joints, is truncated and never succeeds.
+    dict(num_envs=6, dynamics="dynamic", physics_threads=2, fail=(4, 1), pos_tol=0.3, ang_tol=0.8),
+    dict(
+        num_envs=4,
+        dynamics="dynamic",
+        robot="planar3",
+        target="random",
+        reward="rs2",
+        observation="servo",
+        fail=(2, 3),
+        pos_tol=0.1,
+        ang_tol=0.3,
+    ),
 ]
 
 
@@ -50,6 +68,8 @@ def test_agrees_with_the_torch_step(kw):
     done = torch_steps["next", KEYS.done]
     assert done.any() and not done.all(), "the rollout never (or always) ended an episode"
     assert torch_steps["next", KEYS.success].any(), "no success: the success path went untested"
+    if "fail" in kw:
+        assert torch_steps["next", KEYS.physics_failure].any(), "the forced failure did not fail"
     for key in torch_steps.keys(True, True):
         a, b = torch_steps[key], fused_steps[key]
         assert a.dtype == b.dtype and a.shape == b.shape, f"{key}: {b.dtype} {b.shape}"
@@ -70,7 +90,7 @@ def test_auto_picks_the_fused_step_where_it_runs():
     assert CooperativeCarryEnv(num_envs=2).step_backend == "fused"
     assert CooperativeCarryEnv(num_envs=2, robot="planar3", n_agents=3).step_backend == "torch"
     dynamic = CooperativeCarryEnv(num_envs=2, robot="planar3", dynamics="dynamic")
-    assert dynamic.step_backend == "torch"
+    assert dynamic.step_backend == "fused"
     dynamic.close()
 
 
@@ -78,9 +98,12 @@ def test_auto_picks_the_fused_step_where_it_runs():
     ("kw", "match"),
     [
         (dict(n_agents=3), r"step_backend='fused' cannot run this env: n_agents is 3, not 2"),
-        (dict(dynamics="dynamic"), r"cannot run this env: dynamics is not 'kinematic'"),
+        (
+            dict(n_agents=3, dynamics="dynamic"),
+            r"step_backend='fused' cannot run this env: n_agents is 3, not 2",
+        ),
     ],
-    ids=["3 arms", "dynamic"],
+    ids=["3 arms", "3 arms dynamic"],
 )
 def test_fused_is_refused_where_it_cannot_run(kw, match):
     with pytest.raises(ValueError, match=match):
