@@ -39,7 +39,7 @@ def rollout(backend: str, num_envs: int, fail: tuple[int, int] | None = None, **
 CONFIGS = [
     dict(num_envs=2, target="random"),
     dict(num_envs=64, target="random"),
-    dict(num_envs=64, reward="rs2", target="random"),
+    dict(num_envs=64, reward="rs2", target="random", ang_tol=0.1),  # the angle decides success
     dict(num_envs=9, robot="planar3", reward="rs2", pos_tol=0.1, ang_tol=0.3),
     dict(num_envs=5, observation="servo", noise_std=0.0),
     dict(num_envs=5, actions="factored", action_joints=(0, 3), kappas=(0.15, 0.05)),
