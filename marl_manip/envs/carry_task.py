@@ -218,6 +218,17 @@ class CooperativeCarry(composer.Task):
         return self.increments.shape[0]
 
     @property
+    def joint_moves(self) -> torch.Tensor:
+        """``[A, J]`` float64: each action's joint move in one step, ``increments * delta * dt``
+        (rad)."""
+        return self._moves
+
+    @property
+    def kappas(self) -> torch.Tensor:
+        """``[N]`` float64: the per-robot RS-1 posture weights (``kappa / N`` each by default)."""
+        return self._kappas
+
+    @property
     def state_dim(self) -> int:
         """``N * (J + 3)``, plus ``N * 3`` target coordinates when ``target="random"``, plus
         ``2 N J`` servo entries when ``observation="servo"``."""

@@ -117,11 +117,11 @@ class FusedKinematicStep:
         self._q, self._steps, self._failed = q.numpy(), steps.numpy(), failed.numpy()
         self._ee = ee.permute(1, 2, 0).numpy()  # [N, 3, B], contiguous
         self._targets = targets.permute(1, 2, 0).numpy()
-        self._moves = task._moves.numpy()  # [A, J]
+        self._moves = task.joint_moves.numpy()  # [A, J]
         self._low, self._high = task.joint_low.numpy(), task.joint_high.numpy()  # [N, J]
         self._weights, self._tip = fk.link_weights, fk.tip_terms
         self._columns = fk.link_columns
-        self._kappas = task._kappas.numpy()
+        self._kappas = task.kappas.numpy()
         self._scalars = np.array(
             [cfg.pos_tol, cfg.ang_tol, cfg.kappa / (task.n_agents - 1), cfg.dt], dtype=np.float64
         )
@@ -186,7 +186,7 @@ class FusedKinematicStep:
             np.empty((b, n, 1), flag),
             np.empty((b, n, 1), flag),
         )
-        self._trig_tensor.sin_()  # torch's vectorised sine: several times glibc's speed
+        self._trig_tensor.sin_()  # torch's vectorised sine, as the torch step's
         _evaluate(
             self._q,
             self._trig,
