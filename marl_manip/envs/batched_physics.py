@@ -81,6 +81,7 @@ class BatchedPhysics:
         self._ctrl = np.zeros((num_envs, model.nu))  # and its servo targets
         self._warmstart = np.zeros((num_envs, model.nv))  # every rollout starts its solver cold
         self._buffers: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per nstep: ctrl, states
+        self._views: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # (n, nstep)
         # Which copy is behind: the MjData (after a step) or the arrays (after `datas` was read).
         self._datas_behind = False
         self._arrays_behind = True
@@ -206,6 +207,9 @@ class BatchedPhysics:
         """C-contiguous ``ctrl [n, nstep, nu]`` and ``states [n, nstep, nstate]`` for a rollout
         of ``n`` instances (views of buffers kept per ``nstep``: the rollout writes its outputs
         through the pointers it is given, so they must not be copies)."""
+        views = self._views.get((n, nstep))
+        if views is not None:
+            return views
         if nstep not in self._buffers:
             b = self.num_envs
             self._buffers[nstep] = (
@@ -214,7 +218,9 @@ class BatchedPhysics:
             )
         ctrl, states = self._buffers[nstep]
         nu, nstate = self.model.nu, self._state.shape[1]
-        return (
+        views = (
             ctrl[: n * nstep * nu].reshape(n, nstep, nu),
             states[: n * nstep * nstate].reshape(n, nstep, nstate),
         )
+        self._views[(n, nstep)] = views
+        return views

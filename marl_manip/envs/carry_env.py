@@ -174,6 +174,11 @@ class CooperativeCarryEnv(EnvBase):
         )
         self._steps = torch.zeros(num_envs, dtype=torch.int64, device=self._device)
         self._failed = torch.zeros(num_envs, dtype=torch.bool, device=self._device)
+        # Dynamic mode on the CPU: the servo references [B, N*J] and failure flags [B] as NumPy
+        # views for the physics (the tensors are updated in place, never replaced).
+        self._cpu_views = None
+        if self.physics is not None and self._device.type == "cpu":
+            self._cpu_views = (self._command.view(num_envs, -1).numpy(), self._failed.numpy())
         # Every step's observation starts as a copy of this one [B, N, state_dim + N]: zeros, and
         # the one-hot agent index in the last N columns.
         self._obs_template = torch.zeros(
@@ -347,6 +352,10 @@ class CooperativeCarryEnv(EnvBase):
     def _step_physics(self) -> None:
         """The physics instances follow the servo references for a control period; the ones that
         fail now join ``_failed`` (failed ones are not stepped again until their reset)."""
+        if self._cpu_views is not None:  # NumPy views of the CPU episode state: no torch op
+            command, failed = self._cpu_views
+            failed |= self.physics.step_servos(command, self.config.substeps, ~failed)
+            return
         failed = self.physics.step_servos(
             self._command.view(self.batch_size[0], -1).cpu().numpy(),
             self.config.substeps,
