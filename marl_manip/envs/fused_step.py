@@ -319,6 +319,46 @@ _HALF_PI = math.pi / 2
 
 
 @_jit
+def _forward_kinematics(q, trig, weights, tip, columns, u, ee):
+    """:class:`~marl_manip.envs.kinematics.ForwardKinematics` of joints ``q [B, N, J]`` into
+    ``ee [N, 3, B]``, with ``trig [L, N, 2, B]`` the sines and cosines of every link's angle, its
+    constants ``weights [L - 1, N, R, 4]``, ``tip [N, R]``, ``columns [L, N]`` and ``u [R, B]``
+    scratch. From the tip, every env at once per link (the loops over envs are innermost and
+    vectorise): ``v = A' v + sin S v + cos C' v [+ q P v]`` with ``u = W (v, 1)``."""
+    b_size, n = q.shape[0], q.shape[1]
+    links = columns.shape[0]
+    terms = tip.shape[1] // 3
+    last = links - 1
+    for k in range(n):
+        v = ee[k]  # [3, B]
+        for link in range(last, -1, -1):
+            if link == last:
+                for r in range(3 * terms):
+                    t = tip[k, r]
+                    for b in range(b_size):
+                        u[r, b] = t
+            else:
+                for r in range(3 * terms):
+                    w0, w1, w2, w3 = (
+                        weights[link, k, r, 0],
+                        weights[link, k, r, 1],
+                        weights[link, k, r, 2],
+                        weights[link, k, r, 3],
+                    )
+                    for b in range(b_size):
+                        u[r, b] = w0 * v[0, b] + w1 * v[1, b] + w2 * v[2, b] + w3
+            for x in range(3):
+                for b in range(b_size):
+                    v[x, b] = u[x, b] + trig[link, k, 0, b] * u[3 + x, b]
+                    v[x, b] += trig[link, k, 1, b] * u[6 + x, b]
+            if terms == 4:
+                column = columns[link, k]
+                for x in range(3):
+                    for b in range(b_size):
+                        v[x, b] += q[b, k, column] * u[9 + x, b]
+
+
+@_jit
 def _evaluate(
     q,
     trig,
@@ -355,41 +395,10 @@ def _evaluate(
     ``(command - q, qvel * dt)`` from ``command``, ``qvel [B, N, J]`` (zeros without ``servo``);
     a ``failed`` env gets no success and is truncated; outputs as :class:`StepOutputs`."""
     b_size, n, j_size = q.shape
-    links = columns.shape[0]
-    terms = tip.shape[1] // 3
     pos_tol, ang_tol, posture_weight, dt = scalars[0], scalars[1], scalars[2], scalars[3]
     horizon, rs, random_target, servo = ints[0], ints[1], ints[2], ints[3]
     state_dim = state.shape[1]
-    # Forward kinematics from the tip, every env at once per link (the loops over envs are
-    # innermost and vectorise): v = A' v + sin S v + cos C' v [+ q P v], u = W (v, 1).
-    last = links - 1
-    for k in range(n):
-        v = ee[k]  # [3, B]
-        for link in range(last, -1, -1):
-            if link == last:
-                for r in range(3 * terms):
-                    t = tip[k, r]
-                    for b in range(b_size):
-                        u[r, b] = t
-            else:
-                for r in range(3 * terms):
-                    w0, w1, w2, w3 = (
-                        weights[link, k, r, 0],
-                        weights[link, k, r, 1],
-                        weights[link, k, r, 2],
-                        weights[link, k, r, 3],
-                    )
-                    for b in range(b_size):
-                        u[r, b] = w0 * v[0, b] + w1 * v[1, b] + w2 * v[2, b] + w3
-            for x in range(3):
-                for b in range(b_size):
-                    v[x, b] = u[x, b] + trig[link, k, 0, b] * u[3 + x, b]
-                    v[x, b] += trig[link, k, 1, b] * u[6 + x, b]
-            if terms == 4:
-                column = columns[link, k]
-                for x in range(3):
-                    for b in range(b_size):
-                        v[x, b] += q[b, k, column] * u[9 + x, b]
+    _forward_kinematics(q, trig, weights, tip, columns, u, ee)
     dist = np.empty(n)
     for b in range(b_size):
         for k in range(n):

@@ -5,11 +5,15 @@ every step."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
 from marl_manip.envs import CarryKeys, CooperativeCarryEnv
-from marl_manip.envs.fused_step import supports
+from marl_manip.envs.fused_step import _forward_kinematics, supports
+from marl_manip.envs.kinematics import ForwardKinematics
+
+from .test_kinematics import generic_arm, mujoco_sites
 
 KEYS = CarryKeys()
 T = 20
@@ -133,3 +137,28 @@ def test_every_step_returns_fresh_tensors():
     second = env.step(td)["next"]
     assert (first == kept).all(), "the second step overwrote the first step's outputs"
     assert not torch.equal(first[KEYS.state], second[KEYS.state])
+
+
+@pytest.mark.parametrize("batch", [1, 7, 64])
+def test_kernel_forward_kinematics_on_slides_references_and_permuted_joints(batch):
+    # No carry robot has a slide joint (the kernel's q P v term) or permuted joint columns: the
+    # kernel alone on the generic arm, against mj_kinematics and the torch module.
+    model, sites, qpos_adr = generic_arm()
+    order = np.array([2, 0, 3, 1])
+    fk = ForwardKinematics(model, sites, qpos_adr[order])
+    assert fk.tip_terms.shape[1] == 12, "the generic arm lost its slide joint"
+    gen = torch.Generator().manual_seed(3)
+    q = 4 * torch.rand((batch, 1, 4), generator=gen, dtype=torch.float64) - 2
+    angles = q.numpy()[:, 0, fk.link_columns[:, 0]].T  # [L, B]
+    trig = np.stack([np.sin(angles), np.cos(angles)], 1)[:, None]  # [L, N, 2, B]
+    ee = np.empty((1, 3, batch))
+    scratch = np.empty((fk.tip_terms.shape[1], batch))
+    _forward_kinematics(
+        q.numpy(), trig, fk.link_weights, fk.tip_terms, fk.link_columns, scratch, ee
+    )
+    ee = ee.transpose(2, 0, 1)  # [B, N, 3]
+    ref = np.zeros_like(q.numpy())
+    ref[..., order] = q.numpy()  # the same configurations in qpos order
+    err = np.abs(ee - mujoco_sites(model, sites, qpos_adr, ref)).max()
+    assert err < 1e-9, f"the kernel's forward kinematics is {err:.2e} m off mj_kinematics"
+    assert np.abs(ee - fk(q).numpy()).max() < 1e-9, "the kernel and the torch module disagree"
