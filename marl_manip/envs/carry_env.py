@@ -41,6 +41,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import _update_during_reset
 
 from marl_manip.checks import is_int
 from marl_manip.envs.batched_physics import BatchedPhysics
@@ -369,6 +370,16 @@ class CooperativeCarryEnv(EnvBase):
         if self.run_type_checks:
             return super()._step_proc_data(next_tensordict)
         return next_tensordict
+
+    def _reset_proc_data(self, tensordict, tensordict_reset):
+        # _output writes every done entry at its full shape, all False after a reset: EnvBase's
+        # completion (_complete_done) and its done-after-reset check have nothing to do; what
+        # remains is the merge of a partial reset into the input tensordict.
+        if self.run_type_checks:
+            return super()._reset_proc_data(tensordict, tensordict_reset)
+        if tensordict is not None:
+            return _update_during_reset(tensordict_reset, tensordict, self.reset_keys)
+        return tensordict_reset
 
     def _measured_velocities(self) -> torch.Tensor:
         """The physics instances' joint velocities ``[B, N, J]`` float64 on the env's device."""

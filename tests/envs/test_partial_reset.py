@@ -119,3 +119,21 @@ def test_rollout_stops_at_first_done_by_default():
     env = CooperativeCarryEnv(num_envs=2, seed=0, horizon=3)
     ro = env.rollout(10)
     assert ro.batch_size == (2, 3), f"break_when_any_done rollout has batch {tuple(ro.batch_size)}"
+
+
+@pytest.mark.parametrize("where", ["root", "group"])
+def test_partial_resets_do_not_depend_on_type_checks(where):
+    # Without run_type_checks the env skips EnvBase's done completion and done-after-reset check
+    # (its reset writes every done entry, all False) and keeps only the merge into the input.
+    results = []
+    for checks in (True, False):
+        env = CooperativeCarryEnv(num_envs=B, seed=2, horizon=H, target="random")
+        env.run_type_checks = checks
+        _, td = advance(env, env.reset(), 3)
+        td.set(KEYS.action, noop(env))  # a key the reset output lacks: the merge keeps it
+        reset_td(env, td, where)
+        results.append(env.reset(td))
+    checked, unchecked = results
+    assert set(unchecked.keys(True, True)) == set(checked.keys(True, True))
+    for key in checked.keys(True, True):
+        assert torch.equal(unchecked[key], checked[key]), f"{key} differs without type checks"
