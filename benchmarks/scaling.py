@@ -163,8 +163,18 @@ def train_command(algo: str, n: int, seed: int, episodes: int, run_dir: Path) ->
     ]
 
 
+def lowest_after(evals: list[dict], threshold: float) -> float | None:
+    """The lowest success ratio from the first evaluation reaching ``threshold`` on (how well a
+    run holds what it reached), ``None`` if none reaches it."""
+    first = first_episode_reaching(evals, threshold)
+    if first is None:
+        return None
+    return min(r["success_ratio"] for r in evals if r["episode"] >= first)
+
+
 def run_row(run_dir: Path) -> dict:
-    """What a finished ``marl-manip train`` run left: success, episodes to 80/90 %, RSS."""
+    """What a finished ``marl-manip train`` run left: success, episodes to 80/90 % and the lowest
+    evaluation from there on, RSS."""
     summary = json.loads((run_dir / "summary.json").read_text())
     evals = read_csv(run_dir / "eval.csv")
     return {
@@ -175,6 +185,8 @@ def run_row(run_dir: Path) -> dict:
         "best_success": max(r["success_ratio"] for r in evals),
         "episodes_to_80": first_episode_reaching(evals, 0.8),
         "episodes_to_90": first_episode_reaching(evals, 0.9),
+        "lowest_after_80": lowest_after(evals, 0.8),
+        "lowest_after_90": lowest_after(evals, 0.9),
         "wall_clock_s": round(summary["wall_clock_s"], 1),
         "peak_rss_mb": round(summary["peak_rss_mb"], 1),
     }

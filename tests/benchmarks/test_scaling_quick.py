@@ -81,6 +81,7 @@ def test_runs_are_read_from_their_files_and_missing_ones_are_marked(quick_result
     ran = rows["da_rl", 2]
     assert ran["trained"] and ran["episodes"] == 40 and ran["final_success"] == 0.5
     assert ran["episodes_to_80"] == 20 and ran["episodes_to_90"] is None
+    assert ran["lowest_after_80"] == 0.5 and ran["lowest_after_90"] is None  # 0.85, then 0.5
     assert ran["best_success"] == 0.85 and ran["peak_rss_mb"] == 9.0
     assert rows["gt_rl:pairwise", 4] | {"trained": False} == rows["gt_rl:pairwise", 4]
     assert "final_success" not in rows["gt_rl:pairwise", 4]
