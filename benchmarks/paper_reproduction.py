@@ -17,7 +17,10 @@ machine detected) and prints the table BENCHMARKS.md shows, rendered from that f
 
 Per run: ``algo, reward, seed, episodes, episodes_to_80`` (first greedy evaluation with success
 ratio >= 0.8, ``null`` if never), ``episodes_to_90`` (likewise), ``final_success`` and
-``wall_clock_s``; per (algo, reward): the
+``wall_clock_s``; the stability of each run (:func:`stability`): ``lowest_after_80`` (the lowest
+evaluation after the first one at >= 0.8) and ``from_4000_mean`` / ``from_4000_min`` (the
+evaluations from episode 4,000 on, the paper's "converge after about 4,000 episodes"; ``null`` for a
+run shorter than that); per (algo, reward): the
 mean and 95% interval across seeds of Figure 2's system reward and Figure 3's success ratio.
 """
 
@@ -37,11 +40,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
 
 PAPER_ALGOS = ("da_rl", "gt_rl")
+#: claim (d) of the paper: both methods converge after about this many episodes
+SETTLED_FROM_EPISODE = 4000
 #: sweep config -> (results file name, figure prefix)
 OUTPUTS = {
     "paper": ("paper_reproduction", "paper_"),
     "paper_dynamic": ("paper_dynamic", "paper_dynamic_"),
 }
+
+
+def stability(evals: list[dict[str, float]]) -> dict:
+    """``lowest_after_80``, ``from_4000_mean`` and ``from_4000_min`` of one run's evaluations (see
+    the module docstring); ``None`` where the run never reached 0.8 or ended before 4,000."""
+    reached = first_episode_reaching(evals, 0.8)
+    after = [r["success_ratio"] for r in evals if reached is not None and r["episode"] >= reached]
+    settled = [r["success_ratio"] for r in evals if r["episode"] >= SETTLED_FROM_EPISODE]
+    return {
+        "lowest_after_80": min(after) if after else None,
+        "from_4000_mean": float(np.mean(settled)) if settled else None,
+        "from_4000_min": min(settled) if settled else None,
+    }
 
 
 def run_entry(run: Path) -> dict | None:
@@ -60,6 +78,7 @@ def run_entry(run: Path) -> dict | None:
         "episodes_to_90": first_episode_reaching(evals, 0.9),
         "final_success": summary["final_success"],
         "wall_clock_s": round(summary["wall_clock_s"], 1),
+        **stability(evals),
     }
 
 
@@ -100,7 +119,9 @@ def main() -> None:
         plot_curves(paper, args.docs, prefix=prefix)
         if args.sweep == "paper":
             plot_curves(baselines, args.docs, prefix="baselines_rs1_")
-    print(render(read_results(path)))
+    payload = read_results(path)
+    print(render(payload))
+    print(render_runs(payload))
     print(f"wrote {path}")
 
 
@@ -109,18 +130,51 @@ def render(payload: dict) -> str:
     groups: dict[tuple, list[dict]] = {}
     for e in payload["results"]["runs"]:
         groups.setdefault((e["algo"], e["reward"]), []).append(e)
+    # Results files written before the stability fields existed render without those columns.
+    with_stability = all("from_4000_mean" in e for e in payload["results"]["runs"])
+    extra = " final success (min) | from 4,000 on: mean / min |" if with_stability else ""
     lines = [
         "| algo | reward | seeds | reached 80% | median episodes to 80% | final success (mean) "
-        "| wall clock s (mean) |",
-        "|---|---|---|---|---|---|---|",
+        "| wall clock s (mean) |" + extra,
+        "|---|---|---|---|---|---|---|" + "---|---|" * with_stability,
     ]
     for (algo, reward), es in sorted(groups.items()):
         reached = [e["episodes_to_80"] for e in es if e["episodes_to_80"] is not None]
         med = f"{np.median(reached):.0f}" if reached else "never"
-        lines.append(
+        row = (
             f"| {algo} | {reward} | {len(es)} | {len(reached)}/{len(es)} | {med} | "
             f"{np.mean([e['final_success'] for e in es]):.2f} "
             f"| {np.mean([e['wall_clock_s'] for e in es]):.0f} |"
+        )
+        if with_stability:
+            settled = [e for e in es if e["from_4000_mean"] is not None]
+            row += f" {min(e['final_success'] for e in es):.2f} | " + (
+                f"{np.mean([e['from_4000_mean'] for e in settled]):.2f} / "
+                f"{min(e['from_4000_min'] for e in settled):.2f} |"
+                if settled
+                else "– |"
+            )
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def render_runs(payload: dict) -> str:
+    """One row per run: first evaluations at 80% and 90%, final success and the stability fields."""
+
+    def cell(value, fmt="{:.2f}"):
+        return "–" if value is None else fmt.format(value)
+
+    lines = [
+        "| algo | reward | seed | episodes | first 80% | first 90% | final success "
+        "| lowest after 80% | from 4,000 on: mean / min |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in payload["results"]["runs"]:
+        lines.append(
+            f"| {e['algo']} | {e['reward']} | {e['seed']} | {e['episodes']} "
+            f"| {cell(e['episodes_to_80'], '{}')} | {cell(e['episodes_to_90'], '{}')} "
+            f"| {e['final_success']:.2f} | {cell(e.get('lowest_after_80'))} "
+            f"| {cell(e.get('from_4000_mean'))} / {cell(e.get('from_4000_min'))} |"
         )
     return "\n".join(lines)
 

@@ -98,7 +98,30 @@ def test_paper_reproduction_collects_finished_runs(sweep, name, tmp_path):
         for e in entries
     )
     assert "da_rl/rs1" in payload["results"]["curves"]
-    assert importlib.import_module("paper_reproduction").render(payload) in proc.stdout
+    script = importlib.import_module("paper_reproduction")
+    assert script.render(payload) in proc.stdout
+    assert script.render_runs(payload) in proc.stdout
+    # Tiny runs end long before episode 4,000: no settled-success fields.
+    assert all(e["from_4000_mean"] is None and e["from_4000_min"] is None for e in entries)
+
+
+def test_paper_reproduction_stability_of_an_evaluation_curve():
+    stability = importlib.import_module("paper_reproduction").stability
+    evals = [
+        {"episode": float(ep), "success_ratio": s}
+        for ep, s in [(0, 0.0), (1000, 0.5), (2000, 0.85), (3000, 0.4), (4000, 1.0), (5000, 0.75)]
+    ]
+    assert stability(evals) == {
+        "lowest_after_80": 0.4,  # the dip after first reaching 0.8 at 2,000, not the 0.0 before it
+        "from_4000_mean": 0.875,
+        "from_4000_min": 0.75,
+    }
+    never = [{"episode": 0.0, "success_ratio": 0.1}, {"episode": 500.0, "success_ratio": 0.7}]
+    assert stability(never) == {
+        "lowest_after_80": None,
+        "from_4000_mean": None,
+        "from_4000_min": None,
+    }
 
 
 @pytest.mark.slow
