@@ -27,7 +27,8 @@ from ablation import render as render_summary  # noqa: E402
 from results_io import RESULTS_DIR, read_results, write_results  # noqa: E402
 
 # algo.share_params=true: one network for both robots, DA-RL's default when these runs were made
-# (issue 10 has since made DA-RL's default one network per robot; GT-RL ignores it here).
+# (issue 10 has since made DA-RL's and GT-RL's default one network per robot; the variants that
+# want today's default say algo.share_params=false).
 DYNAMIC = ["env=sawyer2_dynamic", "env.physics_threads=1", "algo.share_params=true"]
 # The settings before this study, spelled out so that the rows stay what they say when the
 # defaults of configs/env/sawyer2_dynamic.yaml move.
@@ -69,6 +70,12 @@ VARIANTS = {
         "env.dt=0.08",
         "env.delta=0.5",
         "env.substeps=40",
+    ],
+    "servo state, dt 0.08 s, one network per robot (today's GT-RL default) (GT-RL)": [
+        "env=sawyer2_dynamic",
+        "env.physics_threads=1",
+        "algo=gt_rl",
+        "algo.share_params=false",
     ],
 }
 QUICK = [
