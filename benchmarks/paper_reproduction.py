@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from marl_manip.trainers.plotting import aggregate_curves, find_runs, plot_curves
-from marl_manip.trainers.run_logger import first_episode_reaching, read_csv
+from marl_manip.trainers.run_logger import first_episode_reaching, lowest_after_reaching, read_csv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
@@ -52,11 +52,9 @@ OUTPUTS = {
 def stability(evals: list[dict[str, float]]) -> dict:
     """``lowest_after_80``, ``from_4000_mean`` and ``from_4000_min`` of one run's evaluations (see
     the module docstring); ``None`` where the run never reached 0.8 or ended before 4,000."""
-    reached = first_episode_reaching(evals, 0.8)
-    after = [r["success_ratio"] for r in evals if reached is not None and r["episode"] >= reached]
     settled = [r["success_ratio"] for r in evals if r["episode"] >= SETTLED_FROM_EPISODE]
     return {
-        "lowest_after_80": min(after) if after else None,
+        "lowest_after_80": lowest_after_reaching(evals, 0.8),
         "from_4000_mean": float(np.mean(settled)) if settled else None,
         "from_4000_min": min(settled) if settled else None,
     }

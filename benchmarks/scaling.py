@@ -53,7 +53,11 @@ from results_io import read_results, write_results  # noqa: E402
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
 from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
 from marl_manip.trainers.config import load_config  # noqa: E402
-from marl_manip.trainers.run_logger import first_episode_reaching, read_csv  # noqa: E402
+from marl_manip.trainers.run_logger import (  # noqa: E402
+    first_episode_reaching,
+    lowest_after_reaching,
+    read_csv,
+)
 
 ALGOS = (
     "da_rl",
@@ -163,15 +167,6 @@ def train_command(algo: str, n: int, seed: int, episodes: int, run_dir: Path) ->
     ]
 
 
-def lowest_after(evals: list[dict], threshold: float) -> float | None:
-    """The lowest success ratio from the first evaluation reaching ``threshold`` on (how well a
-    run holds what it reached), ``None`` if none reaches it."""
-    first = first_episode_reaching(evals, threshold)
-    if first is None:
-        return None
-    return min(r["success_ratio"] for r in evals if r["episode"] >= first)
-
-
 def run_row(run_dir: Path) -> dict:
     """What a finished ``marl-manip train`` run left: success, episodes to 80/90 % and the lowest
     evaluation from there on, RSS."""
@@ -185,8 +180,8 @@ def run_row(run_dir: Path) -> dict:
         "best_success": max(r["success_ratio"] for r in evals),
         "episodes_to_80": first_episode_reaching(evals, 0.8),
         "episodes_to_90": first_episode_reaching(evals, 0.9),
-        "lowest_after_80": lowest_after(evals, 0.8),
-        "lowest_after_90": lowest_after(evals, 0.9),
+        "lowest_after_80": lowest_after_reaching(evals, 0.8),
+        "lowest_after_90": lowest_after_reaching(evals, 0.9),
         "wall_clock_s": round(summary["wall_clock_s"], 1),
         "peak_rss_mb": round(summary["peak_rss_mb"], 1),
     }

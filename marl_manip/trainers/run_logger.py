@@ -55,6 +55,15 @@ def first_episode_reaching(evals: list[dict[str, float]], threshold: float) -> i
     return next((int(r["episode"]) for r in evals if r["success_ratio"] >= threshold), None)
 
 
+def lowest_after_reaching(evals: list[dict[str, float]], threshold: float) -> float | None:
+    """The lowest success ratio from the first evaluation at ``>= threshold`` on (how well a run
+    holds what it reached); ``None`` if no evaluation reaches it."""
+    first = first_episode_reaching(evals, threshold)
+    if first is None:
+        return None
+    return min(r["success_ratio"] for r in evals if r["episode"] >= first)
+
+
 class RunLogger:
     """Fan-out logger of one run.
 
