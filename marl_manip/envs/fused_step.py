@@ -126,9 +126,9 @@ class FusedKinematicStep:
             [cfg.pos_tol, cfg.ang_tol, cfg.kappa / (task.n_agents - 1), cfg.dt], dtype=np.float64
         )
         # The servo state columns: the kinematic model has no servo (zeros, as its torch step).
-        servo = cfg.dynamics == "dynamic" and cfg.observation == "servo"
+        self._servo = int(cfg.dynamics == "dynamic" and cfg.observation == "servo")
         self._ints = np.array(
-            [cfg.horizon, _RS[cfg.reward], cfg.target == "random", servo], dtype=np.int64
+            [cfg.horizon, _RS[cfg.reward], cfg.target == "random", self._servo], dtype=np.int64
         )
         self._command, self._qvel = self._q, self._q  # read only where the servo columns are
         self._no_noise = np.zeros((1, 1, 1))
@@ -251,7 +251,7 @@ class FusedDynamicStep(FusedKinematicStep):
             joints,
             velocities,
             self._failed,
-            self._ints[3],
+            self._servo,
             self._columns,
             self._trig,
         )
