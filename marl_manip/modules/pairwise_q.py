@@ -20,7 +20,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from marl_manip.modules.agent_mlp import AgentMLP, check_observation, per_agent_linear
+from marl_manip.modules.agent_mlp import AgentMLP, check_observation
 
 __all__ = ["PairwiseQNet", "pairwise_output_count"]
 
@@ -94,19 +94,18 @@ class PairwiseQNet(nn.Module):
         """``obs [*B, N, obs_dim]`` -> ``(utility [*B, N, A], pairwise [*B, N, N, A, A])``."""
         check_observation(observation, self.n_agents)
         n, a = self.n_agents, self.n_actions
-        # The utility and the pair outputs as two products, so that the pair block comes out
-        # in one piece ([*B, N, (N-1) A^2]) and is copied once, into the tables.
         hidden, weight, bias = self.mlp.hidden_and_head(observation)
-        utility = _head(hidden, weight[..., :a, :], bias[..., :a])
-        pairs = _head(hidden, weight[..., a:, :], bias[..., a:])
-        lead = utility.shape[:-2]
-        # Row by row, the N*N blocks are [0, N pair blocks, 0, N pair blocks, ..., 0]: the
-        # diagonal blocks sit every N + 1 and the pair blocks (partners in increasing order)
-        # fill the gaps in order, so one strided copy into zeros places them all.
-        flat = pairs.new_zeros(*lead, n * n, a, a)
-        body = flat[..., : (n - 1) * (n + 1), :, :].view(*lead, n - 1, n + 1, a, a)
-        body[..., 1:, :, :] = pairs.reshape(*lead, n - 1, n, a, a)
-        return utility, flat.view(*lead, n, n, a, a)
+        lead = hidden.shape[:-2]
+        # The whole head as one product, agent-major ([N, *B, A + (N-1) A^2]): agent k's outputs
+        # are its utility, then its pair blocks (partners in increasing order), copied into row k
+        # of the tables on either side of its zero diagonal block.
+        out = _head_agent_major(hidden, weight, bias)
+        pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [N, *B, N-1, A, A]
+        tables = out.new_zeros(*lead, n, n, a, a)
+        for k in range(n):
+            tables[..., k, :k, :, :] = pairs[k, ..., :k, :, :]
+            tables[..., k, k + 1 :, :, :] = pairs[k, ..., k:, :, :]
+        return out[..., :a].movedim(0, -2).contiguous(), tables
 
     def joint_payoff(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Each agent's :math:`Q^k(s, a)` ``[*B, N]`` at the joint action ``action int64 [*B, N]``.
@@ -137,10 +136,14 @@ class PairwiseQNet(nn.Module):
         return q.reshape(*lead, n)
 
 
-def _head(hidden: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """Rows of :meth:`AgentMLP.hidden_and_head`'s output layer: ``hidden [*B, N, H]`` with a
-    shared ``weight [O, H]``, ``bias [O]`` or per-agent ``[N, O, H]``, ``[N, O]``
-    -> ``[*B, N, O]``."""
+def _head_agent_major(
+    hidden: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
+) -> torch.Tensor:
+    """The output layer of :meth:`AgentMLP.hidden_and_head` in agent-major layout: ``hidden
+    [*B, N, H]`` with a shared ``weight [O, H]``, ``bias [O]`` or per-agent ``[N, O, H]``,
+    ``[N, O]`` -> ``[N, *B, O]`` (contiguous; bias added inside the product)."""
+    x = hidden.movedim(-2, 0).reshape(hidden.shape[-2], -1, hidden.shape[-1])  # [N, prod(B), H]
     if weight.ndim == 2:
-        return torch.nn.functional.linear(hidden, weight, bias)
-    return per_agent_linear(hidden, weight, bias)
+        weight, bias = weight.expand(x.shape[0], -1, -1), bias.expand(x.shape[0], -1)
+    out = torch.baddbmm(bias.unsqueeze(1), x, weight.mT)  # [N, prod(B), O]
+    return out.view(x.shape[0], *hidden.shape[:-2], -1)

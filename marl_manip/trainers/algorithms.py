@@ -19,7 +19,7 @@ algo             value network                        loss
 ===============  ===================================  ==============================================
 
 ``algo.joint_q=auto`` (default) picks the full table while ``|A|^N`` is at most
-:data:`AUTO_FULL_MAX_JOINT_ACTIONS`, else the pairwise one.
+:data:`FULL_MAX_JOINT_ACTIONS`, else the pairwise one; ``algo.joint_q=full`` is refused beyond it.
 
 Every acting policy ends with TorchRL's ``EGreedyModule`` (annealed by ``exploration.step(frames)``)
 and is greedy under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
@@ -54,7 +54,7 @@ from marl_manip.modules import (
     PolymatrixPolicy,
 )
 from marl_manip.nash import NashValueOperator, solve_polymatrix
-from marl_manip.trainers.config import TrainConfig
+from marl_manip.trainers.config import ConfigError, TrainConfig
 
 __all__ = ["Algorithm", "build_algorithm", "JointActionDecoder"]
 
@@ -146,17 +146,32 @@ def _da_rl(cfg, env):
     return TensorDictSequential(qnet, _greedy_per_agent(env), explore), explore, loss
 
 
-# algo.joint_q=auto takes the full joint-action table while |A|^N is at most this, else the
-# pairwise one: 2 Sawyers (15^2 = 225) get the full table; 3 (3,375) do not: at N = 3 the full
-# table reached 0.00 greedy success in 1,500 episodes at 28x DA-RL's update cost (BENCHMARKS.md).
-AUTO_FULL_MAX_JOINT_ACTIONS: int = 1024
+# The trainer's full joint-action table is offered while |A|^N is at most this (algo.joint_q=auto
+# takes it there, else the pairwise one): 2 Sawyers (15^2 = 225) get it; 3 (3,375) do not: at N = 3
+# one update with one network per robot costs 1,000x DA-RL's and more (the N-player mixed search;
+# benchmarks/results/learner_cost_full_n3.json) and the shared network reached 0.00 greedy success
+# in 1,500 episodes (BENCHMARKS.md, "Scaling").
+FULL_MAX_JOINT_ACTIONS: int = 1024
 
 
 def gt_rl_representation(joint_q: str, num_actions: int, n_agents: int) -> str:
-    """``"full"`` or ``"pairwise"``: what ``algo.joint_q`` means for ``n_agents`` agents."""
-    if joint_q != "auto":
-        return joint_q
-    return "full" if num_actions**n_agents <= AUTO_FULL_MAX_JOINT_ACTIONS else "pairwise"
+    """``"full"`` or ``"pairwise"``: what ``algo.joint_q`` means for ``n_agents`` agents.
+
+    Raises:
+        ConfigError: ``joint_q="full"`` beyond :data:`FULL_MAX_JOINT_ACTIONS` joint actions.
+    """
+    joint = num_actions**n_agents
+    if joint_q == "auto":
+        return "full" if joint <= FULL_MAX_JOINT_ACTIONS else "pairwise"
+    if joint_q == "full" and joint > FULL_MAX_JOINT_ACTIONS:
+        raise ConfigError(
+            f"config value algo.joint_q='full' is refused for env.n_agents={n_agents} with "
+            f"{num_actions} actions each: {joint:,} joint actions per agent, more than "
+            f"FULL_MAX_JOINT_ACTIONS={FULL_MAX_JOINT_ACTIONS:,} (its update is impractical and it "
+            "did not learn at 3 arms, BENCHMARKS.md 'Scaling'); expected algo.joint_q=pairwise "
+            "or auto"
+        )
+    return joint_q
 
 
 def _gt_rl(cfg, env):
@@ -189,7 +204,10 @@ def _gt_rl_pairwise(cfg, env):
     net = PairwiseQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[UTILITY, PAIRWISE])
     solver = functools.partial(
-        solve_polymatrix, selection=a.nash_selection, max_iter=a.polymatrix_max_iter
+        solve_polymatrix,
+        selection=a.nash_selection,
+        random_starts=a.polymatrix_random_starts,
+        max_iter=a.polymatrix_max_iter,
     )
     loss = PairwiseNashQLoss(qnet, solver=solver, **_nash_loss_options(cfg))
     return qnet, loss, PolymatrixPolicy(solver, mode=_acting_mode(cfg))

@@ -147,9 +147,12 @@ class AlgoConfig:
     act_sample: bool = False  # act on a sample of the equilibrium strategy instead of its argmax
     # GT-RL's joint-action value: "full" table (|A|^N per agent, N-player stage game), "pairwise"
     # (u^k(a_k) + sum_j f^kj(a_k, a_j), polymatrix stage game) or "auto" (full while |A|^N is at
-    # most trainers.algorithms.AUTO_FULL_MAX_JOINT_ACTIONS, else pairwise)
+    # most trainers.algorithms.FULL_MAX_JOINT_ACTIONS, else pairwise; full is refused beyond it)
     joint_q: str = "auto"
-    polymatrix_max_iter: int = 100  # fictitious-play iterations of the pairwise stage game
+    # The pairwise stage game's search (solve_polymatrix's random_starts and max_iter): cheaper
+    # than the solver's defaults (8, 2000), measured in BENCHMARKS.md ("GT-RL pairwise").
+    polymatrix_random_starts: int = 2  # best-response starts beside the two deterministic ones
+    polymatrix_max_iter: int = 50  # fictitious-play iterations where no pure equilibrium is found
     # QMIX
     mixing_embed_dim: int = 32
 
@@ -284,6 +287,12 @@ class TrainConfig:
             "torch_threads": self.torch_threads,
         }.items():
             _check(is_int(value) and value >= 1, key, value, "an int >= 1")
+        _check(
+            is_int(a.polymatrix_random_starts) and a.polymatrix_random_starts >= 0,
+            "algo.polymatrix_random_starts",
+            a.polymatrix_random_starts,
+            "an int >= 0",
+        )
         _check(
             all(h >= 1 for h in a.hidden) and len(a.hidden) > 0,
             "algo.hidden",

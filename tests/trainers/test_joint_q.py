@@ -10,20 +10,32 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.losses import NashQLoss, PairwiseNashQLoss
 from marl_manip.trainers.algorithms import (
-    AUTO_FULL_MAX_JOINT_ACTIONS,
+    FULL_MAX_JOINT_ACTIONS,
     build_algorithm,
     gt_rl_representation,
 )
-from marl_manip.trainers.config import load_config
+from marl_manip.trainers.config import ConfigError, load_config
 
 
 def test_auto_keeps_the_full_table_only_while_it_is_small():
     assert gt_rl_representation("auto", 15, 2) == "full"  # 225
     assert gt_rl_representation("auto", 15, 3) == "pairwise"  # 3,375
     assert gt_rl_representation("auto", 4, 5) == "full"  # 1,024
-    assert 4**5 <= AUTO_FULL_MAX_JOINT_ACTIONS < 4**5 + 1
-    assert gt_rl_representation("full", 15, 6) == "full"
+    assert 4**5 <= FULL_MAX_JOINT_ACTIONS < 4**5 + 1
+    assert gt_rl_representation("full", 15, 2) == "full"
     assert gt_rl_representation("pairwise", 15, 2) == "pairwise"
+
+
+@pytest.mark.parametrize("n", [3, 6])
+def test_full_table_beyond_its_limit_is_refused_naming_the_key(n):
+    """From 3 Sawyers the trainer does not build the full table; the error names the value."""
+    cfg = load_config(["algo=gt_rl", "algo.joint_q=full", f"env.n_agents={n}"])
+    env = CooperativeCarryEnv(num_envs=2, seed=0, **cfg.carry_kwargs())
+    with pytest.raises(ConfigError, match=rf"algo\.joint_q='full'.*n_agents={n}.*pairwise"):
+        build_algorithm(cfg, env)
+    env.close()
+    with pytest.raises(ConfigError, match=r"3,375 joint actions per agent"):
+        gt_rl_representation("full", 15, 3)
 
 
 @pytest.mark.parametrize(("env", "n"), [("sawyer4_kinematic", 4), ("sawyer6_kinematic", 6)])
@@ -60,3 +72,21 @@ def test_bad_joint_q_is_refused_naming_the_key():
         load_config(["algo=gt_rl", "algo.joint_q=table"])
     with pytest.raises(ValueError, match=r"algo\.polymatrix_max_iter"):
         load_config(["algo=gt_rl", "algo.polymatrix_max_iter=0"])
+    with pytest.raises(ValueError, match=r"algo\.polymatrix_random_starts=-1"):
+        load_config(["algo=gt_rl", "algo.polymatrix_random_starts=-1"])
+
+
+def test_polymatrix_search_options_reach_the_learner_and_the_policy():
+    cfg = load_config(
+        [
+            "algo=gt_rl",
+            "env=sawyer4_kinematic",
+            "algo.polymatrix_random_starts=5",
+            "algo.polymatrix_max_iter=7",
+        ]
+    )
+    env = CooperativeCarryEnv(num_envs=2, seed=0, **cfg.carry_kwargs())
+    alg = build_algorithm(cfg, env)
+    env.close()
+    for solver in (alg.loss.nash_stage.solver, alg.policy[1].solver):
+        assert solver.keywords["random_starts"] == 5 and solver.keywords["max_iter"] == 7
