@@ -3,24 +3,34 @@
 Run::
 
     python benchmarks/polymatrix_solver.py              # N = 3, 4 and 6, 15 repeats per setting
+    python benchmarks/polymatrix_solver.py --runs runs/scaling   # also on trained networks' games
     python benchmarks/polymatrix_solver.py --quick      # N = 4, batch 32, 3 repeats (tests)
 
 Writes ``benchmarks/results/polymatrix_solver.json`` (``--out-dir``/``--name`` to change) through
 ``results_io.write_results`` and prints the BENCHMARKS.md table rendered from it (:func:`render`;
 ``--table FILE`` renders a file).
 
-The games: the ``--batch`` next-state stage games of the first learner batch that
-``benchmarks/scaling.py`` times, i.e. the GT-RL pairwise target network at initialisation (seed 0)
-on transitions of the N-Sawyer kinematic task under its own exploration policy, in float32 as the
-learner passes them. These are learner-like only at the start of learning (no trained network is
-used). Each setting solves that batch in one call, repeated ``--repeats`` times with the settings
-interleaved; ``cpu_ms`` is the median CPU time (``time.thread_time``, torch on one thread: load
-from other processes does not count), ``wall_ms`` the median wall time. ``pure_frac`` /
-``converged_frac``: verified pure equilibria / games whose returned profile passes the Nash-gap
-check (``NASH_TOL``); ``gap_mean``: the mean Nash gap in reward units. ``agree_with_torch``: share
-of games where the profile equals the torch backend's of the same setting (the numba search runs
-in float64 on the raw payoffs, torch in the input dtype on normalised ones, so float32 near-ties
-can resolve differently).
+The games (``games`` in a row), in float32 as the learner passes them:
+
+- ``"init"``: the ``--batch`` next-state stage games of the first learner batch that
+  ``benchmarks/scaling.py`` times, i.e. the GT-RL pairwise target network at initialisation
+  (seed 0) on transitions of the N-Sawyer kinematic task under its own exploration policy:
+  learner-like at the start of learning only.
+- ``"trained"`` (with ``--runs DIR``): the target network of a finished GT-RL pairwise run,
+  ``DIR/gt_rl_pairwise_n<N>_s0_e<E>/checkpoint.pt`` (the largest budget found), on ``--batch``
+  next observations drawn (seeded) from the filled part of that run's replay buffer: the games
+  the learner solves at the end of learning.
+
+Each setting ``(backend, random_starts, br_rounds, max_iter)`` solves one batch in one call,
+repeated ``--repeats`` times with the settings interleaved; ``cpu_ms`` is the median CPU time
+(``time.thread_time``, torch on one thread: load from other processes does not count), ``wall_ms``
+the median wall time. ``pure_frac`` / ``converged_frac``: verified pure equilibria / games whose
+returned profile passes the Nash-gap check (``NASH_TOL``); ``gap_mean``: the mean Nash gap in
+reward units; ``value_diff_mean``: the mean absolute difference of the returned values (the
+learner's bootstrap) from those of :data:`REFERENCE`, the most thorough setting; ``value_scale``:
+the mean absolute reference value. ``agree_with_torch``: share of games where the profile equals
+the torch backend's of the same setting (the numba search runs in float64 on the raw payoffs,
+torch in the input dtype on normalised ones, so float32 near-ties can resolve differently).
 """
 
 from __future__ import annotations
@@ -32,6 +42,7 @@ import time
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
@@ -39,18 +50,32 @@ from scaling import cell_overrides  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
 from marl_manip.nash import solve_polymatrix  # noqa: E402
+from marl_manip.nash.tolerances import POLYMATRIX_BR_ROUNDS  # noqa: E402
 from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
-from marl_manip.trainers.config import load_config  # noqa: E402
+from marl_manip.trainers.checkpoint import load_checkpoint  # noqa: E402
+from marl_manip.trainers.config import AlgoConfig, load_config, merge_config  # noqa: E402
 
-#: (backend, random_starts, br_rounds, max_iter); the first two are the learner's setting
-#: (solver defaults, algo.polymatrix_max_iter = 100) on each backend; (4, 20) the defaults before.
-SETTINGS = (
-    ("torch", 8, 10, 100),
-    ("numba", 8, 10, 100),
-    ("numba", 4, 20, 100),
-    ("numba", 4, 10, 100),
-    ("numba", 16, 20, 100),
-    ("numba", 8, 10, 1000),
+#: The learner's search (``algo.polymatrix_random_starts``, ``algo.polymatrix_max_iter``).
+LEARNER = (
+    AlgoConfig.polymatrix_random_starts,
+    POLYMATRIX_BR_ROUNDS,
+    AlgoConfig.polymatrix_max_iter,
+)
+#: The setting whose values the others are compared with (``value_diff_mean``).
+REFERENCE = ("numba", 16, 20, 1000)
+#: (backend, random_starts, br_rounds, max_iter); the first two are the learner's setting on each
+#: backend, the third the learner's setting before (8 starts, 100 iterations).
+SETTINGS = tuple(
+    dict.fromkeys(
+        (
+            ("torch", *LEARNER),
+            ("numba", *LEARNER),
+            ("numba", 8, 10, 100),
+            ("numba", 0, 10, LEARNER[2]),
+            ("numba", LEARNER[0], 10, 20),
+            REFERENCE,
+        )
+    )
 )
 
 
@@ -67,8 +92,35 @@ def learner_games(n: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         return loss._payoffs(data["next"].clone(), loss.target_value_network_params)
 
 
-def measure(n: int, batch: int, repeats: int) -> list[dict]:
-    utility, pairwise = learner_games(n, batch)
+def trained_run(runs: Path, n: int) -> Path | None:
+    """The seed-0 GT-RL pairwise run of ``n`` arms in ``runs`` with the largest budget."""
+    found = [
+        (int(path.name.rsplit("_e", 1)[1]), path)
+        for path in runs.glob(f"gt_rl_pairwise_n{n}_s0_e*")
+        if (path / "checkpoint.pt").exists()
+    ]
+    return max(found)[1] if found else None
+
+
+def trained_games(run_dir: Path, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The stage games of a trained run's target network on ``batch`` replayed next states."""
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    cfg = merge_config(state["config"])  # the run's own network and task
+    env = CooperativeCarryEnv(num_envs=1, seed=0, **cfg.carry_kwargs())
+    loss = build_algorithm(cfg, env).loss
+    env.close()
+    loss.load_state_dict(state["loss"])
+    storage = state["replay"]["_storage"]
+    observations = storage["_storage"]["next.agents.observation"]
+    filled = int(storage["_len"]) if "_len" in storage else observations.shape[0]
+    index = torch.randint(filled, (batch,), generator=torch.Generator().manual_seed(0))
+    data = TensorDict({("agents", "observation"): observations[index]}, [batch])
+    with torch.no_grad():
+        return loss._payoffs(data, loss.target_value_network_params)
+
+
+def measure(utility: torch.Tensor, pairwise: torch.Tensor, repeats: int) -> list[dict]:
+    """One row per setting of :data:`SETTINGS` on the games ``utility``, ``pairwise``."""
     calls = {}
     for backend, starts, rounds, iters in SETTINGS:
         calls[(backend, starts, rounds, iters)] = lambda b=backend, s=starts, r=rounds, i=iters: (
@@ -82,13 +134,14 @@ def measure(n: int, batch: int, repeats: int) -> list[dict]:
             call()
             times[key][0].append(1e3 * (time.perf_counter() - wall))
             times[key][1].append(1e3 * (time.thread_time() - cpu))
+    reference = solutions[REFERENCE].values.double()
     rows = []
     for key, sol in solutions.items():
         backend, starts, rounds, iters = key
         ref = solutions.get(("torch", starts, rounds, iters)) if backend != "torch" else None
         row = {
-            "n_agents": n,
-            "batch": batch,
+            "n_agents": utility.shape[-2],
+            "batch": utility.shape[0],
             "backend": backend,
             "random_starts": starts,
             "br_rounds": rounds,
@@ -98,6 +151,8 @@ def measure(n: int, batch: int, repeats: int) -> list[dict]:
             "pure_frac": float(sol.pure.float().mean()),
             "converged_frac": float(sol.converged.float().mean()),
             "gap_mean": float(sol.nash_gap.double().mean()),
+            "value_diff_mean": float((sol.values.double() - reference).abs().mean()),
+            "value_scale": float(reference.abs().mean()),
         }
         if ref is not None:
             same = torch.isclose(sol.strategies, ref.strategies, atol=1e-5).all(-1).all(-1)
@@ -108,19 +163,24 @@ def measure(n: int, batch: int, repeats: int) -> list[dict]:
 
 def render(rows: list[dict]) -> str:
     lines = [
-        "| arms | backend | random starts | BR rounds | FP iters | CPU ms / call | × numba "
-        "default | pure | converged | mean gap | same as torch |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| arms | games | backend | random starts | BR rounds | FP iters | CPU ms / call "
+        "| × learner's | pure | converged | mean gap | mean abs ΔV vs ref. | same as torch |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        base = next(  # the learner's setting on the numba backend, at the same N
-            b["cpu_ms"] for b in rows if b["n_agents"] == r["n_agents"] and b["backend"] == "numba"
+        games = r.get("games", "init")  # files before the trained games: all "init"
+        base = next(  # the learner's setting on the numba backend, same N and games
+            b["cpu_ms"]
+            for b in rows
+            if (b["n_agents"], b.get("games", "init"), b["backend"])
+            == (r["n_agents"], games, "numba")
         )
-        agree = r.get("agree_with_torch")
+        agree, diff = r.get("agree_with_torch"), r.get("value_diff_mean")
         lines.append(
-            f"| {r['n_agents']} | {r['backend']} | {r['random_starts']} | {r['br_rounds']} "
-            f"| {r['max_iter']} | {r['cpu_ms']:.1f} | {r['cpu_ms'] / base:.2f} "
+            f"| {r['n_agents']} | {games} | {r['backend']} | {r['random_starts']} "
+            f"| {r['br_rounds']} | {r['max_iter']} | {r['cpu_ms']:.1f} | {r['cpu_ms'] / base:.2f} "
             f"| {r['pure_frac']:.3f} | {r['converged_frac']:.3f} | {r['gap_mean']:.4f} "
+            f"| {'–' if diff is None else f'{diff:.4f}'} "
             f"| {'–' if agree is None else f'{agree:.3f}'} |"
         )
     return "\n".join(lines)
@@ -131,6 +191,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--arms", type=int, nargs="+")
     parser.add_argument("--batch", type=int)
     parser.add_argument("--repeats", type=int)
+    parser.add_argument("--runs", help="also solve the games of the trained runs found here")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out-dir", default=None)
     parser.add_argument("--name", default="polymatrix_solver")
@@ -143,12 +204,26 @@ def main(argv: list[str] | None = None) -> Path:
     batch = args.batch or (32 if args.quick else 256)
     repeats = args.repeats or (3 if args.quick else 15)
     torch.set_num_threads(1)
-    rows = [row for n in arms for row in measure(n, batch, repeats)]
+    rows = []
+    for n in arms:
+        rows += [{"games": "init", **r} for r in measure(*learner_games(n, batch), repeats)]
+        run_dir = trained_run(Path(args.runs), n) if args.runs else None
+        if run_dir is not None:
+            games = trained_games(run_dir, batch)
+            rows += [
+                {"games": "trained", "run_dir": str(run_dir), **r} for r in measure(*games, repeats)
+            ]
     path = write_results(
         args.name,
         rows,
         out_dir=args.out_dir,
-        settings={"arms": arms, "batch": batch, "repeats": repeats, "torch_threads": 1},
+        settings={
+            "arms": arms,
+            "batch": batch,
+            "repeats": repeats,
+            "torch_threads": 1,
+            "runs": args.runs,
+        },
     )
     print(render(rows))
     print(f"wrote {path}")

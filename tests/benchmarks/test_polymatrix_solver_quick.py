@@ -9,8 +9,17 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
+from tensordict import TensorDict
+
+from marl_manip.envs import CooperativeCarryEnv
+from marl_manip.nash.tolerances import POLYMATRIX_BR_ROUNDS
+from marl_manip.trainers.algorithms import build_algorithm
+from marl_manip.trainers.checkpoint import load_checkpoint
+from marl_manip.trainers.config import load_config, merge_config
 
 ROOT = Path(__file__).resolve().parents[2]
+KEY = ("backend", "random_starts", "br_rounds", "max_iter")
 
 
 def _load_script():
@@ -32,14 +41,30 @@ def results(tmp_path_factory):
 def test_every_setting_is_measured_with_the_common_header(results):
     script = _load_script()
     assert {"name", "command", "date", "machine", "results"} <= set(results)
-    assert results["settings"] == {"arms": [4], "batch": 32, "repeats": 3, "torch_threads": 1}
+    assert results["settings"] == {
+        "arms": [4],
+        "batch": 32,
+        "repeats": 3,
+        "torch_threads": 1,
+        "runs": None,
+    }
     rows = results["results"]
-    got = [(r["backend"], r["random_starts"], r["br_rounds"], r["max_iter"]) for r in rows]
+    got = [tuple(r[k] for k in KEY) for r in rows]
     assert got == list(script.SETTINGS)
     for r in rows:
         assert r["cpu_ms"] > 0 and r["wall_ms"] > 0 and r["n_agents"] == 4 and r["batch"] == 32
         assert 0.0 <= r["pure_frac"] <= r["converged_frac"] + 1e-12 <= 1.0 + 1e-12
-        assert r["gap_mean"] >= 0.0
+        assert r["gap_mean"] >= 0.0 and r["games"] == "init"
+        assert r["value_diff_mean"] >= 0.0 and r["value_scale"] > 0.0
+    (reference,) = [r for r in rows if tuple(r[k] for k in KEY) == script.REFERENCE]
+    assert reference["value_diff_mean"] == 0.0
+
+
+def test_the_first_settings_are_the_learners_on_both_backends():
+    script = _load_script()
+    cfg = load_config(["algo=gt_rl"]).algo
+    learner = (cfg.polymatrix_random_starts, POLYMATRIX_BR_ROUNDS, cfg.polymatrix_max_iter)
+    assert script.SETTINGS[:2] == (("torch", *learner), ("numba", *learner))
 
 
 def test_the_numba_default_is_compared_with_torch_on_the_same_games(results):
@@ -56,4 +81,52 @@ def test_table_prints_every_row(results, tmp_path, capsys):
     _load_script().main(["--table", str(path)])
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert len(lines) == 1 + len(results["results"])
-    assert "| 4 | numba | 8 | 10 | 100 |" in lines[2] and "| 1.00 |" in lines[2]
+    learner = "| 4 | init | numba | {} | {} | {} |".format(*_load_script().SETTINGS[1][1:])
+    assert lines[2].startswith(learner) and "| 1.00 |" in lines[2]
+
+
+def test_trained_games_come_from_the_runs_checkpoint(tmp_path):
+    """--runs: the games of a finished GT-RL pairwise run's target network on replayed states."""
+    from marl_manip.trainers.train import train
+
+    run = tmp_path / "gt_rl_pairwise_n4_s0_e8"
+    overrides = [
+        "algo=gt_rl",
+        "env=sawyer4_kinematic",
+        "env.num_envs=4",
+        "env.horizon=10",
+        "collector.frames_per_batch=40",
+        "collector.init_random_frames=40",
+        "algo.batch_size=16",
+        "algo.utd=1",
+        "algo.hidden=[16]",
+        "episodes=8",
+        "eval_every_episodes=8",
+        "eval_episodes=2",
+        "logger=csv",
+        "logger.video=false",
+        "progress=false",
+        f"run_dir={run}",
+    ]
+    train(load_config(overrides))
+    script = _load_script()
+    assert script.trained_run(tmp_path, 4) == run and script.trained_run(tmp_path, 6) is None
+    utility, pairwise = script.trained_games(run, 8)
+    assert utility.shape == (8, 4, 15) and pairwise.shape == (8, 4, 4, 15, 15)
+    assert bool(torch.isfinite(pairwise).all()) and bool((pairwise[:, 1, 1] == 0).all())
+    # The checkpoint's target network, not a freshly initialised one, on the same replayed states.
+    state = load_checkpoint(run / "checkpoint.pt")
+    env = CooperativeCarryEnv(num_envs=1, seed=0, **merge_config(state["config"]).carry_kwargs())
+    torch.manual_seed(123)
+    fresh = build_algorithm(merge_config(state["config"]), env).loss
+    env.close()
+    observations = state["replay"]["_storage"]["_storage"]["next.agents.observation"]
+    index = torch.randint(
+        int(state["replay"]["_storage"]["_len"]), (8,), generator=torch.Generator().manual_seed(0)
+    )
+    data = TensorDict({("agents", "observation"): observations[index]}, [8])
+    with torch.no_grad():
+        fresh_utility, _ = fresh._payoffs(data, fresh.target_value_network_params)
+        fresh.load_state_dict(state["loss"])
+        loaded_utility, _ = fresh._payoffs(data, fresh.target_value_network_params)
+    assert torch.equal(utility, loaded_utility) and not torch.allclose(utility, fresh_utility)
