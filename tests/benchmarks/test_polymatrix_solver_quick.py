@@ -18,6 +18,8 @@ from marl_manip.trainers.algorithms import build_algorithm
 from marl_manip.trainers.checkpoint import load_checkpoint
 from marl_manip.trainers.config import load_config, merge_config
 
+from ..trainers.conftest import TINY
+
 ROOT = Path(__file__).resolve().parents[2]
 KEY = ("backend", "random_starts", "br_rounds", "max_iter")
 
@@ -90,24 +92,8 @@ def test_trained_games_come_from_the_runs_checkpoint(tmp_path):
     from marl_manip.trainers.train import train
 
     run = tmp_path / "gt_rl_pairwise_n4_s0_e8"
-    overrides = [
-        "algo=gt_rl",
-        "env=sawyer4_kinematic",
-        "env.num_envs=4",
-        "env.horizon=10",
-        "collector.frames_per_batch=40",
-        "collector.init_random_frames=40",
-        "algo.batch_size=16",
-        "algo.utd=1",
-        "algo.hidden=[16]",
-        "episodes=8",
-        "eval_every_episodes=8",
-        "eval_episodes=2",
-        "logger=csv",
-        "logger.video=false",
-        "progress=false",
-        f"run_dir={run}",
-    ]
+    tiny = [o for o in TINY if not o.startswith(("env=", "episodes=", "eval_every"))]
+    overrides = [*tiny, "algo=gt_rl", "env=sawyer4_kinematic", "episodes=8", f"run_dir={run}"]
     train(load_config(overrides))
     script = _load_script()
     assert script.trained_run(tmp_path, 4) == run and script.trained_run(tmp_path, 6) is None
