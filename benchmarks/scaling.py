@@ -32,13 +32,15 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
 
 ``--quick`` (for tests): N in {2, 3}, batch 16, 3 updates, no runs, unless overridden.
 Writes ``docs/scaling.png`` unless ``--no-plot``; ``--table FILE`` prints the BENCHMARKS.md table of
-a results file.
+a results file (a line per cell and seed), ``--summary FILE`` its summary (a line per cell, medians
+over the seeds).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import time
@@ -202,10 +204,14 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--name", default="scaling", help="results file name (without .json)")
     parser.add_argument("--no-plot", action="store_true")
     parser.add_argument("--table", metavar="RESULTS", help="print the table of a results file")
+    parser.add_argument(
+        "--summary", metavar="RESULTS", help="print the per-cell summary of a results file"
+    )
     args = parser.parse_args(argv)
-    if args.table:
-        print(markdown_table(read_results(args.table)["results"]))
-        return Path(args.table)
+    if args.table or args.summary:
+        render = markdown_table if args.table else summary_table
+        print(render(read_results(args.table or args.summary)["results"]))
+        return Path(args.table or args.summary)
     arms = args.arms or ([2, 3] if args.quick else [2, 3, 4, 6])
     algos = args.algos or list(ALGOS)
     batch = args.batch or (16 if args.quick else 256)
@@ -240,6 +246,7 @@ def main(argv: list[str] | None = None) -> Path:
     if not args.no_plot:
         _plot(rows, Path("docs/scaling.png"))
     print(markdown_table(rows))
+    print(summary_table(rows))
     print(f"wrote {path}")
     return path
 
@@ -271,6 +278,58 @@ def markdown_table(rows: list[dict]) -> str:
         else:
             run = "not run | – | – | –"
         lines.append(f"| {r['algo']} | {r['n_agents']} | {r['seed']} | {cost} | {run} |")
+    return "\n".join(lines)
+
+
+def _median_episodes(values: list[int | None]) -> str:
+    """The median of episodes-to-threshold over seeds, a run that never reached it counting as
+    later than any that did ("never" when the median is such a run)."""
+    median = float(np.median([math.inf if v is None else v for v in values]))
+    return "never" if math.isinf(median) else f"{median:.0f}"
+
+
+def _budgets(runs: list[dict]) -> str:
+    """The episode budgets of runs (their directories' ``_e<E>`` suffix), e.g. ``"5,000"``."""
+    budgets = sorted({int(r["run_dir"].rsplit("_e", 1)[1]) for r in runs})
+    return "/".join(f"{b:,}" for b in budgets)
+
+
+def summary_table(rows: list[dict]) -> str:
+    """One line per cell (algo, N) over its seeds: learner cost, parameters, the runs' final
+    success (min / median), how many runs' last evaluation is still >= 0.9, and the median
+    episodes to 80% / 90%."""
+    lines = [
+        "| algo | arms | learner ms / update | × DA-RL | × DA-RL (CPU) | params | runs "
+        "| final success min / median | last ≥ 0.9 | median episodes to 80% / 90% "
+        "| peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for algo, n in dict.fromkeys((r["algo"], r["n_agents"]) for r in rows):
+        cell = [r for r in rows if (r["algo"], r["n_agents"]) == (algo, n)]
+        first = cell[0]
+        if "refused" in first:
+            cost = "refused | – | – | –"
+        else:
+            ratio = first.get("learner_ratio_vs_da_rl")
+            cpu_ratio = first.get("learner_cpu_ratio_vs_da_rl")
+            cost = (
+                f"{first['learner_ms']:.1f} | {'–' if ratio is None else f'{ratio:.1f}'} "
+                f"| {'–' if cpu_ratio is None else f'{cpu_ratio:.1f}'} | {first['parameters']:,}"
+            )
+        ran = [r for r in cell if r.get("trained")]
+        if ran:
+            finals = [r["final_success"] for r in ran]
+            held = sum(f >= 0.9 for f in finals)
+            runs = (
+                f"{len(ran)} × {_budgets(ran)} "
+                f"| {min(finals):.2f} / {float(np.median(finals)):.2f} | {held}/{len(ran)} "
+                f"| {_median_episodes([r['episodes_to_80'] for r in ran])} / "
+                f"{_median_episodes([r['episodes_to_90'] for r in ran])} "
+                f"| {max(r['peak_rss_mb'] for r in ran):.0f}"
+            )
+        else:
+            runs = "0 | – | – | – | –"
+        lines.append(f"| {algo} | {n} | {cost} | {runs} |")
     return "\n".join(lines)
 
 

@@ -96,3 +96,19 @@ def test_table_prints_every_row_of_the_file(quick_results, tmp_path, capsys):
     assert any(
         "| da_rl | 2 | 0 |" in line and "| 40 | 0.50 | 20 / never |" in line for line in lines
     )
+
+
+def test_summary_has_one_line_per_cell_over_its_seeds(quick_results):
+    rows = quick_results["results"]
+    lines = _load_script().summary_table(rows).splitlines()[2:]
+    assert len(lines) == len({(r["algo"], r["n_agents"]) for r in rows})
+    (da_rl_2,) = [line for line in lines if line.startswith("| da_rl | 2 |")]
+    assert "| 1 × 40 | 0.50 / 0.50 | 0/1 | 20 / never | 9 |" in da_rl_2
+    assert any(line.startswith("| gt_rl:full | 4 | refused |") for line in lines)
+
+
+def test_summary_median_counts_runs_that_never_reached_as_latest():
+    median = _load_script()._median_episodes
+    assert median([600, None, 800]) == "800"
+    assert median([600, None, None]) == "never"
+    assert median([400, 600, 1000]) == "600"
