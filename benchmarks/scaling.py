@@ -22,7 +22,8 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   that exceeds ``MAX_JOINT_ACTIONS``, the refusal recorded) and ``gt_rl:pairwise``
   (``algo.joint_q=pairwise``). ``da_rl:shared`` and ``gt_rl:pairwise_shared``: DA-RL and GT-RL
   pairwise with one network for all robots (``algo.share_params=true``; the default of both is
-  one per robot).
+  one per robot); ``vdn:per_robot`` and ``qmix:per_robot`` the mixers' agents with one network per
+  robot (``algo.share_params=false``; their default is one shared network).
 - **Learning runs**: a cell (algo, N, seed) is read from ``<runs>/<cell>_s<seed>_e<episodes>/``
   (``summary.json``, ``eval.csv``) where a ``marl-manip train`` run left one (the largest budget
   found is used and reported, with its directory); with ``--train`` a missing ``--episodes`` run
@@ -68,15 +69,19 @@ ALGOS = (
     "gt_rl:pairwise",
     "gt_rl:pairwise_shared",
     "vdn",
+    "vdn:per_robot",
     "qmix",
+    "qmix:per_robot",
 )
-# algo:VARIANT -> the overrides it stands for: GT-RL's representations, and DA-RL / GT-RL pairwise
-# with one network shared by the robots (their default before it became one network per robot).
+# algo:VARIANT -> the overrides it stands for: GT-RL's representations, DA-RL / GT-RL pairwise
+# with one network shared by the robots (their default before it became one network per robot),
+# and VDN / QMIX with one network per robot (their default is one shared network).
 VARIANTS = {
     "full": ("algo.joint_q=full",),
     "pairwise": ("algo.joint_q=pairwise",),
     "shared": ("algo.share_params=true",),
     "pairwise_shared": ("algo.joint_q=pairwise", "algo.share_params=true"),
+    "per_robot": ("algo.share_params=false",),
 }
 ENV_FOR_ARMS = {2: "sawyer2_kinematic", 3: "sawyer3_kinematic"}
 
