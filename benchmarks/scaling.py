@@ -31,6 +31,11 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   :func:`cell_overrides`. A cell without a run is reported as ``"trained": false``: nothing is
   filled in for it.
 
+``--replay RUN_DIR`` (with ``--arms`` the run's N): the learner costs on a batch drawn from that
+finished run's replay buffer, the run's own learner rebuilt from its checkpoint (e.g. a trained
+GT-RL pairwise network, whose stage games are those of late learning) and the others from
+initialisation; the rows say ``replay_run`` and ``from_checkpoint``.
+
 ``--quick`` (for tests): N in {2, 3}, batch 16, 3 updates, no runs, unless overridden.
 Writes ``docs/scaling.png`` unless ``--no-plot``; ``--table FILE`` prints the BENCHMARKS.md table of
 a results file (a line per cell and seed), ``--summary FILE`` its summary (a line per cell, medians
@@ -52,10 +57,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
 from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
-from marl_manip.trainers.config import load_config  # noqa: E402
+from marl_manip.trainers.checkpoint import load_checkpoint  # noqa: E402
+from marl_manip.trainers.config import load_config, merge_config  # noqa: E402
 from marl_manip.trainers.run_logger import (  # noqa: E402
     first_episode_reaching,
     lowest_after_reaching,
@@ -98,22 +105,54 @@ def cell_name(algo: str, n: int) -> str:
     return f"{algo.replace(':', '_')}_n{n}"
 
 
-def learner_costs(algos: list[str], n: int, batch_size: int, updates: int) -> dict[str, dict]:
-    """Per algo: median ms per update (interleaved), parameter count, or the refusal."""
+def replay_batch(state: dict, batch_size: int) -> TensorDict:
+    """``batch_size`` transitions drawn (seeded) from the filled part of a checkpoint's replay."""
+    storage = state["replay"]["_storage"]
+    index = torch.randint(
+        int(storage["_len"]), (batch_size,), generator=torch.Generator().manual_seed(0)
+    )
+    flat = storage["_storage"]  # {"next.agents.observation": [capacity, ...], ...}
+    batch = TensorDict({key: value[index] for key, value in flat.items()}, [batch_size])
+    return batch.unflatten_keys(".")
+
+
+def run_algo(run_dir: Path, n: int) -> str | None:
+    """The algo of a run directory named by :func:`cell_name` (``<cell>_s<seed>_e<episodes>``)."""
+    return next((a for a in ALGOS if run_dir.name.startswith(f"{cell_name(a, n)}_s")), None)
+
+
+def learner_costs(
+    algos: list[str], n: int, batch_size: int, updates: int, replay: Path | None = None
+) -> dict[str, dict]:
+    """Per algo: median ms per update (interleaved), parameter count, the loss of the first
+    (untimed) update, or the refusal.
+
+    ``replay``: a finished run's directory: the learners are fed ``batch_size`` transitions drawn
+    from its checkpoint's replay buffer instead of the task's first batch, and the learner of that
+    run's algo is rebuilt from the checkpoint's config and (trained) loss state; the others start
+    from initialisation.
+    """
     torch.manual_seed(0)
     learners, rows = {}, {}
     # One task and one set of transitions for every learner (the algos differ only in algo.*).
     env = CooperativeCarryEnv(
         num_envs=batch_size, seed=0, **load_config(cell_overrides("da_rl", n, 0)).carry_kwargs()
     )
-    batch = None
+    state = load_checkpoint(replay / "checkpoint.pt") if replay is not None else None
+    batch = replay_batch(state, batch_size) if state is not None else None
+    trained = run_algo(replay, n) if replay is not None else None
     for algo in algos:
-        cfg = load_config(cell_overrides(algo, n, 0))
+        if algo == trained:
+            cfg = merge_config(state["config"])
+        else:
+            cfg = load_config(cell_overrides(algo, n, 0))
         try:
             alg = build_algorithm(cfg, env)
         except ValueError as err:  # the full joint table refused
             rows[algo] = {"refused": str(err).splitlines()[0]}
             continue
+        if algo == trained:
+            alg.loss.load_state_dict(state["loss"])
         if batch is None:
             batch = env.rollout(1, alg.policy, break_when_any_done=False)[:, 0]  # [batch]
         optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
@@ -123,6 +162,8 @@ def learner_costs(algos: list[str], n: int, batch_size: int, updates: int) -> di
             "times_ms": [],
             "cpu_times_ms": [],
         }
+        if replay is not None:
+            rows[algo] |= {"replay_run": str(replay), "from_checkpoint": algo == trained}
     env.close()
     for i in range(updates + 1):  # the first round warms up and is not kept
         for algo, (loss, optimizer) in learners.items():
@@ -134,6 +175,8 @@ def learner_costs(algos: list[str], n: int, batch_size: int, updates: int) -> di
             if i:
                 rows[algo]["times_ms"].append(1e3 * (time.perf_counter() - start))
                 rows[algo]["cpu_times_ms"].append(1e3 * (time.thread_time() - cpu_start))
+            else:
+                rows[algo]["first_loss"] = float(out["loss"])
             if ("nash", "converged_frac") in out.keys(True, True):
                 rows[algo]["nash_converged_frac"] = float(out["nash", "converged_frac"])
                 rows[algo]["nash_pure_frac"] = float(out["nash", "pure_frac"])
@@ -207,6 +250,11 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out-dir", default=None)
     parser.add_argument("--name", default="scaling", help="results file name (without .json)")
+    parser.add_argument(
+        "--replay",
+        metavar="RUN_DIR",
+        help="time the learners on a batch from this run's replay, its algo from its checkpoint",
+    )
     parser.add_argument("--no-plot", action="store_true")
     parser.add_argument("--table", metavar="RESULTS", help="print the table of a results file")
     parser.add_argument(
@@ -223,10 +271,18 @@ def main(argv: list[str] | None = None) -> Path:
     updates = args.updates or (3 if args.quick else 20)
     torch.set_num_threads(1)
     runs = Path(args.runs)
+    replay = Path(args.replay) if args.replay else None
+    if replay is not None:
+        n_run = json.loads((replay / "config.json").read_text())["env"]["n_agents"]
+        if arms != [n_run] or run_algo(replay, n_run) is None:
+            parser.error(
+                f"--replay {replay} is a run of {n_run} arms named {replay.name!r}; expected "
+                f"--arms {n_run} and a directory named <algo cell>_s<seed>_e<episodes>"
+            )
 
     rows = []
     for n in arms:
-        costs = learner_costs(algos, n, batch, updates)
+        costs = learner_costs(algos, n, batch, updates, replay)
         for algo in algos:
             for seed in args.seeds:
                 row = {"algo": algo, "n_agents": n, "seed": seed, **costs[algo]}
@@ -246,7 +302,13 @@ def main(argv: list[str] | None = None) -> Path:
         args.name,
         rows,
         out_dir=args.out_dir,
-        settings={"batch": batch, "updates": updates, "arms": arms, "algos": algos},
+        settings={
+            "batch": batch,
+            "updates": updates,
+            "arms": arms,
+            "algos": algos,
+            "replay": args.replay,
+        },
     )
     if not args.no_plot:
         _plot(rows, Path("docs/scaling.png"))

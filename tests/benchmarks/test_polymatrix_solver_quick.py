@@ -18,8 +18,6 @@ from marl_manip.trainers.algorithms import build_algorithm
 from marl_manip.trainers.checkpoint import load_checkpoint
 from marl_manip.trainers.config import load_config, merge_config
 
-from ..trainers.conftest import TINY
-
 ROOT = Path(__file__).resolve().parents[2]
 KEY = ("backend", "random_starts", "br_rounds", "max_iter")
 
@@ -87,14 +85,9 @@ def test_table_prints_every_row(results, tmp_path, capsys):
     assert lines[2].startswith(learner) and "| 1.00 |" in lines[2]
 
 
-def test_trained_games_come_from_the_runs_checkpoint(tmp_path):
+def test_trained_games_come_from_the_runs_checkpoint(tiny_pairwise_run):
     """--runs: the games of a finished GT-RL pairwise run's target network on replayed states."""
-    from marl_manip.trainers.train import train
-
-    run = tmp_path / "gt_rl_pairwise_n4_s0_e8"
-    tiny = [o for o in TINY if not o.startswith(("env=", "episodes=", "eval_every"))]
-    overrides = [*tiny, "algo=gt_rl", "env=sawyer4_kinematic", "episodes=8", f"run_dir={run}"]
-    train(load_config(overrides))
+    run, tmp_path = tiny_pairwise_run, tiny_pairwise_run.parent
     script = _load_script()
     assert script.trained_run(tmp_path, 4) == run and script.trained_run(tmp_path, 6) is None
     utility, pairwise = script.trained_games(run, 8)

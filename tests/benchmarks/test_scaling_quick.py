@@ -9,6 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from marl_manip.envs import CooperativeCarryEnv
+from marl_manip.trainers.algorithms import build_algorithm
+from marl_manip.trainers.checkpoint import load_checkpoint
+from marl_manip.trainers.config import merge_config
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -50,6 +55,7 @@ def test_file_has_the_common_header_and_every_cell(quick_results):
         "updates": 3,
         "arms": [2, 4],
         "algos": ["da_rl", "da_rl:shared", "gt_rl:full", "gt_rl:pairwise"],
+        "replay": None,
     }
     cells = {(r["algo"], r["n_agents"]) for r in quick_results["results"]}
     algos = ("da_rl", "da_rl:shared", "gt_rl:full", "gt_rl:pairwise")
@@ -112,3 +118,31 @@ def test_summary_median_counts_runs_that_never_reached_as_latest():
     assert median([600, None, 800]) == "800"
     assert median([600, None, None]) == "never"
     assert median([400, 600, 1000]) == "600"
+
+
+def test_replay_costs_feed_a_runs_transitions_to_its_trained_learner(tiny_pairwise_run, tmp_path):
+    scaling = _load_script()
+    argv = ["--quick", "--arms", "4", "--algos", "da_rl", "gt_rl:pairwise", "--seeds", "0"]
+    argv += ["--replay", str(tiny_pairwise_run), "--runs", str(tmp_path), "--no-plot"]
+    path = scaling.main([*argv, "--out-dir", str(tmp_path), "--name", "replayed"])
+    rows = {r["algo"]: r for r in json.loads(path.read_text())["results"]}
+    assert rows["gt_rl:pairwise"]["from_checkpoint"] and not rows["da_rl"]["from_checkpoint"]
+    assert {r["replay_run"] for r in rows.values()} == {str(tiny_pairwise_run)}
+    # Built from the run's own config (hidden [32, 32]), not the cell's default network.
+    default = scaling.learner_costs(["gt_rl:pairwise"], 4, 16, 1)["gt_rl:pairwise"]
+    assert rows["gt_rl:pairwise"]["parameters"] < default["parameters"]
+    assert rows["gt_rl:pairwise"]["learner_ms"] > 0 and rows["da_rl"]["learner_ms"] > 0
+    # The first update's loss is the checkpoint's learner's on that replayed batch.
+    state = load_checkpoint(tiny_pairwise_run / "checkpoint.pt")
+    cfg = merge_config(state["config"])
+    env = CooperativeCarryEnv(num_envs=1, seed=0, **cfg.carry_kwargs())
+    loss = build_algorithm(cfg, env).loss
+    env.close()
+    loss.load_state_dict(state["loss"])
+    expected = float(loss(scaling.replay_batch(state, 16))["loss"])
+    assert rows["gt_rl:pairwise"]["first_loss"] == pytest.approx(expected, rel=1e-6)
+
+
+def test_replay_of_another_arm_count_is_refused(tiny_pairwise_run, tmp_path):
+    with pytest.raises(SystemExit):
+        _load_script().main(["--arms", "6", "--replay", str(tiny_pairwise_run), "--no-plot"])
