@@ -9,7 +9,8 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
 
 - **Learner cost**, measured here for every (algo, N) cell: each learner is built on N Sawyers
   (kinematic, default task), fed the same ``--batch`` transitions of that task, and timed for
-  ``--updates`` updates (forward, backward, Adam), the algorithms interleaved update by update so
+  ``--updates`` updates (forward, backward, Adam), the algorithms interleaved update by update (in a
+  seeded random order each round, so that no learner always follows the same one) so
   that a machine whose load drifts slows all of them alike. ``learner_ms`` is the median wall
   time, ``learner_ratio_vs_da_rl`` its ratio to DA-RL's median at the same N in the same process;
   ``learner_cpu_ms`` and ``learner_cpu_ratio_vs_da_rl`` the same for the process's CPU time
@@ -18,8 +19,9 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   ratios towards 1; the CPU ratios do not have that bias. ``--name`` names the results file
   (default ``scaling``; e.g. ``learner_cost`` for a cost-only run that leaves ``scaling.json``
   alone).
-  GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused where
-  that exceeds ``MAX_JOINT_ACTIONS``, the refusal recorded) and ``gt_rl:pairwise``
+  GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused by the
+  trainer beyond ``FULL_MAX_JOINT_ACTIONS = 1024``, i.e. from 3 arms, the refusal recorded) and
+  ``gt_rl:pairwise``
   (``algo.joint_q=pairwise``). ``da_rl:shared`` and ``gt_rl:pairwise_shared``: DA-RL and GT-RL
   pairwise with one network for all robots (``algo.share_params=true``; the default of both is
   one per robot); ``vdn:per_robot`` and ``qmix:per_robot`` the mixers' agents with one network per
@@ -60,7 +62,7 @@ from results_io import read_results, write_results  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
-from marl_manip.trainers.algorithms import build_algorithm  # noqa: E402
+from marl_manip.trainers.algorithms import build_algorithm, make_optimizer  # noqa: E402
 from marl_manip.trainers.checkpoint import load_checkpoint  # noqa: E402
 from marl_manip.trainers.config import load_config, merge_config  # noqa: E402
 from marl_manip.trainers.run_logger import (  # noqa: E402
@@ -155,7 +157,7 @@ def learner_costs(
             alg.loss.load_state_dict(state["loss"])
         if batch is None:
             batch = env.rollout(1, alg.policy, break_when_any_done=False)[:, 0]  # [batch]
-        optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
+        optimizer = make_optimizer(alg.loss, cfg)  # the trainer's
         learners[algo] = (alg.loss, optimizer)
         rows[algo] = {
             "parameters": int(sum(p.numel() for p in alg.loss.parameters())),
@@ -165,8 +167,14 @@ def learner_costs(
         if replay is not None:
             rows[algo] |= {"replay_run": str(replay), "from_checkpoint": algo == trained}
     env.close()
+    # Each round runs every learner once, in a seeded random order: an update's time depends on
+    # what ran just before it (the caches it finds), and a fixed order would give each learner
+    # the same predecessor every round.
+    order = torch.Generator().manual_seed(0)
     for i in range(updates + 1):  # the first round warms up and is not kept
-        for algo, (loss, optimizer) in learners.items():
+        names = list(learners)
+        for k in torch.randperm(len(names), generator=order).tolist():
+            algo, (loss, optimizer) = names[k], learners[names[k]]
             start, cpu_start = time.perf_counter(), time.thread_time()
             out = loss(batch.clone())
             optimizer.zero_grad()

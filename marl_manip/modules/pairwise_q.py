@@ -101,9 +101,10 @@ class PairwiseQNet(nn.Module):
         # of the tables on either side of its zero diagonal block.
         out = _head_agent_major(hidden, weight, bias)
         pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [N, *B, N-1, A, A]
-        tables = out.new_zeros(*lead, n, n, a, a)
+        tables = out.new_empty(*lead, n, n, a, a)  # every block is written below
         for k in range(n):
             tables[..., k, :k, :, :] = pairs[k, ..., :k, :, :]
+            tables[..., k, k, :, :] = 0.0
             tables[..., k, k + 1 :, :, :] = pairs[k, ..., k:, :, :]
         return out[..., :a].movedim(0, -2).contiguous(), tables
 

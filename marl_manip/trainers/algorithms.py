@@ -56,7 +56,7 @@ from marl_manip.modules import (
 from marl_manip.nash import NashValueOperator, solve_polymatrix
 from marl_manip.trainers.config import ConfigError, TrainConfig
 
-__all__ = ["Algorithm", "build_algorithm", "JointActionDecoder"]
+__all__ = ["Algorithm", "build_algorithm", "make_optimizer", "JointActionDecoder"]
 
 OBS = ("agents", "observation")
 ACTION = ("agents", "action")
@@ -212,6 +212,16 @@ def _gt_rl_pairwise(cfg, env):
     )
     loss = PairwiseNashQLoss(qnet, solver=solver, **_nash_loss_options(cfg))
     return qnet, loss, PolymatrixPolicy(solver, mode=_acting_mode(cfg))
+
+
+def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
+    """The learner's optimizer: Adam at ``algo.lr`` over the loss's parameters.
+
+    ``foreach=True`` (multi-tensor steps): the same parameter updates, bit for bit, as the
+    one-tensor-at-a-time default that torch uses on CPU, in about half its time on the large
+    per-robot heads (``tests/trainers/test_optimizer.py``; BENCHMARKS.md, "GT-RL pairwise").
+    """
+    return torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr, foreach=True)
 
 
 def _nash_loss_options(cfg: TrainConfig) -> dict:

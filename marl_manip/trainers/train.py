@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from marl_manip.collectors import make_collector, make_replay_buffer
 from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
-from marl_manip.trainers.algorithms import build_algorithm
+from marl_manip.trainers.algorithms import build_algorithm, make_optimizer
 from marl_manip.trainers.checkpoint import (
     CHECKPOINT_NAME,
     load_checkpoint,
@@ -171,7 +171,7 @@ def train(cfg: TrainConfig) -> dict:
         for k in alg.policy.out_keys
         if k not in alg.loss.in_keys and k not in proto_env.action_keys
     ]
-    optimizer = torch.optim.Adam(alg.loss.parameters(), lr=cfg.algo.lr)
+    optimizer = make_optimizer(alg.loss, cfg)
     buffer = make_replay_buffer(
         cfg.replay.capacity,
         cfg.algo.batch_size,
