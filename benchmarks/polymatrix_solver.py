@@ -42,11 +42,10 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
-from scaling import cell_overrides  # noqa: E402
+from scaling import cell_overrides, find_run, replay_batch  # noqa: E402
 
 from marl_manip.envs import CooperativeCarryEnv  # noqa: E402
 from marl_manip.nash import solve_polymatrix  # noqa: E402
@@ -93,30 +92,22 @@ def learner_games(n: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def trained_run(runs: Path, n: int) -> Path | None:
-    """The seed-0 GT-RL pairwise run of ``n`` arms in ``runs`` with the largest budget."""
-    found = [
-        (int(path.name.rsplit("_e", 1)[1]), path)
-        for path in runs.glob(f"gt_rl_pairwise_n{n}_s0_e*")
-        if (path / "checkpoint.pt").exists()
-    ]
-    return max(found)[1] if found else None
+    """The seed-0 GT-RL pairwise run of ``n`` arms in ``runs`` with a checkpoint and the largest
+    budget."""
+    return find_run(runs, "gt_rl:pairwise", n, 0, needs="checkpoint.pt")
 
 
 def trained_games(run_dir: Path, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The stage games of a trained run's target network on ``batch`` replayed next states."""
+    """The stage games of a trained run's target network on ``batch`` replayed next states
+    (:func:`scaling.replay_batch`)."""
     state = load_checkpoint(run_dir / "checkpoint.pt")
     cfg = merge_config(state["config"])  # the run's own network and task
     env = CooperativeCarryEnv(num_envs=1, seed=0, **cfg.carry_kwargs())
     loss = build_algorithm(cfg, env).loss
     env.close()
     loss.load_state_dict(state["loss"])
-    storage = state["replay"]["_storage"]
-    observations = storage["_storage"]["next.agents.observation"]
-    filled = int(storage["_len"]) if "_len" in storage else observations.shape[0]
-    index = torch.randint(filled, (batch,), generator=torch.Generator().manual_seed(0))
-    data = TensorDict({("agents", "observation"): observations[index]}, [batch])
     with torch.no_grad():
-        return loss._payoffs(data, loss.target_value_network_params)
+        return loss._payoffs(replay_batch(state, batch)["next"], loss.target_value_network_params)
 
 
 def measure(utility: torch.Tensor, pairwise: torch.Tensor, repeats: int) -> list[dict]:

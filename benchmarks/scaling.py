@@ -201,11 +201,12 @@ def learner_costs(
     return rows
 
 
-def find_run(runs: Path, algo: str, n: int, seed: int) -> Path | None:
-    """The finished run of a cell with the largest budget, if any."""
+def find_run(runs: Path, algo: str, n: int, seed: int, needs: str = "summary.json") -> Path | None:
+    """The run of a cell with the largest budget among those holding ``needs`` (by default the
+    ``summary.json`` of a finished run), if any."""
     found = []
     for path in runs.glob(f"{cell_name(algo, n)}_s{seed}_e*"):
-        if (path / "summary.json").exists():
+        if (path / needs).exists():
             found.append((int(path.name.rsplit("_e", 1)[1]), path))
     return max(found)[1] if found else None
 

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.nash.tolerances import POLYMATRIX_BR_ROUNDS
@@ -99,11 +98,7 @@ def test_trained_games_come_from_the_runs_checkpoint(tiny_pairwise_run):
     torch.manual_seed(123)
     fresh = build_algorithm(merge_config(state["config"]), env).loss
     env.close()
-    observations = state["replay"]["_storage"]["_storage"]["next.agents.observation"]
-    index = torch.randint(
-        int(state["replay"]["_storage"]["_len"]), (8,), generator=torch.Generator().manual_seed(0)
-    )
-    data = TensorDict({("agents", "observation"): observations[index]}, [8])
+    data = script.replay_batch(state, 8)["next"]
     with torch.no_grad():
         fresh_utility, _ = fresh._payoffs(data, fresh.target_value_network_params)
         fresh.load_state_dict(state["loss"])
