@@ -20,9 +20,10 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   (default ``scaling``; e.g. ``learner_cost`` for a cost-only run that leaves ``scaling.json``
   alone).
   GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused by the
-  trainer beyond ``FULL_MAX_JOINT_ACTIONS = 1024``, i.e. from 3 arms, the refusal recorded) and
-  ``gt_rl:pairwise``
-  (``algo.joint_q=pairwise``). ``da_rl:shared`` and ``gt_rl:pairwise_shared``: DA-RL and GT-RL
+  trainer beyond ``FULL_MAX_JOINT_ACTIONS = 1024``, i.e. from 3 arms, the refusal recorded),
+  ``gt_rl:pairwise`` (``algo.joint_q=pairwise``, rank-1 pair tables: ``configs/algo/gt_rl.yaml``'s
+  ``pairwise_rank``) and ``gt_rl:pairwise_dense`` (the same with free ``A x A`` pair tables,
+  ``algo.pairwise_rank=null``). ``da_rl:shared`` and ``gt_rl:pairwise_shared``: DA-RL and GT-RL
   pairwise with one network for all robots (``algo.share_params=true``; the default of both is
   one per robot); ``vdn:per_robot`` and ``qmix:per_robot`` the mixers' agents with one network per
   robot (``algo.share_params=false``; their default is one shared network).
@@ -76,18 +77,21 @@ ALGOS = (
     "da_rl:shared",
     "gt_rl:full",
     "gt_rl:pairwise",
+    "gt_rl:pairwise_dense",
     "gt_rl:pairwise_shared",
     "vdn",
     "vdn:per_robot",
     "qmix",
     "qmix:per_robot",
 )
-# algo:VARIANT -> the overrides it stands for: GT-RL's representations, DA-RL / GT-RL pairwise
+# algo:VARIANT -> the overrides it stands for: GT-RL's representations (pairwise: with the
+# default algo.pairwise_rank; pairwise_dense: free A x A pair tables), DA-RL / GT-RL pairwise
 # with one network shared by the robots (their default before it became one network per robot),
 # and VDN / QMIX with one network per robot (their default is one shared network).
 VARIANTS = {
     "full": ("algo.joint_q=full",),
     "pairwise": ("algo.joint_q=pairwise",),
+    "pairwise_dense": ("algo.joint_q=pairwise", "algo.pairwise_rank=null"),
     "shared": ("algo.share_params=true",),
     "pairwise_shared": ("algo.joint_q=pairwise", "algo.share_params=true"),
     "per_robot": ("algo.share_params=false",),

@@ -13,6 +13,12 @@ payoff per agent (general-sum: every robot keeps its own reward). The stage game
 What it gives up against the full table: agent ``k``'s value cannot depend on interactions that do
 not involve ``k`` (how ``i`` and ``j`` move together) nor on three-way and higher interactions of
 the actions; those are averaged into the pair terms by the regression.
+
+``rank=R`` factors every pair table as DCG's low-rank payoffs do,
+:math:`f^{kj}(s, a, b) = \sum_{r=1}^{R} l^{kj}_r(s, a)\, m^{kj}_r(s, b)`: ``A + 2 (N-1) R A``
+outputs per agent (N = 6, A = 15, R = 1: 165) instead of ``A + (N-1) A^2``. It gives up pair
+tables of rank above ``R``; the stage game is the same polymatrix game, solved the same way.
+GT-RL's default is ``R = 1`` (``configs/algo/gt_rl.yaml``, measured in BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -25,9 +31,12 @@ from marl_manip.modules.agent_mlp import AgentMLP, check_observation
 __all__ = ["PairwiseQNet", "pairwise_output_count"]
 
 
-def pairwise_output_count(n_actions: int, n_agents: int) -> int:
-    """Head outputs per agent: ``A`` utilities plus ``(N - 1) A^2`` pair entries."""
-    return n_actions + (n_agents - 1) * n_actions**2
+def pairwise_output_count(n_actions: int, n_agents: int, rank: int | None = None) -> int:
+    """Head outputs per agent: ``A`` utilities plus ``(N - 1) A^2`` pair entries, or with
+    ``rank=R`` ``(N - 1) R`` pairs of ``A``-vectors (each pair table's factors)."""
+    if rank is None:
+        return n_actions + (n_agents - 1) * n_actions**2
+    return n_actions + 2 * (n_agents - 1) * rank * n_actions
 
 
 class PairwiseQNet(nn.Module):
@@ -36,7 +45,8 @@ class PairwiseQNet(nn.Module):
     Maps ``obs [*B, n_agents, obs_dim]`` to ``(utility [*B, n_agents, A],
     pairwise [*B, n_agents, n_agents, A, A])`` through :class:`~marl_manip.modules.AgentMLP`
     (TorchRL's ``MultiAgentMLP``; a shared one appends the agent index itself) with
-    ``A + (N-1) A^2`` outputs per agent. ``share_params=False``: each agent has its own network,
+    ``A + (N-1) A^2`` outputs per agent (``rank=R``: ``A + 2 (N-1) R A``, the factors of each
+    pair table). ``share_params=False``: each agent has its own network,
     trunk and both heads (its utility ``u^k`` and its pair tables ``f^{kj}``), so no robot's
     payoff shares a weight with another's; the learner's default (``configs/algo/gt_rl.yaml``),
     as DA-RL's, measured in BENCHMARKS.md ("Scaling").
@@ -49,6 +59,8 @@ class PairwiseQNet(nn.Module):
         n_agents: number of agents ``N >= 2``.
 
     Keyword Args:
+        rank (int or None): ``None`` (default): every pair table is a free ``A x A`` table;
+            an int ``R >= 1``: each is :math:`\sum_r l_r(a) m_r(b)`, rank at most ``R``.
         **mlp_options: the keyword arguments of :class:`~marl_manip.modules.AgentMLP`
             (``share_params``, ``centralized``, ``agent_index``, ``depth``, ``num_cells``,
             ``activation_class``, ``device``), with its defaults.
@@ -63,6 +75,9 @@ class PairwiseQNet(nn.Module):
         (torch.Size([8, 6, 15]), torch.Size([8, 6, 6, 15, 15]))
         >>> bool((pairwise[:, 2, 2] == 0).all())  # no self-pair
         True
+        >>> low = PairwiseQNet(obs_dim=22, n_actions=15, n_agents=6, num_cells=64, rank=1)
+        >>> int(torch.linalg.matrix_rank(low(torch.randn(8, 6, 22))[1][0, 2, 4]))
+        1
         >>> module = TensorDictModule(net, in_keys=[("agents", "observation")],
         ...     out_keys=[("agents", "utility"), ("agents", "pairwise")])
     """
@@ -72,6 +87,8 @@ class PairwiseQNet(nn.Module):
         obs_dim: int,
         n_actions: int,
         n_agents: int,
+        *,
+        rank: int | None = None,
         **mlp_options,
     ) -> None:
         super().__init__()
@@ -79,10 +96,12 @@ class PairwiseQNet(nn.Module):
             raise ValueError(f"n_agents={n_agents!r}; a pairwise Q needs an int >= 2 agents.")
         if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
             raise ValueError(f"n_actions={n_actions!r}; expected an int >= 1 (same for all).")
-        self.n_agents, self.n_actions = n_agents, n_actions
+        if rank is not None and (isinstance(rank, bool) or not isinstance(rank, int) or rank < 1):
+            raise ValueError(f"rank={rank!r}; expected None (full pair tables) or an int >= 1.")
+        self.n_agents, self.n_actions, self.rank = n_agents, n_actions, rank
         self.mlp = AgentMLP(
             obs_dim,
-            pairwise_output_count(n_actions, n_agents),
+            pairwise_output_count(n_actions, n_agents, rank),
             n_agents,
             **mlp_options,
         )
@@ -96,11 +115,15 @@ class PairwiseQNet(nn.Module):
         n, a = self.n_agents, self.n_actions
         hidden, weight, bias = self.mlp.hidden_and_head(observation)
         lead = hidden.shape[:-2]
-        # The whole head as one product, agent-major ([N, *B, A + (N-1) A^2]): agent k's outputs
-        # are its utility, then its pair blocks (partners in increasing order), copied into row k
+        # The whole head as one product, agent-major ([N, *B, outputs]): agent k's outputs are
+        # its utility, then its pair blocks (partners in increasing order), copied into row k
         # of the tables on either side of its zero diagonal block.
         out = _head_agent_major(hidden, weight, bias)
-        pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [N, *B, N-1, A, A]
+        if self.rank is None:
+            pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [N, *B, N-1, A, A]
+        else:
+            left, right = self._factors(out)
+            pairs = left.mT @ right  # [N, *B, N-1, A, A]: sum_r l_r(a) m_r(b)
         tables = out.new_empty(*lead, n, n, a, a)  # every block is written below
         for k in range(n):
             tables[..., k, :k, :, :] = pairs[k, ..., :k, :, :]
@@ -108,18 +131,37 @@ class PairwiseQNet(nn.Module):
             tables[..., k, k + 1 :, :, :] = pairs[k, ..., k:, :, :]
         return out[..., :a].movedim(0, -2).contiguous(), tables
 
+    def _factors(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A low-rank head's ``out [N, *B, A + 2 (N-1) R A]`` -> the factors ``(l, m)``, each
+        ``[N, *B, N-1, R, A]`` (``l`` over the agent's own action, ``m`` over its partner's)."""
+        factors = out[..., self.n_actions :].unflatten(
+            -1, (self.n_agents - 1, 2, self.rank, self.n_actions)
+        )
+        return factors[..., 0, :, :], factors[..., 1, :, :]
+
     def joint_payoff(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Each agent's :math:`Q^k(s, a)` ``[*B, N]`` at the joint action ``action int64 [*B, N]``.
 
         Equal to :func:`~marl_manip.nash.polymatrix_game.polymatrix_joint_payoff` of
-        ``self(observation)`` (values and gradients), but computes only the ``N`` outputs per
-        agent that the joint action selects: the selected rows of the output layer (agent ``k``'s
-        own layer when each agent has one) are summed (``embedding_bag``) and dotted with the
-        last hidden layer, instead of the ``A + (N-1) A^2``-wide head and its
-        ``[*B, N, N, A, A]`` tables. The action is not range-checked here (the loss checks it).
+        ``self(observation)`` (values and gradients), but without the ``[*B, N, N, A, A]``
+        tables. Full pair tables: only the ``N`` outputs per agent that the joint action selects
+        are computed (the selected rows of the output layer, agent ``k``'s own layer when each
+        agent has one, summed by ``embedding_bag`` and dotted with the last hidden layer).
+        ``rank=R``: the whole (small) head, then the factors at the taken actions. The action
+        is not range-checked here (the loss checks it).
         """
         n, a = self.n_agents, self.n_actions
         hidden, weight, bias = self.mlp.hidden_and_head(observation)
+        if self.rank is not None:
+            out = _head_agent_major(hidden, weight, bias)  # [N, *B, outputs]
+            left, right = self._factors(out)  # [N, *B, N-1, R, A]
+            own = action.movedim(-1, 0)  # [N, *B]: a_k
+            partner = action[..., self.partners].movedim(-2, 0)  # [N, *B, N-1]: a_j
+            at_own = left.gather(-1, own[..., None, None, None].expand(*left.shape[:-1], 1))
+            at_partner = right.gather(-1, partner[..., None, None].expand(*right.shape[:-1], 1))
+            pair_sum = (at_own * at_partner).sum((-3, -2, -1))  # [N, *B]
+            q = out[..., :a].gather(-1, own.unsqueeze(-1)).squeeze(-1) + pair_sum
+            return q.movedim(0, -1)
         lead = action.shape[:-1]
         own = action.unsqueeze(-1)  # [*B, N, 1]: a_k
         partner = action[..., self.partners]  # [*B, N, N-1]: a_j for the partners j of k

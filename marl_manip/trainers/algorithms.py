@@ -202,7 +202,9 @@ def _gt_rl_pairwise(cfg, env):
     """Pairwise Q net, :class:`PairwiseNashQLoss` and :class:`PolymatrixPolicy`."""
     a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
-    net = PairwiseQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
+    net = PairwiseQNet(
+        obs_dim, env.num_actions, env.n_agents, rank=a.pairwise_rank, **_mlp_options(cfg)
+    )
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[UTILITY, PAIRWISE])
     solver = functools.partial(
         solve_polymatrix,

@@ -149,6 +149,9 @@ class AlgoConfig:
     # (u^k(a_k) + sum_j f^kj(a_k, a_j), polymatrix stage game) or "auto" (full while |A|^N is at
     # most trainers.algorithms.FULL_MAX_JOINT_ACTIONS, else pairwise; full is refused beyond it)
     joint_q: str = "auto"
+    # The pairwise Q's pair tables: null (free A x A tables) or their rank R >= 1 (each table
+    # sum_r l_r(a_k) m_r(a_j), DCG's low-rank payoffs; PairwiseQNet(rank=R))
+    pairwise_rank: int | None = None
     # The pairwise stage game's search (solve_polymatrix's random_starts and max_iter): cheaper
     # than the solver's defaults (8, 2000), measured in BENCHMARKS.md ("GT-RL pairwise").
     polymatrix_random_starts: int = 2  # best-response starts beside the two deterministic ones
@@ -292,6 +295,12 @@ class TrainConfig:
             "algo.polymatrix_random_starts",
             a.polymatrix_random_starts,
             "an int >= 0",
+        )
+        _check(
+            a.pairwise_rank is None or (is_int(a.pairwise_rank) and a.pairwise_rank >= 1),
+            "algo.pairwise_rank",
+            a.pairwise_rank,
+            "null (full pair tables) or an int >= 1",
         )
         _check(
             all(h >= 1 for h in a.hidden) and len(a.hidden) > 0,

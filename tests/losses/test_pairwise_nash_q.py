@@ -49,19 +49,22 @@ def _data(b: int, n: int, obs_dim: int, a: int, seed: int = 0, terminated: bool 
     )
 
 
-def _loss(n: int, obs_dim: int, a: int, share_params: bool = True, **kwargs):
+def _loss(n: int, obs_dim: int, a: int, share_params: bool = True, rank=None, **kwargs):
     torch.manual_seed(0)
-    net = PairwiseQNet(obs_dim, a, n, num_cells=16, share_params=share_params)
+    net = PairwiseQNet(obs_dim, a, n, num_cells=16, share_params=share_params, rank=rank)
     loss = PairwiseNashQLoss(TensorDictModule(net, in_keys=[OBS], out_keys=KEYS), **kwargs)
     loss.make_value_estimator(gamma=GAMMA)
     return net, loss
 
 
-@pytest.mark.parametrize("terminated", [False, True])
-def test_td_error_is_prediction_minus_reward_plus_discounted_nash_value(terminated):
+# (seed 1 for rank 1: seed 0's next states include a stage game without a pure equilibrium)
+@pytest.mark.parametrize(
+    ("terminated", "rank", "seed"), [(False, None, 0), (True, None, 0), (False, 1, 1)]
+)
+def test_td_error_is_prediction_minus_reward_plus_discounted_nash_value(terminated, rank, seed):
     n, obs_dim, a, b = 3, 4, 3, 16
-    net, loss = _loss(n, obs_dim, a, loss_function="l2")
-    data = _data(b, n, obs_dim, a, terminated=terminated)
+    net, loss = _loss(n, obs_dim, a, rank=rank, loss_function="l2")
+    data = _data(b, n, obs_dim, a, seed=1 if rank else 0, terminated=terminated)
     loss(data)
     with torch.no_grad():
         # Reference through the full table and the exact N-player solver (N = 3).
@@ -113,10 +116,10 @@ class _Tables(torch.nn.Module):
         return self.net(observation)
 
 
-@pytest.mark.parametrize("share_params", [True, False])
-def test_selected_outputs_path_gives_the_loss_and_gradients_of_the_tables(share_params):
+@pytest.mark.parametrize(("share_params", "rank"), [(True, None), (False, None), (False, 2)])
+def test_selected_outputs_path_gives_the_loss_and_gradients_of_the_tables(share_params, rank):
     n, obs_dim, a = 4, 3, 3
-    net, fused = _loss(n, obs_dim, a, share_params=share_params)
+    net, fused = _loss(n, obs_dim, a, share_params=share_params, rank=rank)
     generic = PairwiseNashQLoss(TensorDictModule(_Tables(net), in_keys=[OBS], out_keys=KEYS))
     generic.make_value_estimator(gamma=GAMMA)
     data = _data(16, n, obs_dim, a)
@@ -165,18 +168,23 @@ def test_wrong_network_shapes_and_actions_are_refused():
         good(data)
 
 
-def test_learns_the_equilibrium_of_a_repeated_polymatrix_game():
+@pytest.mark.parametrize("rank", [None, 1])
+def test_learns_the_equilibrium_of_a_repeated_polymatrix_game(rank):
     # One state, terminal after each step: Q^k must fit the payoffs, and the greedy stage-game
-    # equilibrium of the fitted Q must be the welfare-best pure equilibrium of the true game.
+    # equilibrium of the fitted Q must be the welfare-best pure equilibrium of the true game
+    # (for rank=1 a game whose pair tables are outer products, which that network can fit).
     n, a, b = 4, 3, 32
     gen = torch.Generator().manual_seed(3)
     true_u = torch.randn(n, a, generator=gen)
-    true_p = torch.randn(n, n, a, a, generator=gen)
+    if rank is None:
+        true_p = torch.randn(n, n, a, a, generator=gen)
+    else:
+        true_p = torch.randn(n, n, a, 1, generator=gen) * torch.randn(n, n, 1, a, generator=gen)
     true_p = true_p * ~torch.eye(n, dtype=torch.bool)[:, :, None, None]
     want = solve_polymatrix(true_u, true_p, enumerate_max=a**n)
     assert want.pure, "the test game should have a pure equilibrium"
     solver = functools.partial(solve_polymatrix, max_iter=20)
-    net, loss = _loss(n, 2, a, share_params=False, solver=solver)  # zero obs: no agent id
+    net, loss = _loss(n, 2, a, share_params=False, rank=rank, solver=solver)  # zero obs: no id
     optim = torch.optim.Adam(loss.parameters(), lr=0.03)
     for step in range(80):
         data = _data(b, n, 2, a, seed=step, terminated=True)

@@ -24,6 +24,31 @@ def test_head_size_grows_quadratically_not_exponentially():
     assert pairwise_output_count(15, 6) == 15 + 5 * 225
     net = PairwiseQNet(4, 15, 6, num_cells=8, depth=1)
     assert net.mlp(torch.zeros(1, 6, 4)).shape[-1] == 1140
+    assert pairwise_output_count(15, 6, rank=2) == 15 + 5 * 2 * 2 * 15  # two factors per rank
+    low = PairwiseQNet(4, 15, 6, num_cells=8, depth=1, rank=2)
+    assert low.mlp(torch.zeros(1, 6, 4)).shape[-1] == 315
+
+
+@pytest.mark.parametrize("share_params", [False, True])
+def test_low_rank_tables_are_the_products_of_their_factors(share_params):
+    # rank=R: pair table f^kj = l^T m from agent k's outputs (partners in increasing order,
+    # factors l then m, R rows of A each), so its rank is at most R; utilities as the full head.
+    torch.manual_seed(0)
+    n, a, rank = 4, 5, 2
+    net = PairwiseQNet(5, a, n, num_cells=16, share_params=share_params, rank=rank).double()
+    obs = torch.randn(3, n, 5, dtype=torch.float64)
+    utility, pairwise = net(obs)
+    assert utility.shape == (3, n, a) and pairwise.shape == (3, n, n, a, a)
+    raw = net.mlp(obs)
+    assert torch.allclose(utility, raw[..., :a], atol=1e-12)
+    factors = raw[..., a:].unflatten(-1, (n - 1, 2, rank, a))
+    for k in range(n):
+        assert (pairwise[..., k, k, :, :] == 0).all(), f"self-pair of agent {k}"
+        for slot, j in enumerate(j for j in range(n) if j != k):
+            left, right = factors[:, k, slot, 0], factors[:, k, slot, 1]  # [3, R, A]
+            want = torch.einsum("bra,brc->bac", left, right)
+            assert torch.allclose(pairwise[:, k, j], want, atol=1e-12), (k, j)
+    assert (torch.linalg.matrix_rank(pairwise[:, 0, 1]) == rank).all()
 
 
 @pytest.mark.parametrize("share_params", [False, True])
@@ -47,7 +72,14 @@ def test_pair_tables_sit_at_their_partner_and_the_diagonal_is_zero(share_params)
 
 @pytest.mark.parametrize(
     "options",
-    [{}, {"share_params": False}, {"centralized": True}, {"depth": 1, "num_cells": 12}],
+    [
+        {},
+        {"share_params": False},
+        {"centralized": True},
+        {"depth": 1, "num_cells": 12},
+        {"rank": 1},
+        {"rank": 3, "share_params": False},
+    ],
 )
 def test_joint_payoff_equals_the_tables_at_the_joint_action(options):
     # Values and gradients of the selected-outputs path equal those of the full tables.
@@ -124,6 +156,9 @@ def test_gradients_reach_every_pair_output():
         ({"n_agents": 1}, "n_agents"),
         ({"n_actions": 0}, "n_actions"),
         ({"n_agents": 2.0}, "n_agents"),
+        ({"rank": 0}, "rank=0"),
+        ({"rank": 1.5}, "rank=1.5"),
+        ({"rank": True}, "rank=True"),
     ],
 )
 def test_bad_sizes_are_refused(kwargs, match):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from tensordict.nn import TensorDictSequential
@@ -14,7 +16,7 @@ from marl_manip.trainers.algorithms import (
     build_algorithm,
     gt_rl_representation,
 )
-from marl_manip.trainers.config import ConfigError, load_config
+from marl_manip.trainers.config import ConfigError, load_config, merge_config
 
 
 def test_auto_keeps_the_full_table_only_while_it_is_small():
@@ -74,6 +76,21 @@ def test_bad_joint_q_is_refused_naming_the_key():
         load_config(["algo=gt_rl", "algo.polymatrix_max_iter=0"])
     with pytest.raises(ValueError, match=r"algo\.polymatrix_random_starts=-1"):
         load_config(["algo=gt_rl", "algo.polymatrix_random_starts=-1"])
+    for bad, expected in (("0", r"null \(full pair tables\) or an int >= 1"), ("2.5", "an int")):
+        match = rf"algo\.pairwise_rank='?{bad}'?.*expected {expected}"
+        with pytest.raises(ValueError, match=match):
+            load_config(["algo=gt_rl", f"algo.pairwise_rank={bad}"])
+
+
+@pytest.mark.parametrize(("override", "rank"), [([], 1), (["algo.pairwise_rank=null"], None)])
+def test_pairwise_rank_reaches_the_network(override, rank):
+    cfg = load_config(["algo=gt_rl", "env=sawyer4_kinematic", "algo.hidden=[16]", *override])
+    env = CooperativeCarryEnv(num_envs=2, seed=0, **cfg.carry_kwargs())
+    net = build_algorithm(cfg, env).loss.value_network.module[0].module
+    env.close()
+    assert net.rank == rank
+    tables = net(torch.randn(3, 4, env.observation_spec["agents", "observation"].shape[-1]))[1]
+    assert int(torch.linalg.matrix_rank(tables[0, 0, 1])) == (rank or 15)  # float32 tolerance
 
 
 def test_polymatrix_search_options_reach_the_learner_and_the_policy():
@@ -90,3 +107,11 @@ def test_polymatrix_search_options_reach_the_learner_and_the_policy():
     env.close()
     for solver in (alg.loss.nash_stage.solver, alg.policy[1].solver):
         assert solver.keywords["random_starts"] == 5 and solver.keywords["max_iter"] == 7
+
+
+def test_a_run_saved_before_pairwise_rank_resumes_with_its_dense_tables():
+    # Checkpoints store the whole config; one written before the key existed has no
+    # algo.pairwise_rank and must rebuild the free pair tables it was trained with.
+    saved = dataclasses.asdict(load_config(["algo=gt_rl", "env=sawyer4_kinematic"]))
+    assert saved["algo"].pop("pairwise_rank") == 1
+    assert merge_config(saved).algo.pairwise_rank is None
