@@ -123,7 +123,9 @@ class PairwiseQNet(nn.Module):
             pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [N, *B, N-1, A, A]
         else:
             left, right = self._factors(out)
-            pairs = left.mT @ right  # [N, *B, N-1, A, A]: sum_r l_r(a) m_r(b)
+            # [N, *B, N-1, A, A]: sum_r l_r(a) m_r(b) (einsum: at R = 1 one broadcast product,
+            # where `left.mT @ right` makes N * B * (N-1) rank-1 matmuls, 5x slower)
+            pairs = torch.einsum("...ra,...rb->...ab", left, right)
         tables = out.new_empty(*lead, n, n, a, a)  # every block is written below
         for k in range(n):
             tables[..., k, :k, :, :] = pairs[k, ..., :k, :, :]
