@@ -4,20 +4,23 @@ Run::
 
     python benchmarks/polymatrix_solver.py              # N = 3, 4 and 6, 15 repeats per setting
     python benchmarks/polymatrix_solver.py --runs runs/scaling   # also on trained networks' games
+    python benchmarks/polymatrix_solver.py --algos gt_rl:pairwise gt_rl:pairwise_dense  # both nets
     python benchmarks/polymatrix_solver.py --quick      # N = 4, batch 32, 3 repeats (tests)
 
 Writes ``benchmarks/results/polymatrix_solver.json`` (``--out-dir``/``--name`` to change) through
 ``results_io.write_results`` and prints the BENCHMARKS.md table rendered from it (:func:`render`;
 ``--table FILE`` renders a file).
 
-The games (``games`` in a row), in float32 as the learner passes them:
+The games (``games`` in a row) of each ``--algos`` cell of ``benchmarks/scaling.py`` (``algo`` in
+a row; default ``gt_rl:pairwise``, the learner's rank-1 pair tables; ``gt_rl:pairwise_dense`` its
+free ``A x A`` tables), in float32 as the learner passes them:
 
 - ``"init"``: the ``--batch`` next-state stage games of the first learner batch that
-  ``benchmarks/scaling.py`` times, i.e. the GT-RL pairwise target network at initialisation
+  ``benchmarks/scaling.py`` times, i.e. that cell's target network at initialisation
   (seed 0) on transitions of the N-Sawyer kinematic task under its own exploration policy:
   learner-like at the start of learning only.
-- ``"trained"`` (with ``--runs DIR``): the target network of a finished GT-RL pairwise run,
-  ``DIR/gt_rl_pairwise_n<N>_s0_e<E>/checkpoint.pt`` (the largest budget found), on ``--batch``
+- ``"trained"`` (with ``--runs DIR``): the target network of that cell's finished run,
+  ``DIR/<cell>_n<N>_s0_e<E>/checkpoint.pt`` (the largest budget found), on ``--batch``
   next observations drawn (seeded) from the filled part of that run's replay buffer: the games
   the learner solves at the end of learning.
 
@@ -78,10 +81,10 @@ SETTINGS = tuple(
 )
 
 
-def learner_games(n: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+def learner_games(algo: str, n: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(utility [batch, N, A], pairwise [batch, N, N, A, A])`` of the first learner batch."""
     torch.manual_seed(0)
-    cfg = load_config(cell_overrides("gt_rl:pairwise", n, 0))
+    cfg = load_config(cell_overrides(algo, n, 0))
     env = CooperativeCarryEnv(num_envs=batch, seed=0, **cfg.carry_kwargs())
     alg = build_algorithm(cfg, env)
     data = env.rollout(1, alg.policy, break_when_any_done=False)[:, 0]
@@ -91,10 +94,10 @@ def learner_games(n: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         return loss._payoffs(data["next"].clone(), loss.target_value_network_params)
 
 
-def trained_run(runs: Path, n: int) -> Path | None:
-    """The seed-0 GT-RL pairwise run of ``n`` arms in ``runs`` with a checkpoint and the largest
-    budget."""
-    return find_run(runs, "gt_rl:pairwise", n, 0, needs="checkpoint.pt")
+def trained_run(runs: Path, algo: str, n: int) -> Path | None:
+    """The seed-0 run of cell ``algo`` with ``n`` arms in ``runs`` with a checkpoint and the
+    largest budget."""
+    return find_run(runs, algo, n, 0, needs="checkpoint.pt")
 
 
 def trained_games(run_dir: Path, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -154,21 +157,23 @@ def measure(utility: torch.Tensor, pairwise: torch.Tensor, repeats: int) -> list
 
 def render(rows: list[dict]) -> str:
     lines = [
-        "| arms | games | backend | random starts | BR rounds | FP iters | CPU ms / call "
+        "| arms | games | algo | backend | random starts | BR rounds | FP iters | CPU ms / call "
         "| × learner's | pure | converged | mean gap | mean abs ΔV vs ref. | same as torch |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         games = r.get("games", "init")  # files before the trained games: all "init"
-        base = next(  # the learner's setting on the numba backend, same N and games
+        algo = r.get("algo", "gt_rl:pairwise")  # files before --algos: that cell only
+        base = next(  # the learner's setting on the numba backend, same N, games and cell
             b["cpu_ms"]
             for b in rows
-            if (b["n_agents"], b.get("games", "init"), b["backend"])
-            == (r["n_agents"], games, "numba")
+            if (b["n_agents"], b.get("games", "init"), b.get("algo", "gt_rl:pairwise"))
+            == (r["n_agents"], games, algo)
+            and b["backend"] == "numba"
         )
         agree, diff = r.get("agree_with_torch"), r.get("value_diff_mean")
         lines.append(
-            f"| {r['n_agents']} | {games} | {r['backend']} | {r['random_starts']} "
+            f"| {r['n_agents']} | {games} | {algo} | {r['backend']} | {r['random_starts']} "
             f"| {r['br_rounds']} | {r['max_iter']} | {r['cpu_ms']:.1f} | {r['cpu_ms'] / base:.2f} "
             f"| {r['pure_frac']:.3f} | {r['converged_frac']:.3f} | {r['gap_mean']:.4f} "
             f"| {'–' if diff is None else f'{diff:.4f}'} "
@@ -183,6 +188,13 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--batch", type=int)
     parser.add_argument("--repeats", type=int)
     parser.add_argument("--runs", help="also solve the games of the trained runs found here")
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=["gt_rl:pairwise"],
+        choices=["gt_rl:pairwise", "gt_rl:pairwise_dense", "gt_rl:pairwise_shared"],
+        help="whose stage games (scaling.py cells)",
+    )
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out-dir", default=None)
     parser.add_argument("--name", default="polymatrix_solver")
@@ -197,13 +209,16 @@ def main(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(1)
     rows = []
     for n in arms:
-        rows += [{"games": "init", **r} for r in measure(*learner_games(n, batch), repeats)]
-        run_dir = trained_run(Path(args.runs), n) if args.runs else None
-        if run_dir is not None:
-            games = trained_games(run_dir, batch)
-            rows += [
-                {"games": "trained", "run_dir": str(run_dir), **r} for r in measure(*games, repeats)
-            ]
+        for algo in args.algos:
+            games = learner_games(algo, n, batch)
+            rows += [{"games": "init", "algo": algo, **r} for r in measure(*games, repeats)]
+            run_dir = trained_run(Path(args.runs), algo, n) if args.runs else None
+            if run_dir is not None:
+                games = trained_games(run_dir, batch)
+                rows += [
+                    {"games": "trained", "algo": algo, "run_dir": str(run_dir), **r}
+                    for r in measure(*games, repeats)
+                ]
     path = write_results(
         args.name,
         rows,
@@ -214,6 +229,7 @@ def main(argv: list[str] | None = None) -> Path:
             "repeats": repeats,
             "torch_threads": 1,
             "runs": args.runs,
+            "algos": args.algos,
         },
     )
     print(render(rows))

@@ -46,6 +46,7 @@ def test_every_setting_is_measured_with_the_common_header(results):
         "repeats": 3,
         "torch_threads": 1,
         "runs": None,
+        "algos": ["gt_rl:pairwise"],
     }
     rows = results["results"]
     got = [tuple(r[k] for k in KEY) for r in rows]
@@ -53,7 +54,7 @@ def test_every_setting_is_measured_with_the_common_header(results):
     for r in rows:
         assert r["cpu_ms"] > 0 and r["wall_ms"] > 0 and r["n_agents"] == 4 and r["batch"] == 32
         assert 0.0 <= r["pure_frac"] <= r["converged_frac"] + 1e-12 <= 1.0 + 1e-12
-        assert r["gap_mean"] >= 0.0 and r["games"] == "init"
+        assert r["gap_mean"] >= 0.0 and r["games"] == "init" and r["algo"] == "gt_rl:pairwise"
         assert r["value_diff_mean"] >= 0.0 and r["value_scale"] > 0.0
     (reference,) = [r for r in rows if tuple(r[k] for k in KEY) == script.REFERENCE]
     assert reference["value_diff_mean"] == 0.0
@@ -80,7 +81,9 @@ def test_table_prints_every_row(results, tmp_path, capsys):
     _load_script().main(["--table", str(path)])
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert len(lines) == 1 + len(results["results"])
-    learner = "| 4 | init | numba | {} | {} | {} |".format(*_load_script().SETTINGS[1][1:])
+    learner = "| 4 | init | gt_rl:pairwise | numba | {} | {} | {} |".format(
+        *_load_script().SETTINGS[1][1:]
+    )
     assert lines[2].startswith(learner) and "| 1.00 |" in lines[2]
 
 
@@ -88,10 +91,13 @@ def test_trained_games_come_from_the_runs_checkpoint(tiny_pairwise_run):
     """--runs: the games of a finished GT-RL pairwise run's target network on replayed states."""
     run, tmp_path = tiny_pairwise_run, tiny_pairwise_run.parent
     script = _load_script()
-    assert script.trained_run(tmp_path, 4) == run and script.trained_run(tmp_path, 6) is None
+    assert script.trained_run(tmp_path, "gt_rl:pairwise", 4) == run
+    assert script.trained_run(tmp_path, "gt_rl:pairwise", 6) is None
+    assert script.trained_run(tmp_path, "gt_rl:pairwise_dense", 4) is None
     utility, pairwise = script.trained_games(run, 8)
     assert utility.shape == (8, 4, 15) and pairwise.shape == (8, 4, 4, 15, 15)
     assert bool(torch.isfinite(pairwise).all()) and bool((pairwise[:, 1, 1] == 0).all())
+    assert int(torch.linalg.matrix_rank(pairwise[0, 0, 1])) == 1  # the run's rank-1 tables
     # The checkpoint's target network, not a freshly initialised one, on the same replayed states.
     state = load_checkpoint(run / "checkpoint.pt")
     env = CooperativeCarryEnv(num_envs=1, seed=0, **merge_config(state["config"]).carry_kwargs())
