@@ -116,8 +116,8 @@ class PairwiseQNet(nn.Module):
         hidden, weight, bias = self.mlp.hidden_and_head(observation)
         lead = hidden.shape[:-2]
         # The whole head as one product, agent-major ([N, *B, outputs]): agent k's outputs are
-        # its utility, then its pair blocks (partners in increasing order), copied into row k
-        # of the tables on either side of its zero diagonal block.
+        # its utility, then its pair blocks or (rank=R) their factors, partners in increasing
+        # order; the blocks are copied into row k of the tables around its zero diagonal block.
         out = _head_agent_major(hidden, weight, bias)
         if self.rank is None:
             pairs = out[..., a:].unflatten(-1, (n - 1, a, a))  # [N, *B, N-1, A, A]
