@@ -155,6 +155,12 @@ def measure(utility: torch.Tensor, pairwise: torch.Tensor, repeats: int) -> list
     return rows
 
 
+def _group(row: dict) -> tuple[int, str, str]:
+    """``(arms, games, algo)`` of a row; files before the trained games have only ``"init"``
+    games, files before ``--algos`` only the ``gt_rl:pairwise`` cell (free pair tables then)."""
+    return row["n_agents"], row.get("games", "init"), row.get("algo", "gt_rl:pairwise")
+
+
 def render(rows: list[dict]) -> str:
     lines = [
         "| arms | games | algo | backend | random starts | BR rounds | FP iters | CPU ms / call "
@@ -162,14 +168,9 @@ def render(rows: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        games = r.get("games", "init")  # files before the trained games: all "init"
-        algo = r.get("algo", "gt_rl:pairwise")  # files before --algos: that cell only
+        _, games, algo = group = _group(r)
         base = next(  # the learner's setting on the numba backend, same N, games and cell
-            b["cpu_ms"]
-            for b in rows
-            if (b["n_agents"], b.get("games", "init"), b.get("algo", "gt_rl:pairwise"))
-            == (r["n_agents"], games, algo)
-            and b["backend"] == "numba"
+            b["cpu_ms"] for b in rows if _group(b) == group and b["backend"] == "numba"
         )
         agree, diff = r.get("agree_with_torch"), r.get("value_diff_mean")
         lines.append(

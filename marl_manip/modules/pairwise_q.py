@@ -26,6 +26,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from marl_manip.checks import is_int
 from marl_manip.modules.agent_mlp import AgentMLP, check_observation
 
 __all__ = ["PairwiseQNet", "pairwise_output_count"]
@@ -92,11 +93,11 @@ class PairwiseQNet(nn.Module):
         **mlp_options,
     ) -> None:
         super().__init__()
-        if isinstance(n_agents, bool) or not isinstance(n_agents, int) or n_agents < 2:
+        if not is_int(n_agents) or n_agents < 2:
             raise ValueError(f"n_agents={n_agents!r}; a pairwise Q needs an int >= 2 agents.")
-        if isinstance(n_actions, bool) or not isinstance(n_actions, int) or n_actions < 1:
+        if not is_int(n_actions) or n_actions < 1:
             raise ValueError(f"n_actions={n_actions!r}; expected an int >= 1 (same for all).")
-        if rank is not None and (isinstance(rank, bool) or not isinstance(rank, int) or rank < 1):
+        if rank is not None and not (is_int(rank) and rank >= 1):
             raise ValueError(f"rank={rank!r}; expected None (full pair tables) or an int >= 1.")
         self.n_agents, self.n_actions, self.rank = n_agents, n_actions, rank
         self.mlp = AgentMLP(
@@ -124,7 +125,7 @@ class PairwiseQNet(nn.Module):
         else:
             left, right = self._factors(out)
             # [N, *B, N-1, A, A]: sum_r l_r(a) m_r(b) (einsum: at R = 1 one broadcast product,
-            # where `left.mT @ right` makes N * B * (N-1) rank-1 matmuls, 5x slower)
+            # where `left.mT @ right` makes N * B * (N-1) rank-1 matmuls)
             pairs = torch.einsum("...ra,...rb->...ab", left, right)
         tables = out.new_empty(*lead, n, n, a, a)  # every block is written below
         for k in range(n):
