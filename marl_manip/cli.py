@@ -3,13 +3,16 @@
 marl-manip train [key=value ...]            hydra overrides: algo=gt_rl reward=rs2 seed=3
 marl-manip eval checkpoint=PATH [episodes=100] [env.dynamics=dynamic ...]
 marl-manip render checkpoint=PATH out=FILE [seed=0] [env.KEY=VALUE ...]
+marl-manip export checkpoint=PATH [out=FILE]
+marl-manip convert-checkpoint path=PATH [out=FILE]
 marl-manip sweep [config=default] [parallel=2 seeds=[0,1] ...]
 marl-manip plot RUNS_DIR [out_dir=DIR]
 marl-manip demo [episodes=20] [seed=0] [out=runs/demo]
 
 ``marl-manip VERB --help`` lists the keys a verb accepts, with their defaults. ``checkpoint`` may be
-a run directory (its ``checkpoint.pt``); ``eval`` and ``render`` take ``env.KEY=VALUE`` and
-``reward.KEY=VALUE`` overrides of the checkpoint's saved config. A user's mistake (an unknown key,
+a run directory (its ``checkpoint.pt``) or a policy written by ``export``; ``eval`` and ``render``
+take ``env.KEY=VALUE`` and ``reward.KEY=VALUE`` overrides of the checkpoint's saved config. Loading
+a checkpoint runs no code from it (weights-only). A user's mistake (an unknown key,
 a bad value, a missing or unreadable checkpoint, a run directory that cannot be written, a bad
 argument) prints one line on stderr and exits with status 2; ``--traceback`` (or
 ``MARL_MANIP_TRACEBACK=1``) shows the traceback instead.
@@ -310,6 +313,18 @@ def _render_checkpoint() -> Callable:
     return render_checkpoint
 
 
+def _export_policy() -> Callable:
+    from marl_manip.trainers.evaluate import export_policy
+
+    return export_policy
+
+
+def _convert_checkpoint() -> Callable:
+    from marl_manip.trainers.checkpoint import convert_checkpoint
+
+    return convert_checkpoint
+
+
 def _plot_runs() -> Callable:
     from marl_manip.trainers.plotting import plot_runs
 
@@ -348,6 +363,18 @@ KEY_VERBS = {
         _render_checkpoint,
         print,
         groups=("env", "reward"),
+        positional=True,
+    ),
+    "export": _KeyVerb(
+        "a checkpoint's policy for sharing: weights and config, without the replay",
+        _export_policy,
+        print,
+        positional=True,
+    ),
+    "convert-checkpoint": _KeyVerb(
+        "rewrite a checkpoint of the earlier (pickled) format in the current one",
+        _convert_checkpoint,
+        lambda paths: print("\n".join(str(p) for p in paths)),
         positional=True,
     ),
     "plot": _KeyVerb(

@@ -5,7 +5,8 @@
   (:class:`~torchrl.collectors.distributed.RayCollector`), policy weights kept in sync through
   ``collector.update_policy_weights_()``.
 - :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap
-  storage, uniform or (where TorchRL's C++ extension loads) prioritized sampling.
+  storage, uniform or (where TorchRL's C++ extension loads) prioritized sampling;
+  :func:`replay_state` / :func:`load_replay_state`: its checkpoint state, written rows only.
 """
 
 from marl_manip.collectors.factory import (
@@ -19,9 +20,11 @@ from marl_manip.collectors.factory import (
 from marl_manip.collectors.replay import (
     REPLAY_SAMPLERS,
     REPLAY_STORAGES,
+    load_replay_state,
     make_replay_buffer,
     prioritized_replay_available,
     prioritized_replay_unavailable_reason,
+    replay_state,
 )
 
 __all__ = [
@@ -31,9 +34,11 @@ __all__ = [
     "REPLAY_SAMPLERS",
     "REPLAY_STORAGES",
     "SeededEnvFactory",
+    "load_replay_state",
     "make_collector",
     "make_replay_buffer",
     "prioritized_replay_available",
     "prioritized_replay_unavailable_reason",
+    "replay_state",
     "worker_seeds",
 ]

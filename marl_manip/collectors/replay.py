@@ -14,7 +14,9 @@ raises a ``RuntimeError`` that says so; :func:`prioritized_replay_available` tel
 Checkpoints: ``buffer.state_dict()`` holds the contents (plain tensors, also for the memmap
 storage), the write cursor, the sampler's state and the generator's state;
 ``load_state_dict`` into a buffer built with the same arguments restores all four, so sampling
-continues exactly where it stopped. ``buffer.dumps(dir)`` / ``buffer.loads(dir)`` do the same
+continues exactly where it stopped. :func:`replay_state` is the same with only the written rows (a
+checkpoint grows with the data, not with the capacity); :func:`load_replay_state` loads it.
+``buffer.dumps(dir)`` / ``buffer.loads(dir)`` do the same
 through files (cheaper for large memmap buffers). Both are tested for both storages. With
 ``prefetch > 1`` batches are drawn by concurrent threads, so the seeded order is not guaranteed.
 """
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import tempfile
+from collections import OrderedDict
 
 import torch
 from torchrl.data import (
@@ -41,6 +44,8 @@ __all__ = [
     "make_replay_buffer",
     "prioritized_replay_available",
     "prioritized_replay_unavailable_reason",
+    "load_replay_state",
+    "replay_state",
 ]
 
 REPLAY_STORAGES = ("lazy_tensor", "lazy_memmap")
@@ -202,3 +207,49 @@ def _prioritized_sampler(capacity: int, alpha: float, beta: float) -> Prioritize
         if "is not available" not in str(err):
             raise
         raise RuntimeError(_NO_EXTENSION.format(torch=torch.__version__, reason=str(err))) from err
+
+
+def replay_state(buffer: TensorDictReplayBuffer) -> dict:
+    """``buffer.state_dict()`` with only its written rows: a buffer filled to ``n`` of its
+    ``capacity`` rows stores ``n`` (the rest were never written, and sampling never reads them).
+    :func:`load_replay_state` restores it."""
+    state = buffer.state_dict()
+    storage = state["_storage"]
+    rows = storage["_len"]
+    entries = {
+        k: v[:rows].as_subclass(torch.Tensor).clone() for k, v in storage["_storage"].items()
+    }
+    storage["_storage"] = _with_rows(storage["_storage"], entries, rows)
+    return state
+
+
+def load_replay_state(buffer: TensorDictReplayBuffer, state: dict) -> None:
+    """Load a :func:`replay_state` (or a full ``state_dict``) into a buffer built with the same
+    arguments: the rows are put back into storage of the buffer's whole capacity.
+
+    Raises:
+        ValueError: the state holds more rows than the buffer's capacity.
+    """
+    storage = state["_storage"]
+    capacity = buffer.storage.max_size
+    entries = {}
+    for key, value in storage["_storage"].items():
+        if value.shape[0] > capacity:
+            raise ValueError(
+                f"replay state has {value.shape[0]} rows of {key!r}; this buffer holds {capacity}"
+            )
+        pad = value.new_zeros((capacity - value.shape[0], *value.shape[1:]))
+        entries[key] = torch.cat([value, pad]) if len(pad) else value
+    storage = {**storage, "_storage": _with_rows(storage["_storage"], entries, capacity)}
+    buffer.load_state_dict({**state, "_storage": storage})
+
+
+def _with_rows(saved: OrderedDict, entries: dict, rows: int) -> OrderedDict:
+    """A storage's TensorDict ``state_dict`` holding ``entries`` instead, its batch sizes (kept in
+    the dict's ``_metadata``, one per nested TensorDict) starting with ``rows``."""
+    out = OrderedDict(entries)
+    out._metadata = {
+        key: {**meta, "batch_size": torch.Size([rows, *meta["batch_size"][1:]])}
+        for key, meta in saved._metadata.items()
+    }
+    return out

@@ -1,4 +1,8 @@
-"""Evaluate or render a trained policy from its checkpoint, in its own env or with env overrides.
+"""Evaluate, render or export a trained policy from its checkpoint, in its own env or with env
+overrides.
+
+``checkpoint`` is a run's checkpoint, a run directory (its latest), or a file written by
+:func:`export_policy` (the policy's weights and config alone, no replay).
 
 ``overrides`` (``["env.dynamics=dynamic"]``) change the task a checkpoint is evaluated on, key by
 key over the config it was trained with: a kinematic-trained policy evaluated in physics is
@@ -17,17 +21,21 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
 from marl_manip.trainers.algorithms import Algorithm, build_algorithm
-from marl_manip.trainers.checkpoint import CHECKPOINT_NAME, load_checkpoint
+from marl_manip.trainers.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from marl_manip.trainers.config import ConfigError, TrainConfig, merge_config, register_configs
 from marl_manip.trainers.weights import check_compatible, network_weights
 
 __all__ = [
     "EVAL_OVERRIDE_GROUPS",
+    "EXPORT_NAME",
     "checkpoint_path",
     "load_trained",
     "evaluate_checkpoint",
+    "export_policy",
     "render_checkpoint",
 ]
+
+EXPORT_NAME = "policy.pt"
 
 EVAL_OVERRIDE_GROUPS = ("env", "reward")  # the config groups an evaluation may change
 
@@ -46,6 +54,8 @@ def load_trained(
 
     Raises:
         FileNotFoundError: no checkpoint at ``checkpoint``.
+        CheckpointError: the file is not a complete, safe checkpoint (see
+            :func:`~marl_manip.trainers.checkpoint.load_checkpoint`).
         ConfigError: an override outside :data:`EVAL_OVERRIDE_GROUPS`, an unknown key, a bad value,
             or an override that changes the networks' shapes.
     """
@@ -68,10 +78,28 @@ def load_trained(
         state["config"],
         dataclasses.asdict(cfg),
     )
-    alg.loss.load_state_dict(state["loss"])
+    # The networks alone: the rest of the loss's state (the value estimator's gamma) is the
+    # config's, and an exported policy carries only the networks.
+    alg.loss.load_state_dict({**alg.loss.state_dict(), **network_weights(state["loss"])})
     alg.policy.load_state_dict(state["policy"])
     env.close()
     return cfg, alg
+
+
+def export_policy(checkpoint: str | Path, out: str | Path | None = None) -> Path:
+    """Write the policy of ``checkpoint`` (file or run directory) for sharing: its config,
+    counters, the online and target networks and the acting policy's state, without the replay,
+    optimiser or RNG states. ``eval``, ``render`` and ``init_from`` take the file. ``out`` defaults
+    to ``policy.pt`` beside the checkpoint. Returns the path written.
+    """
+    checkpoint = checkpoint_path(checkpoint)
+    state = load_checkpoint(checkpoint)
+    out = checkpoint.with_name(EXPORT_NAME) if out is None else Path(out)
+    if out.resolve() == checkpoint.resolve():
+        raise ValueError(f"out={str(out)!r} would overwrite the checkpoint it exports")
+    exported = {part: state[part] for part in ("config", "counters", "policy")}
+    exported["loss"] = network_weights(state["loss"])
+    return save_checkpoint(exported, out, keep_previous=False)
 
 
 def evaluate_checkpoint(

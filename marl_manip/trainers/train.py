@@ -27,13 +27,20 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import HardUpdate
 from tqdm import tqdm
 
-from marl_manip.collectors import make_collector, make_replay_buffer
+from marl_manip.collectors import (
+    load_replay_state,
+    make_collector,
+    make_replay_buffer,
+    replay_state,
+)
 from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
 from marl_manip.trainers.algorithms import build_algorithm, make_optimizer
 from marl_manip.trainers.checkpoint import (
     CHECKPOINT_NAME,
+    collection_state,
     load_checkpoint,
     load_resume_checkpoint,
+    restore_collection,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -158,7 +165,7 @@ def train(cfg: TrainConfig) -> dict:
     # processes keep theirs out of reach: a resumed run continues with fresh episodes, seeded past
     # those played.
     exact_resume = cfg.collector.kind == "sync"
-    restore_collection = exact_resume and ckpt is not None and "collection" in ckpt
+    restore_episodes = exact_resume and ckpt is not None and "collection" in ckpt
     env_seed = cfg.seed + 1_000_003 * counters["batches"]
     make_env = functools.partial(CooperativeCarryEnv, num_envs=cfg.env.num_envs, **env_kwargs)
     proto_env = make_env(seed=env_seed)
@@ -187,7 +194,7 @@ def train(cfg: TrainConfig) -> dict:
         alg.policy.load_state_dict(ckpt["policy"])
         optimizer.load_state_dict(ckpt["optimizer"])
         if "replay" in ckpt:
-            buffer.load_state_dict(ckpt["replay"])
+            load_replay_state(buffer, ckpt["replay"])
         if "target_updater" in ckpt:
             alg.target_updater.counter = ckpt["target_updater"]["counter"]
         if "eval_env" in ckpt:
@@ -203,23 +210,14 @@ def train(cfg: TrainConfig) -> dict:
         alg.policy,
         frames_per_batch=cfg.collector.frames_per_batch,
         num_workers=cfg.collector.num_workers,
-        init_random_frames=0
-        if ckpt and not restore_collection
-        else cfg.collector.init_random_frames,
+        init_random_frames=0 if ckpt and not restore_episodes else cfg.collector.init_random_frames,
         seed=env_seed,
         **cfg.collector.ray_kwargs(),
     )
     proto_env.close()
     tracker = EpisodeTracker()
-    if restore_collection:
-        collection = ckpt["collection"]
-        collector.load_state_dict(collection["collector"])  # frames (random-frames phase), traj ids
-        collector.env.set_episode_state(collection["env"])
-        # The observations the next step acts on, and the trajectory-id counter as it was (loading
-        # the collector's state drew fresh ids for a carrier that is replaced here).
-        collector._carrier = collection["carrier"]
-        collector._traj_pool.load_state_dict(collection["collector"]["traj_pool"])
-        tracker.load_state_dict(collection["tracker"])
+    if restore_episodes:
+        restore_collection(collector, tracker, ckpt["collection"])
 
     saved_at = {"batches": counters["batches"] if resume else -1}  # the latest checkpoint's batch
 
@@ -237,14 +235,9 @@ def train(cfg: TrainConfig) -> dict:
         if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
             state["target_updater"] = {"counter": alg.target_updater.counter}
         if exact_resume:
-            state["collection"] = {
-                "collector": collector.state_dict(),
-                "env": collector.env.get_episode_state(),
-                "carrier": collector._carrier.clone(),
-                "tracker": tracker.state_dict(),
-            }
+            state["collection"] = collection_state(collector, tracker)
         if cfg.replay.in_checkpoint:
-            state["replay"] = buffer.state_dict()
+            state["replay"] = replay_state(buffer)
         save_checkpoint(state, ckpt_path)
         saved_at["batches"] = counters["batches"]
 

@@ -12,9 +12,11 @@ from tensordict import TensorDict
 from marl_manip.collectors import (
     REPLAY_SAMPLERS,
     REPLAY_STORAGES,
+    load_replay_state,
     make_replay_buffer,
     prioritized_replay_available,
     prioritized_replay_unavailable_reason,
+    replay_state,
 )
 
 from .collector_helpers import KEYS, make_env
@@ -92,6 +94,29 @@ def test_state_dict_round_trip_through_torch_save(storage, tmp_path):
     restored.extend(_data(4, start=100))  # the write cursor was restored too
     rb.extend(_data(4, start=100))
     assert torch.equal(restored[:]["obs"], rb[:]["obs"]), "restored buffer writes elsewhere"
+
+
+@pytest.mark.parametrize("storage", REPLAY_STORAGES)
+def test_replay_state_stores_the_written_rows_and_restores_the_buffer(storage, tmp_path):
+    rb = make_replay_buffer(1000, 4, storage=storage, seed=0, scratch_dir=str(tmp_path / "a"))
+    rb.extend(_data(20))
+    _indices(rb, 3)
+    file = io.BytesIO()
+    torch.save(replay_state(rb), file)
+    assert file.tell() < 20_000, f"{file.tell()} bytes for 20 rows: the capacity was stored"
+    file.seek(0)
+    state = torch.load(file, weights_only=True)
+    assert {len(v) for v in state["_storage"]["_storage"].values()} == {20}
+    restored = make_replay_buffer(1000, 4, storage=storage, seed=9, scratch_dir=str(tmp_path / "b"))
+    load_replay_state(restored, state)
+    assert len(restored) == 20 and torch.equal(restored[:20]["obs"], _data(20)["obs"])
+    assert _indices(restored) == _indices(rb), "restored buffer does not continue the sequence"
+    restored.extend(_data(4, start=100))  # the storage has its whole capacity again
+    rb.extend(_data(4, start=100))
+    assert torch.equal(restored[:]["obs"], rb[:]["obs"]), "restored buffer writes elsewhere"
+    small = make_replay_buffer(10, 4, storage=storage, scratch_dir=str(tmp_path / "c"))
+    with pytest.raises(ValueError, match="20 rows of .*this buffer holds 10"):
+        load_replay_state(small, state)
 
 
 @pytest.mark.parametrize("storage", REPLAY_STORAGES)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -43,3 +44,27 @@ def test_cli_eval_takes_a_run_directory_and_env_overrides(tiny_trained_run, caps
     result = json.loads(capsys.readouterr().out)
     assert code == 0 and result["dynamics"] == "dynamic" and result["episodes"] == 2
     assert result["checkpoint"].endswith("checkpoint.pt")
+
+
+def test_exported_policy_acts_as_the_checkpoint_without_the_replay(tiny_trained_run, tmp_path):
+    from marl_manip.trainers.checkpoint import load_checkpoint
+    from marl_manip.trainers.config import load_config
+    from marl_manip.trainers.evaluate import export_policy
+    from marl_manip.trainers.weights import network_weights
+
+    from .conftest import TINY
+
+    out = export_policy(tiny_trained_run["run_dir"], tmp_path / "shared.pt")
+    exported, full = load_checkpoint(out), load_checkpoint(tiny_trained_run["checkpoint"])
+    assert {"replay", "optimizer", "rng", "collection"}.isdisjoint(exported)
+    assert exported["loss"].keys() == network_weights(full["loss"]).keys()
+    assert out.stat().st_size < Path(tiny_trained_run["checkpoint"]).stat().st_size / 2
+    a = evaluate_checkpoint(out, episodes=4, seed=5)
+    b = evaluate_checkpoint(tiny_trained_run["checkpoint"], episodes=4, seed=5)
+    assert (a["success_ratio"], a["system_return"]) == (b["success_ratio"], b["system_return"])
+    cfg = load_config([*TINY, f"run_dir={tmp_path / 'tuned'}", f"init_from={out}", "episodes=1"])
+    from marl_manip.trainers.train import train
+
+    assert train(cfg)["init_from"] == str(out)
+    with pytest.raises(ValueError, match="would overwrite the checkpoint"):
+        export_policy(tiny_trained_run["checkpoint"], tiny_trained_run["checkpoint"])
