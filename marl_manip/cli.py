@@ -226,13 +226,19 @@ def _train(pairs: list[str]) -> int:
     print(f"plots:      {', '.join(str(p) for p in plots.values())}")
     print(
         f"checkpoint: {summary['checkpoint']}"
+        + (f" (best: {summary['best_checkpoint']})" if summary["best_checkpoint"] else "")
         + (f"\nvideo:      {summary['video']}" if summary["video"] else "")
     )
     state = "interrupted (resume with resume=true)" if summary["interrupted"] else "done"
+    best = (
+        f" (best {summary['best_success']:.2f} at episode {summary['best_episode']})"
+        if summary["best_success"] is not None
+        else ""
+    )
     print(
         f"{state}: {cfg.algo.name} {cfg.reward.name} seed {cfg.seed}: {summary['episodes']} "
         f"episodes, {summary['frames']} frames, {summary['updates']} updates, greedy success "
-        f"ratio {summary['final_success']:.2f}, {summary['wall_clock_s']:.0f} s"
+        f"ratio {summary['final_success']:.2f}{best}, {summary['wall_clock_s']:.0f} s"
     )
     return 130 if summary["interrupted"] else 0
 

@@ -56,7 +56,7 @@ from marl_manip.modules import (
 from marl_manip.nash import NashValueOperator, solve_polymatrix
 from marl_manip.trainers.config import ConfigError, TrainConfig
 
-__all__ = ["Algorithm", "build_algorithm", "make_optimizer", "JointActionDecoder"]
+__all__ = ["Algorithm", "build_algorithm", "learning_rate", "make_optimizer", "JointActionDecoder"]
 
 OBS = ("agents", "observation")
 ACTION = ("agents", "action")
@@ -224,6 +224,25 @@ def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
     per-robot heads (``tests/trainers/test_optimizer.py``; BENCHMARKS.md, "GT-RL pairwise").
     """
     return torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr, foreach=True)
+
+
+def learning_rate(cfg: TrainConfig, frames: int) -> float:
+    """The learner's rate after ``frames`` collected frames: ``algo.lr`` annealed linearly to
+    ``algo.lr_end`` over ``algo.lr_anneal_frames`` (null: ``algo.eps_anneal_frames``, with
+    epsilon); a constant ``algo.lr`` when ``lr_end`` is null.
+
+    Example:
+        >>> from marl_manip.trainers.config import load_config
+        >>> cfg = load_config(["algo.lr=0.001", "algo.lr_end=0.0001", "algo.lr_anneal_frames=100"])
+        >>> [round(learning_rate(cfg, f), 6) for f in (0, 50, 100, 200)]
+        [0.001, 0.00055, 0.0001, 0.0001]
+    """
+    a = cfg.algo
+    if a.lr_end is None:
+        return a.lr
+    horizon = a.eps_anneal_frames if a.lr_anneal_frames is None else a.lr_anneal_frames
+    progress = min(frames / horizon, 1.0)
+    return a.lr * (1.0 - progress) + a.lr_end * progress
 
 
 def _nash_loss_options(cfg: TrainConfig) -> dict:

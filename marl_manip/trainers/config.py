@@ -125,6 +125,10 @@ class AlgoConfig:
     name: str = "da_rl"
     gamma: float = 0.95
     lr: float = 1e-3
+    # The learning rate anneals linearly from lr to lr_end (null: a constant lr) over
+    # lr_anneal_frames collected frames (null: eps_anneal_frames, with epsilon).
+    lr_end: float | None = None
+    lr_anneal_frames: int | None = None
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     share_params: bool = True
     batch_size: int = 256
@@ -243,6 +247,19 @@ class TrainConfig:
         }.items():
             _positive(key, value)
         _check(0 <= a.gamma < 1, "algo.gamma", a.gamma, "a discount in [0, 1)")
+        lr_end_ok = isinstance(a.lr_end, int | float) and not isinstance(a.lr_end, bool)
+        _check(
+            a.lr_end is None or (lr_end_ok and a.lr_end > 0),
+            "algo.lr_end",
+            a.lr_end,
+            "null (a constant learning rate) or a number > 0",
+        )
+        _check(
+            a.lr_anneal_frames is None or (is_int(a.lr_anneal_frames) and a.lr_anneal_frames >= 1),
+            "algo.lr_anneal_frames",
+            a.lr_anneal_frames,
+            "null (eps_anneal_frames) or an int >= 1",
+        )
         _check(
             0 <= a.eps_end <= a.eps_start <= 1,
             "algo.eps_end/eps_start",

@@ -1,8 +1,9 @@
 """Evaluate, render or export a trained policy from its checkpoint, in its own env or with env
 overrides.
 
-``checkpoint`` is a run's checkpoint, a run directory (its latest), or a file written by
-:func:`export_policy` (the policy's weights and config alone, no replay).
+``checkpoint`` is a run's checkpoint, a run directory (its latest), a file written by
+:func:`export_policy` (the policy's weights and config alone, no replay), or a run's ``best.pt``
+(the same, from its best evaluation so far).
 
 ``overrides`` (``["env.dynamics=dynamic"]``) change the task a checkpoint is evaluated on, key by
 key over the config it was trained with: a kinematic-trained policy evaluated in physics is
@@ -26,16 +27,19 @@ from marl_manip.trainers.config import ConfigError, TrainConfig, merge_config, r
 from marl_manip.trainers.weights import check_compatible, network_weights
 
 __all__ = [
+    "BEST_NAME",
     "EVAL_OVERRIDE_GROUPS",
     "EXPORT_NAME",
     "checkpoint_path",
     "load_trained",
     "evaluate_checkpoint",
     "export_policy",
+    "policy_state",
     "render_checkpoint",
 ]
 
 EXPORT_NAME = "policy.pt"
+BEST_NAME = "best.pt"  # the policy of a run's best evaluation so far, written by training
 
 EVAL_OVERRIDE_GROUPS = ("env", "reward")  # the config groups an evaluation may change
 
@@ -97,9 +101,15 @@ def export_policy(checkpoint: str | Path, out: str | Path | None = None) -> Path
     out = checkpoint.with_name(EXPORT_NAME) if out is None else Path(out)
     if out.resolve() == checkpoint.resolve():
         raise ValueError(f"out={str(out)!r} would overwrite the checkpoint it exports")
+    return save_checkpoint(policy_state(state), out, keep_previous=False)
+
+
+def policy_state(state: dict) -> dict:
+    """What :func:`export_policy` writes from a checkpoint's ``state``: its config, counters,
+    acting policy and networks (the ``*_params`` entries of ``loss``, online and target)."""
     exported = {part: state[part] for part in ("config", "counters", "policy")}
     exported["loss"] = network_weights(state["loss"])
-    return save_checkpoint(exported, out, keep_previous=False)
+    return exported
 
 
 def evaluate_checkpoint(

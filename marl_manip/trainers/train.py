@@ -34,7 +34,7 @@ from marl_manip.collectors import (
     replay_state,
 )
 from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
-from marl_manip.trainers.algorithms import build_algorithm, make_optimizer
+from marl_manip.trainers.algorithms import build_algorithm, learning_rate, make_optimizer
 from marl_manip.trainers.checkpoint import (
     CHECKPOINT_NAME,
     collection_state,
@@ -46,6 +46,7 @@ from marl_manip.trainers.checkpoint import (
     set_rng_state,
 )
 from marl_manip.trainers.config import TrainConfig
+from marl_manip.trainers.evaluate import BEST_NAME, policy_state
 from marl_manip.trainers.run_logger import RunLogger, read_csv
 from marl_manip.trainers.weights import init_weights
 
@@ -220,6 +221,8 @@ def train(cfg: TrainConfig) -> dict:
         restore_collection(collector, tracker, ckpt["collection"])
 
     saved_at = {"batches": counters["batches"] if resume else -1}  # the latest checkpoint's batch
+    # The best evaluation so far, whose policy is best.pt (as SB3's EvalCallback keeps it).
+    best = dict(ckpt["best_eval"]) if ckpt and "best_eval" in ckpt else None
 
     def checkpoint() -> None:
         state = {
@@ -232,6 +235,8 @@ def train(cfg: TrainConfig) -> dict:
             "eval_env": eval_env.get_episode_state(),
             "wall_clock_s": prior_wall + time.perf_counter() - start,
         }
+        if best is not None:
+            state["best_eval"] = dict(best)
         if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
             state["target_updater"] = {"counter": alg.target_updater.counter}
         if exact_resume:
@@ -242,6 +247,7 @@ def train(cfg: TrainConfig) -> dict:
         saved_at["batches"] = counters["batches"]
 
     def evaluate() -> dict:
+        nonlocal best
         with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
             out = episode_outcomes(eval_env, alg.policy)
         row = {
@@ -251,6 +257,17 @@ def train(cfg: TrainConfig) -> dict:
             "system_return": float(out["system_return"].mean()),
         }
         logger.log_eval(row)
+        if best is None or row["success_ratio"] > best["success_ratio"]:
+            best = dict(row)
+            weights = {
+                "config": dataclasses.asdict(cfg),
+                "counters": dict(counters),
+                "loss": alg.loss.state_dict(),
+                "policy": alg.policy.state_dict(),
+            }
+            save_checkpoint(
+                {**policy_state(weights), "eval": best}, run_dir / BEST_NAME, keep_previous=False
+            )
         return row
 
     # ---------------------------------------------------------------- the loop
@@ -315,12 +332,15 @@ def train(cfg: TrainConfig) -> dict:
                     outputs.append(loss_td.detach())
                     counters["updates"] += 1
             alg.exploration.step(batch.numel())  # anneal epsilon by frames
+            for group in optimizer.param_groups:  # and the learning rate (constant by default)
+                group["lr"] = learning_rate(cfg, counters["frames"])
             collector.update_policy_weights_()
 
             # -- logging
             fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
             metrics = {
                 "charts/epsilon": float(alg.exploration.eps),
+                "charts/learning_rate": optimizer.param_groups[0]["lr"],
                 "charts/fps": fps,
                 "charts/episodes": counters["episodes"],
                 "charts/updates": counters["updates"],
@@ -403,6 +423,9 @@ def train(cfg: TrainConfig) -> dict:
         "frames": counters["frames"],
         "updates": counters["updates"],
         "final_success": last_eval["success_ratio"],
+        "best_success": best["success_ratio"] if best else None,
+        "best_episode": best["episode"] if best else None,
+        "best_checkpoint": str(run_dir / BEST_NAME) if best else None,
         "interrupted": interrupted,
         "init_from": None if ckpt else cfg.init_from,  # whose network weights this run started from
         "video": str(video) if video else None,

@@ -28,6 +28,8 @@ from marl_manip.trainers.config import load_config
 from marl_manip.trainers.run_logger import read_csv
 from marl_manip.trainers.train import train
 
+from .test_train_e2e import _check_best
+
 PLANAR2 = [
     "env=planar2",
     "eval_every_episodes=50",
@@ -69,6 +71,7 @@ def _learns(algo: str, tmp_path) -> None:
         f"{untrained['system_return']:.1f}"
     )
     assert summary["final_success"] == final["success_ratio"]
+    _check_best(summary, evals)
 
 
 def test_da_rl_learns_planar2(tmp_path):

@@ -31,6 +31,18 @@ def _check_run(summary: dict, cfg) -> None:
     assert state["counters"]["frames"] == summary["frames"]
     assert "replay" in state
     assert json.loads(open(f"{run}/summary.json").read())["episodes"] == summary["episodes"]
+    _check_best(summary, evals)
+
+
+def _check_best(summary: dict, evals: list[dict]) -> None:
+    """best.pt is the policy of the first evaluation at the run's best success ratio."""
+    best_ratio = max(r["success_ratio"] for r in evals)
+    first_best = next(r for r in evals if r["success_ratio"] == best_ratio)
+    best = load_checkpoint(summary["best_checkpoint"])
+    assert best["eval"]["episode"] == first_best["episode"] == summary["best_episode"]
+    assert best["eval"]["success_ratio"] == best_ratio == summary["best_success"]
+    assert best["counters"]["episodes"] == first_best["episode"]
+    assert "replay" not in best and "optimizer" not in best
 
 
 @pytest.mark.parametrize("algo", ALGOS)

@@ -1,0 +1,92 @@
+"""benchmarks/stability.py: reach, hold and end per run, IQM with bootstrap intervals, the table."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import trim_mean
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _load_script():
+    path = ROOT / "benchmarks" / "stability.py"
+    spec = importlib.util.spec_from_file_location("stability_benchmark", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("stability_benchmark", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+stability = _load_script()
+
+
+@pytest.mark.parametrize("n", [4, 5, 10, 13])
+def test_iqm_is_the_quarter_trimmed_mean(n):
+    values = np.random.default_rng(n).random(n)
+    assert stability.iqm(values) == pytest.approx(trim_mean(values, 0.25), abs=1e-12)
+
+
+def test_iqm_interval_brackets_the_estimate_and_is_seeded():
+    values = [0.0, 0.6, 0.9, 0.95, 1.0, 1.0, 1.0, 1.0, 0.2, 0.97]
+    estimate, low, high = stability.iqm_ci(values)
+    assert low <= estimate <= high and low < high
+    assert stability.iqm_ci(values) == (estimate, low, high)
+    assert stability.iqm_ci([1.0] * 10) == (1.0, 1.0, 1.0)
+
+
+def _finished_run(path: Path, curve: list[tuple[int, float]]) -> Path:
+    path.mkdir(parents=True)
+    rows = "".join(f"{episode},0,{ratio},-1\n" for episode, ratio in curve)
+    (path / "eval.csv").write_text("episode,frames,success_ratio,system_return\n" + rows)
+    (path / "summary.json").write_text(json.dumps({"wall_clock_s": 12.34}))
+    return path
+
+
+def test_a_run_that_dips_after_reaching_does_not_hold(tmp_path):
+    cell = stability.Cell(("env=planar2",), 300)
+    curve = [(0, 0.0), (100, 0.95), (200, 0.5), (300, 1.0)]
+    record = stability.run_record(cell, _finished_run(tmp_path / "dips", curve))
+    assert (record["first_reach"], record["lowest_after"], record["last"]) == (100, 0.5, 1.0)
+    assert not record["holds"] and record["wall_clock_s"] == 12.3
+    steady = [(0, 0.0), (100, 0.5), (200, 0.92), (300, 0.85)]
+    record = stability.run_record(cell, _finished_run(tmp_path / "holds", steady))
+    assert (record["first_reach"], record["lowest_after"], record["holds"]) == (200, 0.85, True)
+
+
+def test_summary_counts_a_run_that_never_reaches_at_the_budget():
+    cell = stability.Cell(("env=planar2",), 300)
+    runs = [
+        {"first_reach": 100, "lowest_after": 0.9, "last": 1.0, "holds": True, "wall_clock_s": 1},
+        {"first_reach": 200, "lowest_after": 0.1, "last": 0.95, "holds": False, "wall_clock_s": 3},
+        {"first_reach": None, "lowest_after": None, "last": 0.4, "holds": False, "wall_clock_s": 2},
+        {"error": 1, "message": ["boom"]},
+    ]
+    summary = stability.summarize(cell, runs)
+    assert (summary["runs"], summary["reached"], summary["holds"], summary["end_at_reach"]) == (
+        3,
+        2,
+        1,
+        2,
+    )
+    assert summary["median_first_reach"] == 200  # 100, 200 and the budget, 300
+    assert summary["iqm_lowest_after"][0] == pytest.approx(trim_mean([0.9, 0.1, 0.0], 0.25))
+
+
+def test_quick_run_writes_the_results_file_and_its_table(tmp_path, capsys):
+    stability.main(
+        ["--quick", "--variants", "da_rl", "--runs", str(tmp_path / "runs")]
+        + ["--out-dir", str(tmp_path)]
+    )
+    payload = json.loads((tmp_path / "stability.json").read_text())
+    assert payload["name"] == "stability" and payload["cells"]["planar2_test"]["episodes"] == 8
+    (record,) = payload["results"]["planar2_test"]["da_rl"]["runs"].values()
+    assert "error" not in record, record
+    assert record["curve"][0][0] == 0 and record["curve"][-1][0] >= 8
+    table = capsys.readouterr().out
+    assert table == stability.render(payload) + "\n" and "| planar2_test | da_rl | 8 | 1 |" in table
