@@ -21,7 +21,7 @@ Two parts, both written to ``<out-dir>/scaling.json`` (default ``benchmarks/resu
   alone).
   GT-RL's representations: ``gt_rl:full`` (joint table, ``15^N`` entries per agent; refused by the
   trainer beyond ``FULL_MAX_JOINT_ACTIONS = 1024``, i.e. from 3 arms, the refusal recorded),
-  ``gt_rl:pairwise`` (``algo.joint_q=pairwise``, rank-1 pair tables: ``configs/algo/gt_rl.yaml``'s
+  ``gt_rl:pairwise`` (``algo.joint_q=pairwise``, rank-1 pair tables: ``ALGO_OPTIONS["gt_rl"]``'s
   ``pairwise_rank``) and ``gt_rl:pairwise_dense`` (the same with free ``A x A`` pair tables,
   ``algo.pairwise_rank=null``). ``da_rl:shared`` and ``gt_rl:pairwise_shared``: DA-RL and GT-RL
   pairwise with one network for all robots (``algo.share_params=true``; the default of both is

@@ -29,7 +29,6 @@ import sys
 import typing
 import warnings
 from collections.abc import Callable
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -172,29 +171,34 @@ def _config_class(name: str) -> type:
     return getattr(config, name)
 
 
-def _group_options(group: str) -> list[str]:
-    folder = resources.files("marl_manip.configs").joinpath(group)
-    return sorted(
-        p.name.removesuffix(".yaml")
-        for p in folder.iterdir()
-        if p.name.endswith(".yaml") and p.name != "base.yaml"
-    )
+def _train_help(pairs: list[str]) -> str:
+    from marl_manip.trainers.config import TrainConfig, group_options
+    from marl_manip.trainers.resume import RESUMABLE, load_train_config
 
-
-def _train_help() -> str:
-    from marl_manip.trainers.config import TrainConfig
-
-    lines = ["group options (each a YAML over the defaults below):"]
-    lines += [f"  {g}={'|'.join(_group_options(g))}" for g in GROUPS]
-    lines.append("keys (type, default in marl_manip/trainers/config.py):")
+    cfg = load_train_config(pairs)
+    lines = ["group options (each over the defaults of marl_manip/trainers/config.py):"]
+    lines += [f"  {g}={'|'.join(group_options(g))}" for g in GROUPS]
+    given = f" with {' '.join(pairs)}" if pairs else ""
+    lines.append(f"keys (type = the value this run would use{given}):")
     for f in dataclasses.fields(TrainConfig):
         if f.name in GROUPS or f.name == "replay":
-            node = _config_class(f.type)
+            node = getattr(cfg, f.name)
             for sub in dataclasses.fields(node):
-                lines.append(f"  {f.name}.{sub.name}: {sub.type} = {_default(sub)!r}")
+                value = getattr(node, sub.name)
+                lines.append(f"  {f.name}.{sub.name}: {_annotation(sub.type)} = {value!r}")
         else:
-            lines.append(f"  {f.name}: {f.type} = {_default(f)!r}")
+            lines.append(f"  {f.name}: {_annotation(f.type)} = {getattr(cfg, f.name)!r}")
+    lines.append("env.name is the env option's name (env=OPTION), not a setting of its own.")
+    lines.append(
+        "resume=true continues run_dir as saved in its config.json; of the keys above a resumed "
+        f"run may change only: {RESUMABLE}"
+    )
     return "\n".join(lines)
+
+
+def _annotation(kind: Any) -> str:
+    """A dataclass field's annotation as written (``str``, ``list[float] | None``)."""
+    return kind if isinstance(kind, str) else kind.__name__ if isinstance(kind, type) else str(kind)
 
 
 def _default(f: dataclasses.Field) -> Any:
@@ -203,9 +207,9 @@ def _default(f: dataclasses.Field) -> Any:
 
 # ------------------------------------------------------------------------------------ verbs
 def _train(pairs: list[str]) -> int:
-    from marl_manip.trainers.config import load_config
+    from marl_manip.trainers.resume import load_train_config
 
-    cfg = load_config(pairs)  # before the heavy imports: a config mistake is reported at once
+    cfg = load_train_config(pairs)  # before the heavy imports: a config mistake is reported at once
     from marl_manip.trainers.plotting import plot_runs
     from marl_manip.trainers.train import train
 
@@ -229,10 +233,18 @@ def _train(pairs: list[str]) -> int:
         + (f"\nvideo:      {summary['video']}" if summary["video"] else "")
     )
     state = "interrupted (resume with resume=true)" if summary["interrupted"] else "done"
+    rounded = (
+        f" (episodes={cfg.episodes} rounded up to whole collector batches of "
+        f"{cfg.collector.frames_per_batch} frames)"
+        if summary["episodes"] > cfg.episodes
+        else ""
+    )
+    success = summary["final_success"]
     print(
         f"{state}: {cfg.algo.name} {cfg.reward.name} seed {cfg.seed}: {summary['episodes']} "
-        f"episodes, {summary['frames']} frames, {summary['updates']} updates, greedy success "
-        f"ratio {summary['final_success']:.2f}, {summary['wall_clock_s']:.0f} s"
+        f"episodes{rounded}, {summary['frames']} frames, {summary['updates']} updates, greedy "
+        f"success ratio {'(not evaluated)' if success is None else f'{success:.2f}'}, "
+        f"{summary['wall_clock_s']:.0f} s"
     )
     return 130 if summary["interrupted"] else 0
 
@@ -261,9 +273,10 @@ def _sweep(pairs: list[str]) -> int:
 
 
 def _sweep_help() -> str:
+    from marl_manip.trainers.config import group_options
     from marl_manip.trainers.sweep import SweepConfig
 
-    lines = ["keys (type = default):", f"  config: {'|'.join(_group_options('sweep'))} = 'default'"]
+    lines = ["keys (type = default):", f"  config: {'|'.join(group_options('sweep'))} = 'default'"]
     for f in dataclasses.fields(SweepConfig):
         if dataclasses.is_dataclass(_default(f)):
             lines += [
@@ -396,7 +409,9 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see marl-manip --help)")
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(pairs: list[str] = ()) -> argparse.ArgumentParser:
+    """The command line's parser; ``pairs``: the verb's ``key=value`` arguments, for its --help
+    (``marl-manip train algo=gt_rl --help`` shows that run's values)."""
     parser = _Parser(
         prog="marl-manip",
         description=__doc__.splitlines()[0],
@@ -408,7 +423,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     verbs = {
-        "train": ("train one run (hydra overrides: algo=gt_rl reward=rs2 seed=3)", _train_help),
+        "train": (
+            "train one run (hydra overrides: algo=gt_rl reward=rs2 seed=3)",
+            lambda: _train_help(list(pairs)),
+        ),
         **{name: (verb.help, verb.keys_help) for name, verb in KEY_VERBS.items()},
         "sweep": ("algo x reward x seeds, one run directory each (resumable)", _sweep_help),
     }
@@ -460,7 +478,8 @@ def main(argv: list[str] | None = None) -> int:
         if not show_traceback:
             warnings.showwarning = _show_warning
         try:
-            args, unknown = _parser().parse_known_args(argv)
+            pairs = [a for a in argv[1:] if not a.startswith("-")]
+            args, unknown = _parser(pairs).parse_known_args(argv)
             if unknown:  # e.g. --episodes 5: flags are not our grammar
                 raise UsageError(
                     f"unknown option {unknown[0]!r}; marl-manip {args.command} takes key=value "

@@ -195,3 +195,20 @@ def test_warnings_our_own_in_one_line_library_deprecations_hidden(capsys):
     err = capsys.readouterr().err
     assert err.startswith("marl-manip: warning: checkpoint 'x' is corrupt; resuming\n")
     assert "old API" not in err and "lib.py:7: UserWarning: odd input" in err
+
+
+@pytest.mark.parametrize(
+    "pairs,shown",
+    [
+        ([], ["algo.share_params: bool = False", "algo.pairwise_rank: int | None = None"]),
+        (["algo=gt_rl"], ["algo.name: str = 'gt_rl'", "algo.pairwise_rank: int | None = 1"]),
+        (["algo=vdn", "seed=3"], ["algo.share_params: bool = True", "runs/vdn_rs1_sawyer2_kin"]),
+    ],
+)
+def test_train_help_shows_the_values_that_run_would_use(capsys, pairs, shown):
+    with pytest.raises(SystemExit):
+        main(["train", *pairs, "--help"])
+    out = capsys.readouterr().out
+    for line in shown:
+        assert line in out, (line, out)
+    assert "a resumed run may change only: episodes, logger.*, progress, torch_threads" in out

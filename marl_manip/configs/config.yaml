@@ -1,5 +1,6 @@
 # The default job (`make train`): DA-RL with RS-1 on the two-Sawyer kinematic task.
-# Every default lives in marl_manip/trainers/config.py; these files only choose and override.
+# Every default lives in marl_manip/trainers/config.py (TrainConfig() is this job); these files
+# only choose and override.
 defaults:
   - base_config
   - algo: da_rl

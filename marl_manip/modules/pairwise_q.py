@@ -18,7 +18,8 @@ the actions; those are averaged into the pair terms by the regression.
 :math:`f^{kj}(s, a, b) = \sum_{r=1}^{R} l^{kj}_r(s, a)\, m^{kj}_r(s, b)`: ``A + 2 (N-1) R A``
 outputs per agent (N = 6, A = 15, R = 1: 165) instead of ``A + (N-1) A^2``. It gives up pair
 tables of rank above ``R``; the stage game is the same polymatrix game, solved the same way.
-GT-RL's default is ``R = 1`` (``configs/algo/gt_rl.yaml``, measured in BENCHMARKS.md).
+GT-RL's default is ``R = 1`` (``ALGO_OPTIONS["gt_rl"]`` in ``marl_manip/trainers/config.py``,
+measured in BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ class PairwiseQNet(nn.Module):
     ``A + (N-1) A^2`` outputs per agent (``rank=R``: ``A + 2 (N-1) R A``, the factors of each
     pair table). ``share_params=False``: each agent has its own network,
     trunk and both heads (its utility ``u^k`` and its pair tables ``f^{kj}``), so no robot's
-    payoff shares a weight with another's; the learner's default (``configs/algo/gt_rl.yaml``),
+    payoff shares a weight with another's; the learner's default (``AlgoConfig.share_params``),
     as DA-RL's, measured in BENCHMARKS.md ("Scaling").
     ``pairwise[..., k, j, a, b]`` is :math:`f^{kj}(s, a, b)`; the diagonal blocks ``k == j`` are
     zero. The layout is the one :func:`~marl_manip.nash.solve_polymatrix` reads.

@@ -1,10 +1,12 @@
 """Structured training configs: every default lives here, registered in hydra's ConfigStore.
 
-The YAML files under ``configs/`` (shipped inside the package as ``marl_manip/configs``) only
-override these dataclasses; hydra composes them in struct mode, so an unknown key or a value of the
-wrong type is an error naming the key before anything starts, and
-:meth:`TrainConfig.__post_init__` (run by :func:`load_config`) rejects out-of-range values the
-same way.
+``TrainConfig()`` is the default job (``marl-manip train`` with no arguments). The ``algo`` group's
+options are :data:`ALGO_OPTIONS` (each algorithm's values where they differ from
+:class:`AlgoConfig`'s); the YAML files of the other groups under ``configs/`` (shipped inside the
+package as ``marl_manip/configs``) only override these dataclasses. Hydra composes them in struct
+mode, so an unknown key or a value of the wrong type is an error naming the key before anything
+starts, and :meth:`TrainConfig.__post_init__` (run by :func:`load_config`) rejects out-of-range
+values the same way.
 
 Groups: ``algo`` (``da_rl``, ``gt_rl``, ``central_dqn``, ``vdn``, ``qmix``), ``env``
 (``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``sawyer4_kinematic``,
@@ -22,13 +24,14 @@ import typing
 from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from marl_manip.checks import is_int
 from marl_manip.envs import CarryConfig
 
 __all__ = [
     "ALGOS",
+    "ALGO_OPTIONS",
     "ConfigError",
     "LOGGER_BACKENDS",
     "AlgoConfig",
@@ -39,12 +42,13 @@ __all__ = [
     "RewardConfig",
     "TrainConfig",
     "config_error",
+    "group_options",
     "load_config",
     "merge_config",
+    "override_keys",
     "register_configs",
 ]
 
-ALGOS = ("da_rl", "gt_rl", "central_dqn", "vdn", "qmix")
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
 
 
@@ -119,14 +123,20 @@ class RewardConfig:
 
 @dataclass
 class AlgoConfig:
-    """Learner and exploration. ``hidden``: MLP widths; ``utd``: gradient updates per collected
-    batch."""
+    """Learner and exploration, with DA-RL's values (the default job's); :data:`ALGO_OPTIONS` holds
+    where each other algorithm differs (:meth:`of` builds its config). ``hidden``: MLP widths;
+    ``utd``: gradient updates per collected batch."""
 
     name: str = "da_rl"
     gamma: float = 0.95
     lr: float = 1e-3
     hidden: list[int] = field(default_factory=lambda: [128, 128])
-    share_params: bool = True
+    # One network per robot (false) or one shared by all, the agent index in its input (true).
+    # Measured, not assumed (BENCHMARKS.md, "Scaling"): with one network shared by 6 Sawyers greedy
+    # success was 0.00 at 2,000 episodes (seed 0); with one network per robot it reached 0.9 by
+    # ~2,000 episodes on every seed. At 2 Sawyers it is not worse on RS-1 and helps RS-2, whose two
+    # robots have unrelated rewards (BENCHMARKS.md).
+    share_params: bool = False
     batch_size: int = 256
     utd: int = 8
     loss_function: str = "smooth_l1"
@@ -158,6 +168,35 @@ class AlgoConfig:
     polymatrix_max_iter: int = 50  # fictitious-play iterations where no pure equilibrium is found
     # QMIX
     mixing_embed_dim: int = 32
+
+    @classmethod
+    def of(cls, name: str) -> AlgoConfig:
+        """The config of the ``algo`` option ``name`` (``algo=NAME`` on the command line)."""
+        if name not in ALGO_OPTIONS:
+            raise ConfigError(f"unknown option algo={name}; expected one of {sorted(ALGO_OPTIONS)}")
+        return cls(name=name, **ALGO_OPTIONS[name])
+
+
+#: The ``algo`` group's options: each algorithm's values where they differ from
+#: :class:`AlgoConfig`'s (DA-RL's), the one home of per-algorithm settings (registered by
+#: :func:`register_configs`, so ``algo=gt_rl`` and ``AlgoConfig.of("gt_rl")`` are the same config).
+ALGO_OPTIONS: dict[str, dict] = {
+    # DA-RL: independent Q-learning, one Q-network per robot (the paper's distributed learner).
+    "da_rl": {},
+    # GT-RL: Nash-Q on a joint-action Q (algo.joint_q: full table for 2 robots, pairwise/polymatrix
+    # stage game from 3), one network per robot (each its own trunk, utility and pair heads), as
+    # DA-RL (BENCHMARKS.md, "Scaling with the number of arms"). pairwise_rank 1: each pair table
+    # f^kj(a_k, a_j) = l(a_k) m(a_j) (DCG's low-rank payoffs), a 165-wide head per robot at 6 arms
+    # instead of 1,140: every 2-6 arm run ends at 1.00 as with free tables, for a 6-arm update of
+    # 1.8-1.9x DA-RL's instead of 2.7-3.2x; it reaches 0.9 later at 3-4 arms (BENCHMARKS.md,
+    # "GT-RL pairwise" and "Scaling"); null gives free 15 x 15 pair tables.
+    "gt_rl": {"pairwise_rank": 1},
+    # The baselines: one network shared by the robots (VDN's and QMIX's per-agent Q).
+    "central_dqn": {"share_params": True},
+    "vdn": {"share_params": True},
+    "qmix": {"share_params": True},
+}
+ALGOS = tuple(ALGO_OPTIONS)
 
 
 @dataclass
@@ -210,20 +249,21 @@ class LoggerConfig:
 
 @dataclass
 class TrainConfig:
-    """One training run. Budgets are in episodes (the paper's unit)."""
+    """One training run. Budgets are in episodes (the paper's unit). ``TrainConfig()`` is the
+    default job, the config ``marl-manip train`` composes with no arguments."""
 
-    algo: AlgoConfig = MISSING
-    env: EnvConfig = MISSING
-    reward: RewardConfig = MISSING
-    collector: CollectorConfig = MISSING
-    logger: LoggerConfig = MISSING
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     seed: int = 0
     episodes: int = 3_000
     eval_every_episodes: int = 200
     eval_episodes: int = 32
     checkpoint_every_episodes: int = 500
-    run_dir: str = "runs/${algo.name}_${reward.name}_${env.name}_s${seed}"
+    run_dir: str | None = None  # None: runs/{algo.name}_{reward.name}_{env.name}_s{seed}
     resume: bool = False
     # A checkpoint whose network and target-network weights start this run (optimiser, replay,
     # exploration and counters start fresh); a resumed run's own checkpoint takes precedence.
@@ -233,6 +273,8 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        if self.run_dir is None:
+            self.run_dir = f"runs/{self.algo.name}_{self.reward.name}_{self.env.name}_s{self.seed}"
         a, e, c, r = self.algo, self.env, self.collector, self.replay
         _check(a.name in ALGOS, "algo.name", a.name, f"one of {ALGOS}")
         for key, value in {
@@ -370,7 +412,20 @@ def register_configs() -> ConfigStore:
         ("logger", LoggerConfig),
     ):
         cs.store(group=group, name="base", node=node)
+    for name in ALGO_OPTIONS:
+        cs.store(group="algo", name=name, node=AlgoConfig.of(name))
     return cs
+
+
+def group_options(group: str) -> list[str]:
+    """The options of a config group (``"algo"``: :data:`ALGO_OPTIONS`; the others: their YAML
+    files under ``marl_manip/configs/GROUP``), sorted."""
+    from importlib import resources
+
+    if group == "algo":
+        return sorted(ALGO_OPTIONS)
+    folder = resources.files("marl_manip.configs").joinpath(group)
+    return sorted(p.stem for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
 def config_error(exc: Exception) -> ConfigError:
@@ -468,12 +523,51 @@ def load_config(
     register_configs()
     GlobalHydra.instance().clear()
     try:
+        _reject_unsettable(override_keys(overrides))
         with initialize_config_module(config_module="marl_manip.configs", version_base="1.3"):
-            cfg = compose(config_name=config_name, overrides=list(overrides))
+            cfg = compose(
+                config_name=config_name, overrides=list(overrides), return_hydra_config=True
+            )
+        with open_dict(cfg):
+            cfg.env.name = cfg.hydra.runtime.choices.env  # the env option's name
+            del cfg["hydra"]
         _reject_unknown_keys(cfg, TrainConfig)
         return OmegaConf.to_object(cfg)
     except (HydraException, OmegaConfBaseException) as exc:
         raise config_error(exc) from exc
+
+
+def override_keys(overrides: list[str] | tuple[str, ...]) -> list[str]:
+    """The key (``algo.lr``) or group (``algo``) each hydra override sets, in order (``+``, ``++``
+    and ``~`` stripped).
+
+    Raises:
+        ConfigError: an override that does not parse.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except OverrideParseException as exc:
+        raise config_error(exc) from exc
+    return [o.key_or_group for o in parsed]
+
+
+def _reject_unsettable(keys: list[str]) -> None:
+    """``hydra.*``: hydra only composes the config here (its launcher, run directory and logging
+    are not used); ``env.name``: the env option's name, not a setting."""
+    for key in keys:
+        if key == "hydra" or key.startswith(("hydra.", "hydra/")):
+            raise ConfigError(
+                f"config key {key} is not a marl-manip setting (hydra only composes the config); "
+                "expected a key of marl-manip train --help, e.g. run_dir=DIR for the run directory"
+            )
+        if key == "env.name":
+            raise ConfigError(
+                "config key env.name is the env option's name (it names the run directory); "
+                f"expected env=OPTION, one of {group_options('env')}"
+            )
 
 
 def merge_config(saved: dict, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:

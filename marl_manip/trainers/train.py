@@ -46,6 +46,7 @@ from marl_manip.trainers.checkpoint import (
     set_rng_state,
 )
 from marl_manip.trainers.config import TrainConfig
+from marl_manip.trainers.resume import CONFIG_NAME, check_resume
 from marl_manip.trainers.run_logger import RunLogger, read_csv
 from marl_manip.trainers.weights import init_weights
 
@@ -140,6 +141,19 @@ def _loss_metrics(outputs: list[TensorDictBase]) -> dict[str, float]:
     return metrics
 
 
+def _progress(recent_success: deque[int], last_eval: dict | None, fps: float | None = None) -> dict:
+    """The progress bar's postfix: what has been measured so far, and nothing before it (the success
+    rate of the last 100 training episodes, the last evaluation and the episode it was at)."""
+    postfix = {}
+    if recent_success:
+        postfix["success"] = f"{np.mean(recent_success):.2f}"
+    if last_eval is not None:
+        postfix["eval"] = f"{last_eval['success_ratio']:.2f} (ep {int(last_eval['episode'])})"
+    if fps is not None:
+        postfix["fps"] = f"{fps:.0f}"
+    return postfix
+
+
 def train(cfg: TrainConfig) -> dict:
     """Run one training job; returns a summary (episodes, frames, final success ratio, paths)."""
     # ----------------------------------------------------------- set-up: seeds, run dir, threads
@@ -149,6 +163,8 @@ def train(cfg: TrainConfig) -> dict:
     # The latest checkpoint, or the previous one if the latest is corrupt (with a one-line warning).
     ckpt = load_resume_checkpoint(ckpt_path) if cfg.resume else None
     resume = ckpt is not None
+    if resume:  # the saved run, checked before anything in the run directory is written
+        check_resume(cfg, ckpt["config"])
     counters = (
         ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
     )
@@ -156,7 +172,7 @@ def train(cfg: TrainConfig) -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.glob(f".{CHECKPOINT_NAME}.*.tmp"):  # a write killed before its rename
         stale.unlink()
-    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    (run_dir / CONFIG_NAME).write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
 
     # ---------------------------------------------------------------- envs, algorithm, optimiser
     env_kwargs = cfg.carry_kwargs()
@@ -255,13 +271,9 @@ def train(cfg: TrainConfig) -> dict:
 
     # ---------------------------------------------------------------- the loop
     recent_success: deque[int] = deque(maxlen=100)
-    if resume:  # the last evaluation before the stop, if it was at the checkpoint's episode count
+    if resume:  # the last evaluation up to the checkpoint (eval.csv is cut back to it), if any
         previous = read_csv(run_dir / "eval.csv")
-        last_eval = (
-            previous[-1]
-            if previous and previous[-1]["episode"] == counters["episodes"]
-            else {"episode": -1, "success_ratio": float("nan")}
-        )
+        last_eval = previous[-1] if previous else None
     else:
         last_eval = evaluate()
     next_eval = (counters["episodes"] // cfg.eval_every_episodes + 1) * cfg.eval_every_episodes
@@ -274,6 +286,7 @@ def train(cfg: TrainConfig) -> dict:
         unit="ep",
         disable=not cfg.progress,
         dynamic_ncols=True,
+        postfix=_progress(recent_success, last_eval),
     )
     # Ctrl-C / SIGTERM ask the loop to stop at the end of the current batch (never mid-checkpoint);
     # a second Ctrl-C interrupts at once.
@@ -356,11 +369,7 @@ def train(cfg: TrainConfig) -> dict:
                     (counters["episodes"] - next_ckpt + 1) / cfg.checkpoint_every_episodes
                 )
             bar.update(min(counters["episodes"], cfg.episodes) - bar.n)
-            bar.set_postfix(
-                success=f"{np.mean(recent_success) if recent_success else 0:.2f}",
-                eval=f"{last_eval['success_ratio']:.2f}",
-                fps=f"{fps:.0f}",
-            )
+            bar.set_postfix(_progress(recent_success, last_eval, fps))
             if counters["episodes"] >= cfg.episodes or stop.requested:
                 break
         torn = False
@@ -379,7 +388,7 @@ def train(cfg: TrainConfig) -> dict:
     try:
         if not torn:  # else the last checkpoint stands
             changed = counters["batches"] != saved_at["batches"]
-            if not interrupted and last_eval.get("episode") != counters["episodes"]:
+            if not interrupted and (last_eval or {}).get("episode") != counters["episodes"]:
                 last_eval = evaluate()
                 changed = True
             if changed:  # an unchanged state is not written again over the previous checkpoint
@@ -402,7 +411,7 @@ def train(cfg: TrainConfig) -> dict:
         "episodes": counters["episodes"],
         "frames": counters["frames"],
         "updates": counters["updates"],
-        "final_success": last_eval["success_ratio"],
+        "final_success": last_eval["success_ratio"] if last_eval else None,  # None: not evaluated
         "interrupted": interrupted,
         "init_from": None if ckpt else cfg.init_from,  # whose network weights this run started from
         "video": str(video) if video else None,

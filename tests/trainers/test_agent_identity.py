@@ -60,7 +60,7 @@ PER_ROBOT = {
 
 @pytest.mark.parametrize("algo", sorted(PER_ROBOT))
 def test_default_gives_each_robot_its_own_q_network(algo):
-    """DA-RL's and GT-RL's default (``configs/algo/{da_rl,gt_rl}.yaml``: ``share_params: false``)
+    """DA-RL's and GT-RL's default (``AlgoConfig.share_params=False``, which ``ALGO_OPTIONS`` keeps)
     is the paper's distributed learner: changing robot 1's network leaves robot 0's values
     untouched."""
     torch.manual_seed(0)

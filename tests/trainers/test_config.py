@@ -6,7 +6,7 @@ import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
 from marl_manip.envs import CarryConfig
-from marl_manip.trainers.config import ALGOS, ConfigError, load_config
+from marl_manip.trainers.config import ALGOS, AlgoConfig, ConfigError, TrainConfig, load_config
 
 GROUPS = {
     "algo": ALGOS,
@@ -148,3 +148,43 @@ def test_bad_values_fail_naming_the_key(override, needle):
     with pytest.raises(ConfigError, match=needle):
         load_config([override])
     assert issubclass(ConfigError, ValueError)  # callers catching ValueError keep working
+
+
+def test_the_composed_default_job_is_the_dataclass_defaults():
+    """One home for each default: the YAML files add nothing to the dataclasses for the default
+    job, and each ``algo`` option is its row of ALGO_OPTIONS."""
+    assert load_config() == TrainConfig()
+    for name in ALGOS:
+        assert load_config([f"algo={name}"]).algo == AlgoConfig.of(name), name
+
+
+@pytest.mark.parametrize(
+    "algo,share_params,pairwise_rank",
+    [
+        ("da_rl", False, None),
+        ("gt_rl", False, 1),
+        ("central_dqn", True, None),
+        ("vdn", True, None),
+        ("qmix", True, None),
+    ],
+)
+def test_each_algo_trains_with_its_measured_settings(algo, share_params, pairwise_rank):
+    for cfg in (load_config([f"algo={algo}"]).algo, AlgoConfig.of(algo)):
+        assert (cfg.name, cfg.share_params, cfg.pairwise_rank) == (
+            algo,
+            share_params,
+            pairwise_rank,
+        )
+
+
+def test_the_env_name_is_the_env_option_and_not_a_setting():
+    assert load_config(["env=sawyer3_kinematic", "env.n_agents=3"]).env.name == "sawyer3_kinematic"
+    with pytest.raises(ConfigError, match="^config key env.name is the env option's name.*env=OPT"):
+        load_config(["env.name=foo"])
+
+
+@pytest.mark.parametrize("override", ["hydra.run.dir=x", "+hydra.job.chdir=true", "hydra/help=x"])
+def test_hydra_keys_are_refused(override):
+    key = override.lstrip("+").partition("=")[0]
+    with pytest.raises(ConfigError, match=f"^config key {key} is not a marl-manip setting"):
+        load_config([override])

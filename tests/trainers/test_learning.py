@@ -14,7 +14,7 @@ DQN (one Q over the 49 joint actions) 0.97 at 1000, QMIX 0.66 at 600 with the de
 swings between 0 and 0.97 from one evaluation to the next (0.00 at 1000), so its test uses the
 default ones; the required ratios leave room below the measured ones.
 
-DA-RL's default became one network per robot (``configs/algo/da_rl.yaml``); its test runs seed 1
+DA-RL's default became one network per robot (``AlgoConfig.share_params``); its test runs seed 1
 (untrained 0.00, final 0.94 at 400 episodes): at seed 0 the untrained per-robot networks already
 succeed in 5 of 32 episodes, so the test's precondition would not hold there (final 0.94); at
 seed 2 the final evaluation is 0.41 (0.88 one evaluation before).

@@ -31,7 +31,7 @@ def test_wheel_carries_configs_and_trains_from_elsewhere(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     assert "marl_manip/configs/config.yaml" in names
     assert (
-        "marl_manip/configs/algo/gt_rl.yaml" in names
+        "marl_manip/configs/env/sawyer2_dynamic.yaml" in names
         and "marl_manip/configs/sweep/default.yaml" in names
     )
     site = tmp_path / "site"

@@ -1,5 +1,4 @@
 defaults:
   - base
 
-name: planar2
 robot: planar3

@@ -7,7 +7,6 @@
 defaults:
   - base
 
-name: sawyer2_dynamic
 dynamics: dynamic
 observation: servo
 dt: 0.08

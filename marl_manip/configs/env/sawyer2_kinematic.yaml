@@ -1,4 +1,3 @@
+# The paper's task: two Sawyers, kinematic (EnvConfig's defaults).
 defaults:
   - base
-
-name: sawyer2_kinematic

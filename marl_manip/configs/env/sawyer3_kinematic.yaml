@@ -1,5 +1,4 @@
 defaults:
   - base
 
-name: sawyer3_kinematic
 n_agents: 3

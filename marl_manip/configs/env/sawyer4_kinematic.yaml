@@ -1,5 +1,4 @@
 defaults:
   - base
 
-name: sawyer4_kinematic
 n_agents: 4

@@ -1,5 +1,4 @@
 defaults:
   - base
 
-name: sawyer6_kinematic
 n_agents: 6

@@ -3,4 +3,3 @@ defaults:
   - base
 
 name: rs1
-kappa: 0.2

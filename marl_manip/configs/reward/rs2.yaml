@@ -3,4 +3,3 @@ defaults:
   - base
 
 name: rs2
-kappa: 0.2

@@ -1,4 +1,0 @@
-defaults:
-  - base
-
-name: central_dqn
