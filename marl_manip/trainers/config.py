@@ -73,6 +73,16 @@ def _positive(key: str, value) -> None:
     )
 
 
+def _counts(values: dict) -> None:
+    """Each ``{key: value}`` an int >= 1."""
+    for key, value in values.items():
+        _check(is_int(value) and value >= 1, key, value, "an int >= 1")
+
+
+def _one_of(key: str, value, options: tuple[str, ...]) -> None:
+    _check(value in options, key, value, f"one of {options}")
+
+
 #: :class:`~marl_manip.envs.CarryConfig` fields held by :class:`RewardConfig`, not ``EnvConfig``.
 _REWARD_FIELDS = ("reward", "kappa", "kappas")
 
@@ -102,7 +112,13 @@ def _env_config_fields() -> list[tuple]:
     return fields
 
 
-EnvConfig = dataclasses.make_dataclass("EnvConfig", _env_config_fields())
+def _check_env(self) -> None:
+    _counts({"env.num_envs": self.num_envs})  # the task's own: TrainConfig, with the reward's
+
+
+EnvConfig = dataclasses.make_dataclass(
+    "EnvConfig", _env_config_fields(), namespace={"__post_init__": _check_env}
+)
 EnvConfig.__module__ = __name__  # importable by name (pickling, hydra's ConfigStore)
 EnvConfig.__doc__ = """The task and the number of parallel instances.
 
@@ -119,6 +135,9 @@ class RewardConfig:
     name: str = CarryConfig.reward
     kappa: float = CarryConfig.kappa
     kappas: list[float] | None = CarryConfig.kappas
+
+    def __post_init__(self) -> None:
+        _positive("reward.kappa", self.kappa)
 
 
 @dataclass
@@ -169,6 +188,47 @@ class AlgoConfig:
     # QMIX
     mixing_embed_dim: int = 32
 
+    def __post_init__(self) -> None:
+        _check(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
+        for key in ("lr", "tau", "max_grad_norm"):
+            _positive(f"algo.{key}", getattr(self, key))
+        _check(0 <= self.gamma < 1, "algo.gamma", self.gamma, "a discount in [0, 1)")
+        _check(
+            0 <= self.eps_end <= self.eps_start <= 1,
+            "algo.eps_end/eps_start",
+            (self.eps_end, self.eps_start),
+            "0 <= eps_end <= eps_start <= 1",
+        )
+        _check(
+            self.target_update in ("hard", "soft"),
+            "algo.target_update",
+            self.target_update,
+            "'hard' or 'soft'",
+        )
+        _one_of("algo.value_estimator", self.value_estimator, ("td0", "td1", "td_lambda"))
+        _one_of("algo.joint_q", self.joint_q, ("auto", "full", "pairwise"))
+        _one_of("algo.loss_function", self.loss_function, ("l1", "l2", "smooth_l1"))
+        keys = ("batch_size", "utd", "target_update_interval", "eps_anneal_frames")
+        _counts({f"algo.{key}": getattr(self, key) for key in (*keys, "polymatrix_max_iter")})
+        _check(
+            is_int(self.polymatrix_random_starts) and self.polymatrix_random_starts >= 0,
+            "algo.polymatrix_random_starts",
+            self.polymatrix_random_starts,
+            "an int >= 0",
+        )
+        _check(
+            self.pairwise_rank is None or (is_int(self.pairwise_rank) and self.pairwise_rank >= 1),
+            "algo.pairwise_rank",
+            self.pairwise_rank,
+            "null (full pair tables) or an int >= 1",
+        )
+        _check(
+            all(h >= 1 for h in self.hidden) and len(self.hidden) > 0,
+            "algo.hidden",
+            self.hidden,
+            "a non-empty list of positive widths",
+        )
+
     @classmethod
     def of(cls, name: str) -> AlgoConfig:
         """The config of the ``algo`` option ``name`` (``algo=NAME`` on the command line)."""
@@ -216,6 +276,28 @@ class CollectorConfig:
     ray_num_cpus: float = 1.0
     ray_num_gpus: float = 0.0
 
+    def __post_init__(self) -> None:
+        _counts(
+            {
+                "collector.frames_per_batch": self.frames_per_batch,
+                "collector.num_workers": self.num_workers,
+            }
+        )
+        for key in ("ray_num_cpus", "ray_num_gpus"):
+            value = getattr(self, key)
+            _check(
+                math.isfinite(value) and value >= 0,
+                f"collector.{key}",
+                value,
+                "a finite number >= 0",
+            )
+        _check(
+            self.ray_address is None or self.ray_address.strip() != "",
+            "collector.ray_address",
+            self.ray_address,
+            "null (start a local Ray), 'auto' or 'host:port' of a running cluster",
+        )
+
     def ray_kwargs(self) -> dict:
         """The ``ray_init_kwargs`` and ``ray_remote_config`` arguments of ``make_collector``."""
         init = None  # make_collector's local default
@@ -234,6 +316,9 @@ class ReplayConfig:
     beta: float = 0.4
     in_checkpoint: bool = True  # save the buffer's contents with each checkpoint
 
+    def __post_init__(self) -> None:
+        _counts({"replay.capacity": self.capacity})
+
 
 @dataclass
 class LoggerConfig:
@@ -245,6 +330,16 @@ class LoggerConfig:
     wandb_mode: str = "offline"
     video: bool = True  # an evaluation video at the end of training (rendered offscreen)
     log_every_batches: int = 1
+
+    def __post_init__(self) -> None:
+        bad = [b for b in self.backends if b not in LOGGER_BACKENDS]
+        _check(not bad, "logger.backends", self.backends, f"a list drawn from {LOGGER_BACKENDS}")
+        _check(
+            self.wandb_mode in ("offline", "online", "disabled"),
+            "logger.wandb_mode",
+            self.wandb_mode,
+            "'offline', 'online' or 'disabled'",
+        )
 
 
 @dataclass
@@ -273,109 +368,26 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        """The run's own values and those across sub-configs (each sub-config checks its own)."""
         if self.run_dir is None:
             self.run_dir = f"runs/{self.algo.name}_{self.reward.name}_{self.env.name}_s{self.seed}"
-        a, e, c, r = self.algo, self.env, self.collector, self.replay
-        _check(a.name in ALGOS, "algo.name", a.name, f"one of {ALGOS}")
-        for key, value in {
-            "algo.lr": a.lr,
-            "algo.tau": a.tau,
-            "algo.max_grad_norm": a.max_grad_norm,
-            "reward.kappa": self.reward.kappa,
-        }.items():
-            _positive(key, value)
-        _check(0 <= a.gamma < 1, "algo.gamma", a.gamma, "a discount in [0, 1)")
-        _check(
-            0 <= a.eps_end <= a.eps_start <= 1,
-            "algo.eps_end/eps_start",
-            (a.eps_end, a.eps_start),
-            "0 <= eps_end <= eps_start <= 1",
+        _counts(
+            {
+                key: getattr(self, key)
+                for key in (
+                    "episodes",
+                    "eval_every_episodes",
+                    "eval_episodes",
+                    "checkpoint_every_episodes",
+                    "torch_threads",
+                )
+            }
         )
         _check(
-            a.target_update in ("hard", "soft"),
-            "algo.target_update",
-            a.target_update,
-            "'hard' or 'soft'",
-        )
-        _check(
-            a.value_estimator in ("td0", "td1", "td_lambda"),
-            "algo.value_estimator",
-            a.value_estimator,
-            "one of ('td0', 'td1', 'td_lambda')",
-        )
-        _check(
-            a.joint_q in ("auto", "full", "pairwise"),
-            "algo.joint_q",
-            a.joint_q,
-            "one of ('auto', 'full', 'pairwise')",
-        )
-        _check(
-            a.loss_function in ("l1", "l2", "smooth_l1"),
-            "algo.loss_function",
-            a.loss_function,
-            "one of ('l1', 'l2', 'smooth_l1')",
-        )
-        for key, value in {
-            "algo.batch_size": a.batch_size,
-            "algo.utd": a.utd,
-            "algo.target_update_interval": a.target_update_interval,
-            "algo.eps_anneal_frames": a.eps_anneal_frames,
-            "algo.polymatrix_max_iter": a.polymatrix_max_iter,
-            "env.num_envs": e.num_envs,
-            "collector.frames_per_batch": c.frames_per_batch,
-            "collector.num_workers": c.num_workers,
-            "replay.capacity": r.capacity,
-            "episodes": self.episodes,
-            "eval_every_episodes": self.eval_every_episodes,
-            "eval_episodes": self.eval_episodes,
-            "checkpoint_every_episodes": self.checkpoint_every_episodes,
-            "torch_threads": self.torch_threads,
-        }.items():
-            _check(is_int(value) and value >= 1, key, value, "an int >= 1")
-        _check(
-            is_int(a.polymatrix_random_starts) and a.polymatrix_random_starts >= 0,
-            "algo.polymatrix_random_starts",
-            a.polymatrix_random_starts,
-            "an int >= 0",
-        )
-        _check(
-            a.pairwise_rank is None or (is_int(a.pairwise_rank) and a.pairwise_rank >= 1),
-            "algo.pairwise_rank",
-            a.pairwise_rank,
-            "null (full pair tables) or an int >= 1",
-        )
-        _check(
-            all(h >= 1 for h in a.hidden) and len(a.hidden) > 0,
-            "algo.hidden",
-            a.hidden,
-            "a non-empty list of positive widths",
-        )
-        _check(
-            c.frames_per_batch % e.num_envs == 0,
+            self.collector.frames_per_batch % self.env.num_envs == 0,
             "collector.frames_per_batch",
-            c.frames_per_batch,
-            f"a multiple of env.num_envs={e.num_envs}",
-        )
-        for key, value in {
-            "collector.ray_num_cpus": c.ray_num_cpus,
-            "collector.ray_num_gpus": c.ray_num_gpus,
-        }.items():
-            _check(math.isfinite(value) and value >= 0, key, value, "a finite number >= 0")
-        _check(
-            c.ray_address is None or c.ray_address.strip() != "",
-            "collector.ray_address",
-            c.ray_address,
-            "null (start a local Ray), 'auto' or 'host:port' of a running cluster",
-        )
-        bad = [b for b in self.logger.backends if b not in LOGGER_BACKENDS]
-        _check(
-            not bad, "logger.backends", self.logger.backends, f"a list drawn from {LOGGER_BACKENDS}"
-        )
-        _check(
-            self.logger.wandb_mode in ("offline", "online", "disabled"),
-            "logger.wandb_mode",
-            self.logger.wandb_mode,
-            "'offline', 'online' or 'disabled'",
+            self.collector.frames_per_batch,
+            f"a multiple of env.num_envs={self.env.num_envs}",
         )
         from marl_manip.envs.carry_task import CarryConfig  # the task's own checks, now not later
 

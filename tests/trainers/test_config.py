@@ -6,7 +6,18 @@ import pytest
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
 from marl_manip.envs import CarryConfig
-from marl_manip.trainers.config import ALGOS, AlgoConfig, ConfigError, TrainConfig, load_config
+from marl_manip.trainers.config import (
+    ALGOS,
+    AlgoConfig,
+    CollectorConfig,
+    ConfigError,
+    EnvConfig,
+    LoggerConfig,
+    ReplayConfig,
+    RewardConfig,
+    TrainConfig,
+    load_config,
+)
 
 GROUPS = {
     "algo": ALGOS,
@@ -188,3 +199,22 @@ def test_hydra_keys_are_refused(override):
     key = override.lstrip("+").partition("=")[0]
     with pytest.raises(ConfigError, match=f"^config key {key} is not a marl-manip setting"):
         load_config([override])
+
+
+@pytest.mark.parametrize(
+    "make,message",
+    [
+        (lambda: AlgoConfig(lr=-1), "config value algo.lr=-1 is invalid; expected a number > 0"),
+        (lambda: AlgoConfig(name="ppo"), "config value algo.name='ppo' is invalid; expected one"),
+        (lambda: EnvConfig(num_envs=0), "config value env.num_envs=0 is invalid; expected an int"),
+        (lambda: RewardConfig(kappa=0.0), "config value reward.kappa=0.0 is invalid"),
+        (lambda: CollectorConfig(num_workers=0), "config value collector.num_workers=0 is"),
+        (lambda: ReplayConfig(capacity=0), "config value replay.capacity=0 is invalid"),
+        (lambda: LoggerConfig(wandb_mode="on"), "config value logger.wandb_mode='on' is invalid"),
+    ],
+)
+def test_each_sub_config_checks_its_own_values(make, message):
+    """In Python too, not only through load_config: a sub-config is checked when it is made."""
+    with pytest.raises(ConfigError) as err:
+        make()
+    assert str(err.value).startswith(message), str(err.value)
