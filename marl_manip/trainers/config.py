@@ -1,10 +1,12 @@
 """Structured training configs: every default lives here, registered in hydra's ConfigStore.
 
-The YAML files under ``configs/`` (shipped inside the package as ``marl_manip/configs``) only
-override these dataclasses; hydra composes them in struct mode, so an unknown key or a value of the
-wrong type is an error naming the key before anything starts, and
-:meth:`TrainConfig.__post_init__` (run by :func:`load_config`) rejects out-of-range values the
-same way.
+``TrainConfig()`` is the default job (``marl-manip train`` with no arguments). The ``algo`` group's
+options are :data:`ALGO_OPTIONS` (each algorithm's values where they differ from
+:class:`AlgoConfig`'s); the YAML files of the other groups under ``configs/`` (shipped inside the
+package as ``marl_manip/configs``) only override these dataclasses. Hydra composes them in struct
+mode, so an unknown key or a value of the wrong type is an error naming the key before anything
+starts, and :meth:`TrainConfig.__post_init__` (run by :func:`load_config`) rejects out-of-range
+values the same way.
 
 Groups: ``algo`` (``da_rl``, ``gt_rl``, ``central_dqn``, ``vdn``, ``qmix``), ``env``
 (``sawyer2_kinematic``, ``sawyer2_dynamic``, ``sawyer3_kinematic``, ``sawyer4_kinematic``,
@@ -22,13 +24,14 @@ import typing
 from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from marl_manip.checks import is_int
 from marl_manip.envs import CarryConfig
 
 __all__ = [
     "ALGOS",
+    "ALGO_OPTIONS",
     "ConfigError",
     "LOGGER_BACKENDS",
     "AlgoConfig",
@@ -39,12 +42,13 @@ __all__ = [
     "RewardConfig",
     "TrainConfig",
     "config_error",
+    "group_options",
     "load_config",
     "merge_config",
+    "override_keys",
     "register_configs",
 ]
 
-ALGOS = ("da_rl", "gt_rl", "central_dqn", "vdn", "qmix")
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
 
 
@@ -67,6 +71,16 @@ def _positive(key: str, value) -> None:
         value,
         "a number > 0",
     )
+
+
+def _counts(values: dict) -> None:
+    """Each ``{key: value}`` an int >= 1."""
+    for key, value in values.items():
+        _check(is_int(value) and value >= 1, key, value, "an int >= 1")
+
+
+def _one_of(key: str, value, options: tuple[str, ...]) -> None:
+    _check(value in options, key, value, f"one of {options}")
 
 
 #: :class:`~marl_manip.envs.CarryConfig` fields held by :class:`RewardConfig`, not ``EnvConfig``.
@@ -98,7 +112,13 @@ def _env_config_fields() -> list[tuple]:
     return fields
 
 
-EnvConfig = dataclasses.make_dataclass("EnvConfig", _env_config_fields())
+def _check_env(self) -> None:
+    _counts({"env.num_envs": self.num_envs})  # the task's own: TrainConfig, with the reward's
+
+
+EnvConfig = dataclasses.make_dataclass(
+    "EnvConfig", _env_config_fields(), namespace={"__post_init__": _check_env}
+)
 EnvConfig.__module__ = __name__  # importable by name (pickling, hydra's ConfigStore)
 EnvConfig.__doc__ = """The task and the number of parallel instances.
 
@@ -116,11 +136,15 @@ class RewardConfig:
     kappa: float = CarryConfig.kappa
     kappas: list[float] | None = CarryConfig.kappas
 
+    def __post_init__(self) -> None:
+        _positive("reward.kappa", self.kappa)
+
 
 @dataclass
 class AlgoConfig:
-    """Learner and exploration. ``hidden``: MLP widths; ``utd``: gradient updates per collected
-    batch."""
+    """Learner and exploration, with DA-RL's values (the default job's); :data:`ALGO_OPTIONS` holds
+    where each other algorithm differs (:meth:`of` builds its config). ``hidden``: MLP widths;
+    ``utd``: gradient updates per collected batch."""
 
     name: str = "da_rl"
     gamma: float = 0.95
@@ -130,7 +154,12 @@ class AlgoConfig:
     lr_end: float | None = None
     lr_anneal_frames: int | None = None
     hidden: list[int] = field(default_factory=lambda: [128, 128])
-    share_params: bool = True
+    # One network per robot (false) or one shared by all, the agent index in its input (true).
+    # Measured, not assumed (BENCHMARKS.md, "Scaling"): with one network shared by 6 Sawyers greedy
+    # success was 0.00 at 2,000 episodes (seed 0); with one network per robot it reached 0.9 by
+    # ~2,000 episodes on every seed. At 2 Sawyers it is not worse on RS-1 and helps RS-2, whose two
+    # robots have unrelated rewards (BENCHMARKS.md).
+    share_params: bool = False
     batch_size: int = 256
     utd: int = 8
     loss_function: str = "smooth_l1"
@@ -163,6 +192,90 @@ class AlgoConfig:
     # QMIX
     mixing_embed_dim: int = 32
 
+    def __post_init__(self) -> None:
+        _check(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
+        for key in ("lr", "tau", "max_grad_norm"):
+            _positive(f"algo.{key}", getattr(self, key))
+        _check(0 <= self.gamma < 1, "algo.gamma", self.gamma, "a discount in [0, 1)")
+        lr_end_ok = isinstance(self.lr_end, int | float) and not isinstance(self.lr_end, bool)
+        _check(
+            self.lr_end is None or (lr_end_ok and self.lr_end > 0),
+            "algo.lr_end",
+            self.lr_end,
+            "null (a constant learning rate) or a number > 0",
+        )
+        _check(
+            self.lr_anneal_frames is None
+            or (is_int(self.lr_anneal_frames) and self.lr_anneal_frames >= 1),
+            "algo.lr_anneal_frames",
+            self.lr_anneal_frames,
+            "null (eps_anneal_frames) or an int >= 1",
+        )
+        _check(
+            0 <= self.eps_end <= self.eps_start <= 1,
+            "algo.eps_end/eps_start",
+            (self.eps_end, self.eps_start),
+            "0 <= eps_end <= eps_start <= 1",
+        )
+        _check(
+            self.target_update in ("hard", "soft"),
+            "algo.target_update",
+            self.target_update,
+            "'hard' or 'soft'",
+        )
+        _one_of("algo.value_estimator", self.value_estimator, ("td0", "td1", "td_lambda"))
+        _one_of("algo.joint_q", self.joint_q, ("auto", "full", "pairwise"))
+        _one_of("algo.loss_function", self.loss_function, ("l1", "l2", "smooth_l1"))
+        keys = ("batch_size", "utd", "target_update_interval", "eps_anneal_frames")
+        _counts({f"algo.{key}": getattr(self, key) for key in (*keys, "polymatrix_max_iter")})
+        _check(
+            is_int(self.polymatrix_random_starts) and self.polymatrix_random_starts >= 0,
+            "algo.polymatrix_random_starts",
+            self.polymatrix_random_starts,
+            "an int >= 0",
+        )
+        _check(
+            self.pairwise_rank is None or (is_int(self.pairwise_rank) and self.pairwise_rank >= 1),
+            "algo.pairwise_rank",
+            self.pairwise_rank,
+            "null (full pair tables) or an int >= 1",
+        )
+        _check(
+            all(h >= 1 for h in self.hidden) and len(self.hidden) > 0,
+            "algo.hidden",
+            self.hidden,
+            "a non-empty list of positive widths",
+        )
+
+    @classmethod
+    def of(cls, name: str) -> AlgoConfig:
+        """The config of the ``algo`` option ``name`` (``algo=NAME`` on the command line)."""
+        if name not in ALGO_OPTIONS:
+            raise ConfigError(f"unknown option algo={name}; expected one of {sorted(ALGO_OPTIONS)}")
+        return cls(name=name, **ALGO_OPTIONS[name])
+
+
+#: The ``algo`` group's options: each algorithm's values where they differ from
+#: :class:`AlgoConfig`'s (DA-RL's), the one home of per-algorithm settings (registered by
+#: :func:`register_configs`, so ``algo=gt_rl`` and ``AlgoConfig.of("gt_rl")`` are the same config).
+ALGO_OPTIONS: dict[str, dict] = {
+    # DA-RL: independent Q-learning, one Q-network per robot (the paper's distributed learner).
+    "da_rl": {},
+    # GT-RL: Nash-Q on a joint-action Q (algo.joint_q: full table for 2 robots, pairwise/polymatrix
+    # stage game from 3), one network per robot (each its own trunk, utility and pair heads), as
+    # DA-RL (BENCHMARKS.md, "Scaling with the number of arms"). pairwise_rank 1: each pair table
+    # f^kj(a_k, a_j) = l(a_k) m(a_j) (DCG's low-rank payoffs), a 165-wide head per robot at 6 arms
+    # instead of 1,140: every 2-6 arm run ends at 1.00 as with free tables, for a 6-arm update of
+    # 1.8-1.9x DA-RL's instead of 2.7-3.2x; it reaches 0.9 later at 3-4 arms (BENCHMARKS.md,
+    # "GT-RL pairwise" and "Scaling"); null gives free 15 x 15 pair tables.
+    "gt_rl": {"pairwise_rank": 1},
+    # The baselines: one network shared by the robots (VDN's and QMIX's per-agent Q).
+    "central_dqn": {"share_params": True},
+    "vdn": {"share_params": True},
+    "qmix": {"share_params": True},
+}
+ALGOS = tuple(ALGO_OPTIONS)
+
 
 @dataclass
 class CollectorConfig:
@@ -180,6 +293,28 @@ class CollectorConfig:
     ray_address: str | None = None
     ray_num_cpus: float = 1.0
     ray_num_gpus: float = 0.0
+
+    def __post_init__(self) -> None:
+        _counts(
+            {
+                "collector.frames_per_batch": self.frames_per_batch,
+                "collector.num_workers": self.num_workers,
+            }
+        )
+        for key in ("ray_num_cpus", "ray_num_gpus"):
+            value = getattr(self, key)
+            _check(
+                math.isfinite(value) and value >= 0,
+                f"collector.{key}",
+                value,
+                "a finite number >= 0",
+            )
+        _check(
+            self.ray_address is None or self.ray_address.strip() != "",
+            "collector.ray_address",
+            self.ray_address,
+            "null (start a local Ray), 'auto' or 'host:port' of a running cluster",
+        )
 
     def ray_kwargs(self) -> dict:
         """The ``ray_init_kwargs`` and ``ray_remote_config`` arguments of ``make_collector``."""
@@ -199,6 +334,9 @@ class ReplayConfig:
     beta: float = 0.4
     in_checkpoint: bool = True  # save the buffer's contents with each checkpoint
 
+    def __post_init__(self) -> None:
+        _counts({"replay.capacity": self.capacity})
+
 
 @dataclass
 class LoggerConfig:
@@ -211,23 +349,34 @@ class LoggerConfig:
     video: bool = True  # an evaluation video at the end of training (rendered offscreen)
     log_every_batches: int = 1
 
+    def __post_init__(self) -> None:
+        bad = [b for b in self.backends if b not in LOGGER_BACKENDS]
+        _check(not bad, "logger.backends", self.backends, f"a list drawn from {LOGGER_BACKENDS}")
+        _check(
+            self.wandb_mode in ("offline", "online", "disabled"),
+            "logger.wandb_mode",
+            self.wandb_mode,
+            "'offline', 'online' or 'disabled'",
+        )
+
 
 @dataclass
 class TrainConfig:
-    """One training run. Budgets are in episodes (the paper's unit)."""
+    """One training run. Budgets are in episodes (the paper's unit). ``TrainConfig()`` is the
+    default job, the config ``marl-manip train`` composes with no arguments."""
 
-    algo: AlgoConfig = MISSING
-    env: EnvConfig = MISSING
-    reward: RewardConfig = MISSING
-    collector: CollectorConfig = MISSING
-    logger: LoggerConfig = MISSING
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     seed: int = 0
     episodes: int = 3_000
     eval_every_episodes: int = 200
     eval_episodes: int = 32
     checkpoint_every_episodes: int = 500
-    run_dir: str = "runs/${algo.name}_${reward.name}_${env.name}_s${seed}"
+    run_dir: str | None = None  # None: runs/{algo.name}_{reward.name}_{env.name}_s{seed}
     resume: bool = False
     # A checkpoint whose network and target-network weights start this run (optimiser, replay,
     # exploration and counters start fresh); a resumed run's own checkpoint takes precedence.
@@ -237,120 +386,26 @@ class TrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        a, e, c, r = self.algo, self.env, self.collector, self.replay
-        _check(a.name in ALGOS, "algo.name", a.name, f"one of {ALGOS}")
-        for key, value in {
-            "algo.lr": a.lr,
-            "algo.tau": a.tau,
-            "algo.max_grad_norm": a.max_grad_norm,
-            "reward.kappa": self.reward.kappa,
-        }.items():
-            _positive(key, value)
-        _check(0 <= a.gamma < 1, "algo.gamma", a.gamma, "a discount in [0, 1)")
-        lr_end_ok = isinstance(a.lr_end, int | float) and not isinstance(a.lr_end, bool)
-        _check(
-            a.lr_end is None or (lr_end_ok and a.lr_end > 0),
-            "algo.lr_end",
-            a.lr_end,
-            "null (a constant learning rate) or a number > 0",
+        """The run's own values and those across sub-configs (each sub-config checks its own)."""
+        if self.run_dir is None:
+            self.run_dir = f"runs/{self.algo.name}_{self.reward.name}_{self.env.name}_s{self.seed}"
+        _counts(
+            {
+                key: getattr(self, key)
+                for key in (
+                    "episodes",
+                    "eval_every_episodes",
+                    "eval_episodes",
+                    "checkpoint_every_episodes",
+                    "torch_threads",
+                )
+            }
         )
         _check(
-            a.lr_anneal_frames is None or (is_int(a.lr_anneal_frames) and a.lr_anneal_frames >= 1),
-            "algo.lr_anneal_frames",
-            a.lr_anneal_frames,
-            "null (eps_anneal_frames) or an int >= 1",
-        )
-        _check(
-            0 <= a.eps_end <= a.eps_start <= 1,
-            "algo.eps_end/eps_start",
-            (a.eps_end, a.eps_start),
-            "0 <= eps_end <= eps_start <= 1",
-        )
-        _check(
-            a.target_update in ("hard", "soft"),
-            "algo.target_update",
-            a.target_update,
-            "'hard' or 'soft'",
-        )
-        _check(
-            a.value_estimator in ("td0", "td1", "td_lambda"),
-            "algo.value_estimator",
-            a.value_estimator,
-            "one of ('td0', 'td1', 'td_lambda')",
-        )
-        _check(
-            a.joint_q in ("auto", "full", "pairwise"),
-            "algo.joint_q",
-            a.joint_q,
-            "one of ('auto', 'full', 'pairwise')",
-        )
-        _check(
-            a.loss_function in ("l1", "l2", "smooth_l1"),
-            "algo.loss_function",
-            a.loss_function,
-            "one of ('l1', 'l2', 'smooth_l1')",
-        )
-        for key, value in {
-            "algo.batch_size": a.batch_size,
-            "algo.utd": a.utd,
-            "algo.target_update_interval": a.target_update_interval,
-            "algo.eps_anneal_frames": a.eps_anneal_frames,
-            "algo.polymatrix_max_iter": a.polymatrix_max_iter,
-            "env.num_envs": e.num_envs,
-            "collector.frames_per_batch": c.frames_per_batch,
-            "collector.num_workers": c.num_workers,
-            "replay.capacity": r.capacity,
-            "episodes": self.episodes,
-            "eval_every_episodes": self.eval_every_episodes,
-            "eval_episodes": self.eval_episodes,
-            "checkpoint_every_episodes": self.checkpoint_every_episodes,
-            "torch_threads": self.torch_threads,
-        }.items():
-            _check(is_int(value) and value >= 1, key, value, "an int >= 1")
-        _check(
-            is_int(a.polymatrix_random_starts) and a.polymatrix_random_starts >= 0,
-            "algo.polymatrix_random_starts",
-            a.polymatrix_random_starts,
-            "an int >= 0",
-        )
-        _check(
-            a.pairwise_rank is None or (is_int(a.pairwise_rank) and a.pairwise_rank >= 1),
-            "algo.pairwise_rank",
-            a.pairwise_rank,
-            "null (full pair tables) or an int >= 1",
-        )
-        _check(
-            all(h >= 1 for h in a.hidden) and len(a.hidden) > 0,
-            "algo.hidden",
-            a.hidden,
-            "a non-empty list of positive widths",
-        )
-        _check(
-            c.frames_per_batch % e.num_envs == 0,
+            self.collector.frames_per_batch % self.env.num_envs == 0,
             "collector.frames_per_batch",
-            c.frames_per_batch,
-            f"a multiple of env.num_envs={e.num_envs}",
-        )
-        for key, value in {
-            "collector.ray_num_cpus": c.ray_num_cpus,
-            "collector.ray_num_gpus": c.ray_num_gpus,
-        }.items():
-            _check(math.isfinite(value) and value >= 0, key, value, "a finite number >= 0")
-        _check(
-            c.ray_address is None or c.ray_address.strip() != "",
-            "collector.ray_address",
-            c.ray_address,
-            "null (start a local Ray), 'auto' or 'host:port' of a running cluster",
-        )
-        bad = [b for b in self.logger.backends if b not in LOGGER_BACKENDS]
-        _check(
-            not bad, "logger.backends", self.logger.backends, f"a list drawn from {LOGGER_BACKENDS}"
-        )
-        _check(
-            self.logger.wandb_mode in ("offline", "online", "disabled"),
-            "logger.wandb_mode",
-            self.logger.wandb_mode,
-            "'offline', 'online' or 'disabled'",
+            self.collector.frames_per_batch,
+            f"a multiple of env.num_envs={self.env.num_envs}",
         )
         from marl_manip.envs.carry_task import CarryConfig  # the task's own checks, now not later
 
@@ -387,7 +442,20 @@ def register_configs() -> ConfigStore:
         ("logger", LoggerConfig),
     ):
         cs.store(group=group, name="base", node=node)
+    for name in ALGO_OPTIONS:
+        cs.store(group="algo", name=name, node=AlgoConfig.of(name))
     return cs
+
+
+def group_options(group: str) -> list[str]:
+    """The options of a config group (``"algo"``: :data:`ALGO_OPTIONS`; the others: their YAML
+    files under ``marl_manip/configs/GROUP``), sorted."""
+    from importlib import resources
+
+    if group == "algo":
+        return sorted(ALGO_OPTIONS)
+    folder = resources.files("marl_manip.configs").joinpath(group)
+    return sorted(p.stem for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
 def config_error(exc: Exception) -> ConfigError:
@@ -485,12 +553,51 @@ def load_config(
     register_configs()
     GlobalHydra.instance().clear()
     try:
+        _reject_unsettable(override_keys(overrides))
         with initialize_config_module(config_module="marl_manip.configs", version_base="1.3"):
-            cfg = compose(config_name=config_name, overrides=list(overrides))
+            cfg = compose(
+                config_name=config_name, overrides=list(overrides), return_hydra_config=True
+            )
+        with open_dict(cfg):
+            cfg.env.name = cfg.hydra.runtime.choices.env  # the env option's name
+            del cfg["hydra"]
         _reject_unknown_keys(cfg, TrainConfig)
         return OmegaConf.to_object(cfg)
     except (HydraException, OmegaConfBaseException) as exc:
         raise config_error(exc) from exc
+
+
+def override_keys(overrides: list[str] | tuple[str, ...]) -> list[str]:
+    """The key (``algo.lr``) or group (``algo``) each hydra override sets, in order (``+``, ``++``
+    and ``~`` stripped).
+
+    Raises:
+        ConfigError: an override that does not parse.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except OverrideParseException as exc:
+        raise config_error(exc) from exc
+    return [o.key_or_group for o in parsed]
+
+
+def _reject_unsettable(keys: list[str]) -> None:
+    """``hydra.*``: hydra only composes the config here (its launcher, run directory and logging
+    are not used); ``env.name``: the env option's name, not a setting."""
+    for key in keys:
+        if key == "hydra" or key.startswith(("hydra.", "hydra/")):
+            raise ConfigError(
+                f"config key {key} is not a marl-manip setting (hydra only composes the config); "
+                "expected a key of marl-manip train --help, e.g. run_dir=DIR for the run directory"
+            )
+        if key == "env.name":
+            raise ConfigError(
+                "config key env.name is the env option's name (it names the run directory); "
+                f"expected env=OPTION, one of {group_options('env')}"
+            )
 
 
 def merge_config(saved: dict, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
