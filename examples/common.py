@@ -27,22 +27,64 @@ OBS, ACTION = ("agents", "observation"), ("agents", "action")
 REWARD = ("next", "agents", "reward")
 ACTION_VALUE, JOINT_Q = ("agents", "action_value"), ("agents", "joint_action_value")
 ALGOS = ("da_rl", "gt_rl")
-FIGURES = Path(__file__).resolve().parents[1] / "docs" / "examples"
+# The figures' folder unless --out_dir says otherwise (the README's are in docs/examples).
+OUT_DIR = "runs/examples"
+
+#: ``--help`` text of the flags the scripts share; a script gives its own with :func:`flag`.
+HELP = {
+    "algo": "da_rl: IndependentQLoss on per-agent Q values, greedy through TorchRL's QValueModule; "
+    "gt_rl: NashQLoss on joint-action Q values, acting on the stage game's Nash equilibrium",
+    "seed": "seed of torch and of the envs (the evaluation envs take seed + 1)",
+    "frames": "total environment steps, all envs together",
+    "max_steps": "episode length",
+    "frames_per_batch": "environment steps per collector batch",
+    "updates_per_batch": "gradient steps after each batch",
+    "batch_size": "transitions per gradient step",
+    "lr": "Adam learning rate",
+    "gamma": "discount factor",
+    "tau": "soft target update rate",
+    "eps_end": "epsilon at the end of its annealing",
+    "explore_fraction": "epsilon goes 1 -> eps_end over this fraction of the frames",
+    "num_cells": "width of each hidden layer of the Q network",
+    "eval_every": "batches between greedy evaluations",
+    "eval_envs": "envs of each greedy evaluation",
+    "plot": "write the curve to OUT_DIR/<script>_<algo>.png",
+    "out_dir": "folder of the figure (created if missing; docs/examples refreshes the README's)",
+}
+CHOICES = {"algo": ALGOS}
+
+
+def flag(default, help: str):
+    """A dataclass field whose ``--help`` text is the script's own, not :data:`HELP`'s."""
+    return dataclasses.field(default=default, metadata={"help": help})
 
 
 def parse_args_into(args_type: type, description: str, argv: list[str] | None = None):
-    """One ``--<field>`` flag per field of the dataclass ``args_type`` (``--no-<field>`` for bools).
+    """One ``--<field>`` flag per field of the dataclass ``args_type`` (``--no-<field>`` for bools),
+    its default the dataclass's and shown in ``--help`` with the field's help text (its ``flag``
+    help, else :data:`HELP`); ``--algo`` takes one of :data:`ALGOS` (another value is argparse's
+    usage error, exit status 2).
 
-    Unset flags keep the dataclass defaults; ``--algo`` must be one of :data:`ALGOS`.
+    Raises:
+        TypeError: a field without a help text.
     """
-    parser = argparse.ArgumentParser(description=description)
+    parser = argparse.ArgumentParser(
+        description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    defaults = args_type()
     for field in dataclasses.fields(args_type):
+        help_text = field.metadata.get("help", HELP.get(field.name))
+        if help_text is None:
+            raise TypeError(f"{args_type.__name__}.{field.name} has no help text (flag() or HELP)")
         kind = {"int": int, "float": float, "str": str, "bool": bool}[field.type]
+        flag_kwargs = {"default": getattr(defaults, field.name), "help": help_text}
         if kind is bool:
-            parser.add_argument(f"--{field.name}", action=argparse.BooleanOptionalAction)
+            parser.add_argument(
+                f"--{field.name}", action=argparse.BooleanOptionalAction, **flag_kwargs
+            )
         else:
-            parser.add_argument(f"--{field.name}", type=kind)
-    parser.set_defaults(**dataclasses.asdict(args_type()))
+            choices = CHOICES.get(field.name)
+            parser.add_argument(f"--{field.name}", type=kind, choices=choices, **flag_kwargs)
     return args_type(**vars(parser.parse_args(argv)))
 
 
@@ -92,8 +134,8 @@ def mean_return(env: EnvBase, policy, steps: int) -> float:
     return rollout[REWARD].sum(-3).mean().item()  # [B, T, N, 1] -> sum over T
 
 
-def plot_curve(result: dict, title: str, algo: str, script: str) -> Path:
-    """Greedy and random return against frames, to ``docs/examples/<script>_<algo>.png``."""
+def plot_curve(result: dict, title: str, algo: str, script: str, out_dir: str) -> Path:
+    """Greedy and random return against frames, to ``<out_dir>/<script>_<algo>.png``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,8 +148,9 @@ def plot_curve(result: dict, title: str, algo: str, script: str) -> Path:
     ax.set(xlabel="frames", ylabel="return per agent", title=title)
     ax.legend()
     fig.tight_layout()
-    FIGURES.mkdir(parents=True, exist_ok=True)
-    path = FIGURES / f"{script}_{algo}.png"
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{script}_{algo}.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

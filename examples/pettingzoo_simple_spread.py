@@ -12,7 +12,7 @@ across agents and add the agent index themselves: MPE observations say nothing o
     python examples/pettingzoo_simple_spread.py --algo da_rl --seed 1 --frames 40000
 
 Needs ``pettingzoo`` and ``mpe2`` (the ``dev`` extra). Writes
-``docs/examples/pettingzoo_simple_spread_<algo>.png`` (greedy return against frames, beside a
+``runs/examples/pettingzoo_simple_spread_<algo>.png`` (greedy return against frames, beside a
 uniform-random policy's) and prints the final greedy and random returns.
 """
 
@@ -37,7 +37,9 @@ from torchrl.objectives import SoftUpdate, ValueEstimators
 from common import (
     ACTION,
     OBS,
+    OUT_DIR,
     check_algo,
+    flag,
     make_greedy_policy_and_loss,
     mean_return,
     parse_args_into,
@@ -47,23 +49,26 @@ from common import (
 
 @dataclasses.dataclass
 class Args:
-    algo: str = "gt_rl"  # da_rl (IndependentQLoss) | gt_rl (NashQLoss)
+    algo: str = "gt_rl"
     seed: int = 0
-    frames: int = 20_000  # total environment steps (all envs together)
-    num_envs: int = 8  # PettingZoo envs stepped one after the other in one process (SerialEnv)
-    max_steps: int = 25  # episode length
+    frames: int = 20_000
+    num_envs: int = flag(
+        8, "PettingZoo envs stepped one after the other in one process (SerialEnv)"
+    )
+    max_steps: int = 25
     frames_per_batch: int = 200
     updates_per_batch: int = 8
     batch_size: int = 128
     lr: float = 1e-3
     gamma: float = 0.9
-    tau: float = 0.05  # soft target update rate
+    tau: float = 0.05
     eps_end: float = 0.05
-    explore_fraction: float = 0.5  # epsilon goes 1 -> eps_end over this fraction of the frames
+    explore_fraction: float = 0.5
     num_cells: int = 64
-    eval_every: int = 10  # batches between greedy evaluations
+    eval_every: int = 10
     eval_envs: int = 16
-    plot: bool = True  # write the curve to docs/examples/
+    plot: bool = True
+    out_dir: str = OUT_DIR
 
 
 def make_env(args: Args, num_envs: int, seed: int) -> EnvBase:
@@ -151,6 +156,7 @@ def train(args: Args) -> dict:
             f"PettingZoo MPE simple_spread, {args.algo} (seed {args.seed})",
             args.algo,
             Path(__file__).stem,
+            args.out_dir,
         )
     return result
 

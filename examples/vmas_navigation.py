@@ -12,7 +12,7 @@ agents and, at their defaults, append the agent index themselves.
     python examples/vmas_navigation.py --algo gt_rl
     python examples/vmas_navigation.py --algo da_rl --seed 1 --frames 40000
 
-Writes ``docs/examples/vmas_navigation_<algo>.png`` (greedy return against frames, beside a
+Writes ``runs/examples/vmas_navigation_<algo>.png`` (greedy return against frames, beside a
 uniform-random policy's) and prints the final greedy and random returns.
 """
 
@@ -34,7 +34,9 @@ from torchrl.objectives import SoftUpdate, ValueEstimators
 from common import (
     ACTION,
     OBS,
+    OUT_DIR,
     check_algo,
+    flag,
     make_greedy_policy_and_loss,
     mean_return,
     parse_args_into,
@@ -44,23 +46,26 @@ from common import (
 
 @dataclasses.dataclass
 class Args:
-    algo: str = "gt_rl"  # da_rl (IndependentQLoss) | gt_rl (NashQLoss)
+    algo: str = "gt_rl"
     seed: int = 0
-    frames: int = 8_000  # total environment steps (all worlds together)
-    num_envs: int = 32  # VMAS worlds stepped as one batch
-    max_steps: int = 25  # episode length
+    frames: int = 8_000
+    num_envs: int = flag(32, "VMAS worlds stepped as one batch")
+    max_steps: int = 25
     frames_per_batch: int = 160
     updates_per_batch: int = 8
     batch_size: int = 128
     lr: float = 3e-3
-    gamma: float = 0.5  # the shaped reward is dense: a short horizon learns fastest
-    tau: float = 0.05  # soft target update rate
+    gamma: float = flag(
+        0.5, "discount factor (the shaped reward is dense: a short horizon learns fastest)"
+    )
+    tau: float = 0.05
     eps_end: float = 0.05
-    explore_fraction: float = 0.5  # epsilon goes 1 -> eps_end over this fraction of the frames
+    explore_fraction: float = 0.5
     num_cells: int = 64
-    eval_every: int = 10  # batches between greedy evaluations
+    eval_every: int = 10
     eval_envs: int = 64
-    plot: bool = True  # write the curve to docs/examples/
+    plot: bool = True
+    out_dir: str = OUT_DIR
 
 
 def make_env(args: Args, num_envs: int, seed: int) -> VmasEnv:
@@ -149,6 +154,7 @@ def train(args: Args) -> dict:
             f"VMAS navigation, {args.algo} (seed {args.seed})",
             args.algo,
             Path(__file__).stem,
+            args.out_dir,
         )
     return result
 

@@ -3,14 +3,11 @@
 Subpackages: ``envs`` (the dm_control task and its TorchRL env), ``nash`` (batched equilibrium
 solvers), ``losses`` (``IndependentQLoss``, ``NashQLoss``), ``modules`` (Q networks, equilibrium
 policies), ``collectors``, ``trainers``.
+
+Importing any of them leaves ``os.environ`` as it was: the OpenGL backend that offscreen rendering
+uses is the host's ``MUJOCO_GL`` (the ``marl-manip`` command picks ``egl`` when it is unset), and
+wandb's mode and settings go to ``wandb.init`` (``logger.wandb_mode``; a ``WANDB_MODE`` the user set
+wins).
 """
-
-import os
-
-# Headless by default: MuJoCo and dm_control pick their OpenGL backend when first imported.
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-# No network here and for most users' workers: wandb runs offline unless told otherwise.
-os.environ.setdefault("WANDB_MODE", "offline")
 
 __version__ = "0.1.0"

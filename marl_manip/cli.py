@@ -452,7 +452,19 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
         )
 
 
+def _headless_gl() -> None:
+    """Offscreen rendering without a display (``train``'s video, ``render``, ``demo``):
+    ``MUJOCO_GL=egl`` unless the host set a backend.
+
+    The command's choice, made before any verb imports mujoco and dm_control, which pick their
+    OpenGL backend then (and, without one, try a display first and warn on a headless host); the
+    library never sets it. mujoco sets ``PYOPENGL_PLATFORM`` to match when it is unset.
+    """
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
 def main(argv: list[str] | None = None) -> int:
+    _headless_gl()  # first: --help and every verb import dm_control
     argv = list(sys.argv[1:] if argv is None else argv)
     show_traceback = "--traceback" in argv or os.environ.get(TRACEBACK_ENV, "") not in ("", "0")
     argv = [a for a in argv if a != "--traceback"]

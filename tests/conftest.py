@@ -1,9 +1,13 @@
 """Shared setup for all tests.
 
-Importing :mod:`marl_manip` first sets ``MUJOCO_GL=egl`` (the package default) before any test
-module imports ``mujoco`` or ``dm_control``, so offscreen rendering picks the headless backend. It
-has to be this top-level conftest: ``torchrl.collectors`` imports ``mujoco`` (which then picks
-GLFW), and the collector tests, collected before the env tests, import it first.
+Offscreen rendering in the test process is headless: ``MUJOCO_GL=egl`` (unless the environment
+says otherwise) before any test module imports ``mujoco`` or ``dm_control``, which pick their
+OpenGL backend when first imported. It has to be this top-level conftest: ``torchrl.collectors``
+imports ``mujoco``, and the collector tests, collected before the env tests, import it first. The
+package itself never sets it (``tests/test_host_environment.py``); the ``marl-manip`` command does,
+as this file does for the tests.
 """
 
-import marl_manip  # noqa: F401  (sets MUJOCO_GL before dm_control is imported)
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco then sets PYOPENGL_PLATFORM to match

@@ -551,8 +551,8 @@ class CooperativeCarryEnv(EnvBase):
     ) -> np.ndarray:
         """RGB frame ``uint8 [height, width, 3]`` of instance ``env_index`` from the named camera.
 
-        Headless: set ``MUJOCO_GL=egl`` (the package's default) or ``osmesa`` before importing
-        mujoco.
+        Headless: set ``MUJOCO_GL=egl`` or ``osmesa`` before mujoco is imported (the
+        ``marl-manip`` command sets ``egl`` when it is unset; the package itself never does).
         """
         if not 0 <= env_index < self.batch_size[0]:
             raise ValueError(f"env_index must be in [0, {self.batch_size[0]}), got {env_index}")
@@ -575,10 +575,9 @@ class CooperativeCarryEnv(EnvBase):
             except mujoco.FatalError as err:
                 raise RuntimeError(
                     f"offscreen rendering failed ({err}); "
-                    f"MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}. "
-                    "Set MUJOCO_GL=egl (or osmesa) before mujoco is first imported "
-                    "(marl_manip sets egl "
-                    "when it is imported first; import it before torchrl or dm_control)."
+                    f"MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}. Set MUJOCO_GL=egl (or osmesa) "
+                    "in the environment before mujoco is first imported (the marl-manip command "
+                    "sets egl when it is unset; a library user sets it)."
                 ) from err
         if self.physics is None:
             self.task.object_pose(

@@ -1,8 +1,9 @@
 """Record rollouts of a :class:`~marl_manip.envs.CooperativeCarryEnv` as mp4 or gif.
 
 Headless rendering needs an offscreen OpenGL backend chosen before mujoco is imported:
-``MUJOCO_GL=egl`` (the package's default; Mesa on CPU, the GPU driver where there is one) or
-``MUJOCO_GL=osmesa`` (``apt-get install libosmesa6``).
+``MUJOCO_GL=egl`` (Mesa on CPU, the GPU driver where there is one) or ``MUJOCO_GL=osmesa``
+(``apt-get install libosmesa6``). The ``marl-manip`` command sets ``egl`` when it is unset; the
+package leaves the variable to its user.
 """
 
 from __future__ import annotations

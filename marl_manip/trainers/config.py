@@ -46,6 +46,9 @@ __all__ = [
 
 ALGOS = ("da_rl", "gt_rl", "central_dqn", "vdn", "qmix")
 LOGGER_BACKENDS = ("wandb", "csv", "tensorboard")
+#: ``wandb.init`` arguments that ``logger.wandb_kwargs`` may not give: those with a key of their
+#: own (``logger.project``, ``logger.wandb_*``) and those of the run (its id, resume, directory).
+WANDB_INIT_MANAGED = ("project", "entity", "group", "tags", "mode", "id", "resume", "dir")
 
 
 class ConfigError(ValueError):
@@ -198,12 +201,21 @@ class ReplayConfig:
 
 @dataclass
 class LoggerConfig:
-    """``backends`` from :data:`LOGGER_BACKENDS`; wandb runs with ``wandb_mode`` (default
-    offline)."""
+    """``backends`` from :data:`LOGGER_BACKENDS`; wandb runs with ``wandb_mode`` (default offline;
+    a ``WANDB_MODE`` set in the environment wins), named ``{algo}_{reward}_{env}_s{seed}_{id}``,
+    in ``wandb_group`` (``None``: the env's name; a sweep's runs: the sweep's name), job type the
+    algo, tagged ``algo=``, ``reward=``, ``env=``, ``n_agents=``, ``dynamics=`` and
+    ``wandb_tags`` (see :class:`~marl_manip.trainers.run_logger.RunLogger`)."""
 
     backends: list[str] = field(default_factory=lambda: ["wandb", "csv"])
     project: str = "marl-manip"
     wandb_mode: str = "offline"
+    wandb_group: str | None = None
+    wandb_tags: list[str] = field(default_factory=list)  # beside the five the run sets
+    wandb_entity: str | None = None  # None: wandb's default entity
+    # More wandb.init arguments (notes, name, job_type, settings, ...); not the ones set above
+    # or the run's own (WANDB_INIT_MANAGED)
+    wandb_kwargs: dict[str, typing.Any] = field(default_factory=dict)
     video: bool = True  # an evaluation video at the end of training (rendered offscreen)
     log_every_batches: int = 1
 
@@ -334,6 +346,20 @@ class TrainConfig:
             "logger.wandb_mode",
             self.logger.wandb_mode,
             "'offline', 'online' or 'disabled'",
+        )
+        managed = sorted(k for k in self.logger.wandb_kwargs if k in WANDB_INIT_MANAGED)
+        _check(
+            not managed,
+            "logger.wandb_kwargs",
+            self.logger.wandb_kwargs,
+            f"no key of {WANDB_INIT_MANAGED} (the run sets them; logger.project, "
+            "logger.wandb_entity, logger.wandb_group, logger.wandb_tags, logger.wandb_mode)",
+        )
+        _check(
+            all(0 < len(tag) <= 64 for tag in self.logger.wandb_tags),
+            "logger.wandb_tags",
+            self.logger.wandb_tags,
+            "tags of 1 to 64 characters (wandb's limit)",
         )
         from marl_manip.envs.carry_task import CarryConfig  # the task's own checks, now not later
 

@@ -2,7 +2,8 @@
 
 A sweep config (``marl_manip/configs/sweep/NAME.yaml``, schema :class:`SweepConfig`) lists the grid.
 Each run is ``marl-manip train ... resume=true`` in its own process, so re-running a sweep resumes
-unfinished runs from their checkpoints and skips finished ones (those with ``summary.json``).
+unfinished runs from their checkpoints and skips finished ones (those with ``summary.json``). Every
+run of a sweep is in the wandb group ``name`` (default: the sweep config's name).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class ExtraRuns:
 
 @dataclass
 class SweepConfig:
+    name: str = "default"  # the runs' wandb group (load_sweep: the config's name)
     algos: list[str] = field(default_factory=lambda: ["da_rl", "gt_rl"])
     rewards: list[str] = field(default_factory=lambda: ["rs1", "rs2"])
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
@@ -50,6 +52,7 @@ class SweepRun:
     reward: str
     seed: int
     run_dir: Path
+    group: str  # the sweep's name
 
     def train_overrides(self, overrides: list[str]) -> list[str]:
         """The ``marl-manip train`` arguments of this run, the sweep's ``overrides`` last."""
@@ -58,6 +61,7 @@ class SweepRun:
             f"reward={self.reward}",
             f"seed={self.seed}",
             f"run_dir={self.run_dir}",
+            f"logger.wandb_group={self.group}",
             "resume=true",
             "progress=false",
             *overrides,
@@ -91,6 +95,7 @@ def load_sweep(
     try:
         cfg = OmegaConf.merge(
             OmegaConf.structured(SweepConfig),
+            {"name": config_name},
             OmegaConf.load(str(path)),
             OmegaConf.from_dotlist(list(overrides)),
         )
@@ -105,7 +110,11 @@ def sweep_runs(cfg: SweepConfig) -> list[SweepRun]:
     root = Path(cfg.runs_dir)
     combos = [(a, r) for a in cfg.algos for r in cfg.rewards]
     combos += [(a, r) for a in cfg.extra.algos for r in cfg.extra.rewards if (a, r) not in combos]
-    return [SweepRun(a, r, s, root / f"{a}_{r}" / f"s{s}") for s in cfg.seeds for a, r in combos]
+    return [
+        SweepRun(a, r, s, root / f"{a}_{r}" / f"s{s}", cfg.name)
+        for s in cfg.seeds
+        for a, r in combos
+    ]
 
 
 def check_sweep(cfg: SweepConfig) -> None:

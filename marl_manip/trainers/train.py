@@ -202,7 +202,11 @@ def train(cfg: TrainConfig) -> dict:
     elif cfg.init_from:  # network + target weights only; optimiser, replay, counters start fresh
         init_weights(alg.loss, load_checkpoint(cfg.init_from), cfg, origin=cfg.init_from)
     logger = RunLogger(
-        cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None
+        cfg,
+        run_dir,
+        proto_env.n_agents,
+        resume_episode=counters["episodes"] if resume else None,
+        wandb_run_id=ckpt.get("wandb_run_id") if ckpt else None,  # the same wandb run continues
     )
     collector = make_collector(
         cfg.collector.kind,
@@ -231,6 +235,7 @@ def train(cfg: TrainConfig) -> dict:
             "optimizer": optimizer.state_dict(),
             "eval_env": eval_env.get_episode_state(),
             "wall_clock_s": prior_wall + time.perf_counter() - start,
+            "wandb_run_id": logger.wandb_run_id,
         }
         if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
             state["target_updater"] = {"counter": alg.target_updater.counter}

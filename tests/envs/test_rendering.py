@@ -1,5 +1,5 @@
-"""Offscreen frames of CooperativeCarryEnv (MUJOCO_GL=egl, the package default) and the video
-writer."""
+"""Offscreen frames of CooperativeCarryEnv (MUJOCO_GL=egl, set by the tests' conftest) and the
+video writer."""
 
 from __future__ import annotations
 

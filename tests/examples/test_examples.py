@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+DOCS_FIGURES = EXAMPLES.parent / "docs" / "examples"
 SCRIPTS = ("vmas_navigation", "pettingzoo_simple_spread", "carry")
 ALGOS = ("da_rl", "gt_rl")
 # Required gain (greedy return per agent minus the uniform-random policy's) after each script's
@@ -38,7 +40,11 @@ def _load(name: str):
 
 @pytest.mark.parametrize("algo", ALGOS)
 @pytest.mark.parametrize("name", SCRIPTS)
-def test_example_runs_one_small_batch(name, algo):
+def test_example_runs_one_small_batch(name, algo, tmp_path, monkeypatch):
+    """... and writes its figure under ``runs/`` in the current directory, not into the
+    repository's ``docs/examples/`` (the README's images)."""
+    readme_figures = {p: p.stat().st_mtime_ns for p in DOCS_FIGURES.glob("*.png")}
+    monkeypatch.chdir(tmp_path)
     script = _load(name)
     args = script.parse_args(
         [
@@ -50,13 +56,14 @@ def test_example_runs_one_small_batch(name, algo):
             "--batch_size=16",
             "--eval_every=1",
             "--eval_envs=2",
-            "--no-plot",
         ]
     )
     result = script.train(args)
     assert [frames for frames, _ in result["curve"]] == [0, 20, 40], result["curve"]
     values = [r for _, r in result["curve"]] + [result["random_return"]]
     assert all(math.isfinite(v) for v in values), f"{name} {algo}: non-finite return {values}"
+    assert (tmp_path / "runs" / "examples" / f"{name}_{algo}.png").stat().st_size > 0
+    assert {p: p.stat().st_mtime_ns for p in DOCS_FIGURES.glob("*.png")} == readme_figures
 
 
 def test_example_arguments_parse_into_args():
@@ -64,7 +71,41 @@ def test_example_arguments_parse_into_args():
     args = script.parse_args(["--algo=da_rl", "--lr=0.01", "--no-plot", "--seed=3"])
     assert dataclasses.replace(script.Args(), algo="da_rl", lr=0.01, plot=False, seed=3) == args
     with pytest.raises(ValueError, match="--algo must be 'da_rl' or 'gt_rl', got 'dqn'"):
-        script.train(script.parse_args(["--algo=dqn", "--no-plot"]))
+        script.train(dataclasses.replace(script.Args(), algo="dqn", plot=False))
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_every_flag_has_help_and_shows_its_default(name, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")  # no wrapped help texts
+    script = _load(name)
+    with pytest.raises(SystemExit) as exit_info:
+        script.parse_args(["--help"])
+    assert exit_info.value.code == 0
+    options = capsys.readouterr().out.split("options:")[1]
+    # One entry per flag: "--name METAVAR  help (default: value)", help maybe on the next line.
+    entries = [" ".join(entry.split()) for entry in re.split(r"\n  (?=-)", options)]
+    for field in dataclasses.fields(script.Args):
+        default = getattr(script.Args(), field.name)
+        if field.type == "bool":
+            invocation = f"--{field.name}, --no-{field.name}"
+        elif field.name == "algo":
+            invocation = "--algo {da_rl,gt_rl}"
+        else:
+            invocation = f"--{field.name} {field.name.upper()}"
+        (entry,) = [e for e in entries if e.startswith(invocation + " ")]
+        described = entry.removeprefix(invocation).split("(default:")[0]
+        assert entry.endswith(f"(default: {default})") and len(described.split()) >= 2, entry
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_an_unknown_algo_is_a_usage_error(name, capsys):
+    script = _load(name)
+    with pytest.raises(SystemExit) as exit_info:
+        script.parse_args(["--algo", "gtrl"])
+    assert exit_info.value.code == 2
+    assert "argument --algo: invalid choice: 'gtrl' (choose from 'da_rl', 'gt_rl')" in (
+        capsys.readouterr().err
+    )
 
 
 def test_example_runs_as_a_script_from_any_directory(tmp_path):
@@ -77,7 +118,7 @@ def test_example_runs_as_a_script_from_any_directory(tmp_path):
         timeout=120,
     )
     assert run.returncode == 0, run.stderr
-    assert "--algo ALGO" in run.stdout and "--no-plot" in run.stdout, run.stdout
+    assert "--algo {da_rl,gt_rl}" in run.stdout and "--no-plot" in run.stdout, run.stdout
 
 
 def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apart():
@@ -101,9 +142,9 @@ def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apa
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ALGOS)
 @pytest.mark.parametrize("name", sorted(MARGINS))
-def test_example_beats_a_random_policy(name, algo):
+def test_example_beats_a_random_policy(name, algo, tmp_path):
     script = _load(name)
-    result = script.train(script.parse_args([f"--algo={algo}"]))  # writes docs/examples/*.png
+    result = script.train(script.parse_args([f"--algo={algo}", f"--out_dir={tmp_path}"]))
     gain = result["greedy_return"] - result["random_return"]
     assert gain > MARGINS[name], (
         f"{name} {algo}: greedy return {result['greedy_return']:.3f} beats the random policy's "
