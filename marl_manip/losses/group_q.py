@@ -3,8 +3,10 @@
 Both wrap the Q network with a value stage (the greedy or the Nash state value) so that TorchRL's
 value estimators (TD(0), TD(1), TD(lambda)) can bootstrap through it, keep target parameters via
 ``convert_to_functional``, declare the same data keys, and turn a prediction and a target
-``[*B, n_agents, 1]`` into the same loss terms. :class:`GroupQLoss` holds all of that; a subclass
-holds its ``_AcceptedKeys``, its value stage and its ``forward``.
+``[*B, n_agents, 1]`` into the same loss terms. No forward swaps parameters: the online network
+holds its parameters, a copy of it holds the target ones (:meth:`GroupQLoss._q_network`), and the
+next-state value is computed here and handed to the estimator. :class:`GroupQLoss` holds all of
+that; a subclass holds its ``_AcceptedKeys``, its value stage and its ``forward``.
 
 A subclass:
 
@@ -13,8 +15,10 @@ A subclass:
 2. calls ``super().__init__(loss_function=..., reduction=..., delay_value=...,
    use_prioritized_weights=...)``, then :meth:`GroupQLoss._require_target` for a double-estimator
    option, then :meth:`GroupQLoss._set_value_network` with its Q network and value stage;
-3. gives the hooks of :meth:`GroupQLoss.forward`: ``_predicted_q`` (runs the Q network with
-   :meth:`GroupQLoss._network_output`, checks its output and the action with
+3. gives the hooks of :meth:`GroupQLoss.forward`: ``_expected_output`` (what its network writes at
+   a key, for error messages), ``_predicted_q`` (runs the Q network with
+   :meth:`GroupQLoss._network_output`, or the network's own ``joint_payoff`` found by
+   :meth:`GroupQLoss._joint_payoff_network`, checks its output and the action with
    :meth:`GroupQLoss._taken_action`, returns the Q of the action taken), ``_double_estimator``
    (whether the double-estimator option is on) and ``_double_next_value`` (the next-state value
    of that option).
@@ -23,6 +27,7 @@ A subclass:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from copy import deepcopy
 from dataclasses import dataclass
 
 import torch
@@ -37,6 +42,8 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import ValueEstimatorBase
+
+from marl_manip.modules.agent_mlp import refuse_legacy_state_dict
 
 __all__ = ["GroupQLoss"]
 
@@ -150,6 +157,43 @@ class GroupQLoss(LossModule):
             "value_network",
             create_target_params=self.delay_value,
         )
+        self._unbind_target()
+
+    # ------------------------------------------------------------- networks
+    def _q_network(self, *, target: bool) -> TensorDictModuleBase:
+        """The Q network on the online parameters, or (``target=True``, with ``delay_value``) a
+        copy of it on the target parameters.
+
+        Nothing is swapped per call: the online network holds the parameters of
+        ``value_network_params`` itself (TorchRL shares them), and the copy holds the tensors of
+        ``target_value_network_params``, which TorchRL's updaters (:class:`SoftUpdate`,
+        :class:`HardUpdate`) change in place. The copy is made on first use and again after
+        :meth:`load_state_dict` or a device/dtype move (``_apply``), which may replace them.
+        """
+        online = self.value_network.module[0]
+        if not (target and self.delay_value):
+            return online
+        copy = self.__dict__.get("_target_q_network")
+        if copy is None:
+            copy = deepcopy(online)
+            # not a registered submodule: its tensors are target_value_network_params'
+            self.target_value_network_params["module", "0"].to_module(copy)
+            self.__dict__["_target_q_network"] = copy
+        return copy
+
+    def _unbind_target(self) -> None:
+        self.__dict__.pop("_target_q_network", None)
+
+    def _apply(self, fn, *args, **kwargs):
+        self._unbind_target()
+        return super()._apply(fn, *args, **kwargs)
+
+    def load_state_dict(self, state_dict, *args, **kwargs):
+        """:meth:`torch.nn.Module.load_state_dict`; refuses a ``state_dict`` whose AgentMLP
+        parameters have the ``MultiAgentMLP`` layout, naming the converter."""
+        refuse_legacy_state_dict(state_dict)
+        self._unbind_target()
+        return super().load_state_dict(state_dict, *args, **kwargs)
 
     # ----------------------------------------------------------------- keys
     def _forward_value_estimator_keys(self, **kwargs) -> None:
@@ -227,23 +271,33 @@ class GroupQLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Computes the per-agent TD loss on ``tensordict`` (see the subclass's docstring).
 
-        The prediction is :meth:`_predicted_q`; the target is the value estimator's, bootstrapping
-        on the value stage, or on :meth:`_double_next_value` when :attr:`_double_estimator` is on.
+        The prediction is :meth:`_predicted_q`; the target is :meth:`_value_target`.
         """
         td = tensordict.clone(False)
         reward = td.get(("next", self.tensor_keys.reward))
         group_shape = reward.shape[:-1]  # [*B, n_agents]
         self._prepare_group_flags(td, reward)
         pred = self._predicted_q(td, tensordict.get(self.tensor_keys.action), group_shape)
-        next_value = None
-        if self._double_estimator:
-            next_td = td.get("next").clone(False)
-            with torch.no_grad():
+        return self._td_output(tensordict, pred, self._value_target(td, group_shape))
+
+    def _value_target(self, td: TensorDictBase, group_shape: torch.Size) -> torch.Tensor:
+        """The value estimator's target ``[*B, n_agents, 1]`` on the next-state value, computed
+        here without grad and handed to the estimator: the value stage on the target Q, or
+        :meth:`_double_next_value` when :attr:`_double_estimator` is on.
+
+        ``td`` is the shallow copy with the group flags.
+        """
+        next_td = td.get("next").clone(False)
+        with torch.no_grad():
+            if self._double_estimator:
                 next_value = self._double_next_value(next_td, group_shape)
-        target = self.value_estimator.value_estimate(
-            td, target_params=self.target_value_network_params, next_value=next_value
-        )
-        return self._td_output(tensordict, pred, target)
+            else:  # what the estimator computes with the target parameters, without a swap
+                network, stage = self._q_network(target=True), self.value_network.module[1]
+                written = network(next_td)
+                for key in stage.in_keys:
+                    self._written_output(network, written, key)
+                next_value = stage(written).get(self.tensor_keys.value)
+        return self.value_estimator.value_estimate(td, next_value=next_value)
 
     def _predicted_q(
         self, td: TensorDictBase, action: torch.Tensor, group_shape: torch.Size
@@ -268,12 +322,56 @@ class GroupQLoss(LossModule):
 
     # ---------------------------------------------------------------- inputs
     def _network_output(
-        self, tensordict: TensorDictBase, params: TensorDictBase, key: NestedKey
+        self, tensordict: TensorDictBase, key: NestedKey, *, target: bool = False
     ) -> torch.Tensor:
-        """Run the Q network (not the value stage) with ``params``; return its output at ``key``."""
-        with params.to_module(self.value_network, preserve_module_state=False):
-            self.value_network.module[0](tensordict)
-        return tensordict.get(key)
+        """Run the Q network (not the value stage), online or ``target``; return its output at
+        ``key``.
+
+        Raises:
+            KeyError: the network did not write ``key`` (the message names the key, what the loss
+                expects there and the entries the network wrote).
+        """
+        network = self._q_network(target=target)
+        return self._written_output(network, network(tensordict), key)
+
+    def _written_output(
+        self, network: TensorDictModuleBase, written: TensorDictBase, key: NestedKey
+    ) -> torch.Tensor:
+        """``written[key]``, what ``network`` wrote; a KeyError as in :meth:`_network_output`."""
+        output = written.get(key, default=None)
+        if output is None:
+            wrote = [k for k in network.out_keys if written.get(k, default=None) is not None]
+            raise KeyError(
+                f"{type(self).__name__} reads {self._expected_output(key)} at {key!r}, but its "
+                f"value network wrote {wrote} (its out_keys {network.out_keys}) and {key!r} is "
+                "not among them; give the network that out_key or point the loss at the "
+                "network's output with loss.set_keys(...)."
+            )
+        return output
+
+    def _joint_payoff_network(self, group_shape: torch.Size) -> torch.nn.Module | None:
+        """The online Q network's module when it computes ``Q^k`` at a joint action itself
+        (``joint_payoff(observation, action) -> [*B, N]``, as :class:`JointActionQNet` and
+        :class:`PairwiseQNet` do: only the selected outputs) and reads one observation key;
+        otherwise ``None``.
+
+        Raises:
+            ValueError: the network's ``n_agents`` differs from the reward group's.
+        """
+        module = self._q_network(target=False)
+        net = getattr(module, "module", None)
+        if not (callable(getattr(net, "joint_payoff", None)) and len(module.in_keys) == 1):
+            return None
+        if net.n_agents != group_shape[-1]:
+            raise ValueError(
+                f"the value network has n_agents={net.n_agents}; the reward's group has "
+                f"{group_shape[-1]} agents ([*B, n_agents, 1] = {(*group_shape, 1)})"
+            )
+        return net
+
+    def _expected_output(self, key: NestedKey) -> str:
+        """What the loss expects at its network output ``key`` (for error messages)."""
+        raise NotImplementedError
 
     def _prepare_group_flags(self, td: TensorDictBase, reward: torch.Tensor) -> None:
         """Expands done/terminated (and ``steps_to_next_obs`` when present) to ``reward``'s shape.

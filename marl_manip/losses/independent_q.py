@@ -147,11 +147,14 @@ class IndependentQLoss(GroupQLoss):
         self._set_value_network(value_network, GreedyStateValue(self.tensor_keys))
 
     # -------------------------------------------------------------- forward
-    def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
-        return self._network_output(tensordict, params, self.tensor_keys.action_value)
+    def _q_values(self, tensordict: TensorDictBase, *, target: bool = False) -> torch.Tensor:
+        return self._network_output(tensordict, self.tensor_keys.action_value, target=target)
+
+    def _expected_output(self, key) -> str:
+        return "per-agent Q values [*B, n_agents, A]"
 
     def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
-        q = self._q_values(td, self.value_network_params)  # [*B, n_agents, A]
+        q = self._q_values(td)  # [*B, n_agents, A]
         self._check_shape(
             f"Q values {self.tensor_keys.action_value!r}",
             q,
@@ -166,6 +169,6 @@ class IndependentQLoss(GroupQLoss):
         return self.double_dqn
 
     def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
-        next_a = self._q_values(next_td, self.value_network_params.data).argmax(-1)
-        next_q = self._q_values(next_td, self.target_value_network_params)
+        next_a = self._q_values(next_td).argmax(-1)
+        next_q = self._q_values(next_td, target=True)
         return next_q.gather(-1, next_a.unsqueeze(-1))

@@ -173,8 +173,11 @@ class NashQLoss(NashTargetLoss):
         self.max_joint_actions = max_joint_actions
 
     # -------------------------------------------------------------- forward
-    def _joint_q(self, tensordict: TensorDictBase, params: TensorDictBase) -> torch.Tensor:
-        return self._network_output(tensordict, params, self.tensor_keys.joint_action_value)
+    def _joint_q(self, tensordict: TensorDictBase, *, target: bool = False) -> torch.Tensor:
+        return self._network_output(tensordict, self.tensor_keys.joint_action_value, target=target)
+
+    def _expected_output(self, key) -> str:
+        return "joint-action Q values [*B, n_agents, A_1, ..., A_N] (one table per agent)"
 
     def _check_joint_q(self, q: torch.Tensor, group_shape: torch.Size) -> None:
         n_lead = len(group_shape)  # [*B, n_agents]
@@ -189,7 +192,15 @@ class NashQLoss(NashTargetLoss):
         joint_action_count(q.shape[n_lead:], self.max_joint_actions)
 
     def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
-        q = self._joint_q(td, self.value_network_params)  # [*B, N, A_1..A_N]
+        net = self._joint_payoff_network(group_shape)
+        if net is not None:
+            # The network computes Q at the taken joint action itself (JointActionQNet: one
+            # output per agent instead of its whole table), with the values and gradients of
+            # the path below.
+            action = self._taken_action(action, group_shape, net.n_actions)
+            observation = td.get(self._q_network(target=False).in_keys[0])
+            return net.joint_payoff(observation, action).unsqueeze(-1)  # [*B, N, 1]
+        q = self._joint_q(td)  # [*B, N, A_1..A_N]
         self._check_joint_q(q, group_shape)
         n_actions = q.shape[len(group_shape) :]
         action = self._taken_action(action, group_shape, n_actions)
@@ -203,9 +214,9 @@ class NashQLoss(NashTargetLoss):
         return flat_q.gather(-1, index)  # [*B, N, 1]
 
     def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
-        online_q = self._joint_q(next_td, self.value_network_params.data)
+        online_q = self._joint_q(next_td)
         strategies, _ = self.nash_stage.solve(online_q, group_shape[-1])
-        target_q = self._joint_q(next_td, self.target_value_network_params)
+        target_q = self._joint_q(next_td, target=True)
         return expected_payoffs(target_q, strategies).unsqueeze(-1)
 
 

@@ -160,11 +160,17 @@ class PairwiseNashQLoss(NashTargetLoss):
 
     # -------------------------------------------------------------- forward
     def _payoffs(
-        self, tensordict: TensorDictBase, params: TensorDictBase
+        self, tensordict: TensorDictBase, *, target: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(utility [*B, N, A], pairwise [*B, N, N, A, A])`` of the network with ``params``."""
-        utility = self._network_output(tensordict, params, self.tensor_keys.utility)
-        return utility, tensordict.get(self.tensor_keys.pairwise)
+        """``(utility [*B, N, A], pairwise [*B, N, N, A, A])`` of the online or target network."""
+        utility = self._network_output(tensordict, self.tensor_keys.utility, target=target)
+        network = self._q_network(target=target)
+        return utility, self._written_output(network, tensordict, self.tensor_keys.pairwise)
+
+    def _expected_output(self, key) -> str:
+        if key == self.tensor_keys.pairwise:
+            return "pairwise payoff tables [*B, n_agents, n_agents, A, A]"
+        return "per-agent utilities [*B, n_agents, A]"
 
     def _check_payoffs(self, utility, pairwise, group_shape) -> None:
         n = group_shape[-1]
@@ -183,30 +189,21 @@ class PairwiseNashQLoss(NashTargetLoss):
         )
 
     def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
-        module = self.value_network.module[0]
-        net = getattr(module, "module", None)
-        if callable(getattr(net, "joint_payoff", None)) and len(module.in_keys) == 1:
+        net = self._joint_payoff_network(group_shape)
+        if net is not None:
             # The network computes Q at the taken joint action itself (PairwiseQNet: only the
             # selected outputs), with the values and gradients of the path below.
-            if net.n_agents != group_shape[-1]:
-                raise ValueError(
-                    f"the value network has n_agents={net.n_agents}; the reward's group has "
-                    f"{group_shape[-1]} agents ([*B, n_agents, 1] = {(*group_shape, 1)})"
-                )
             action = self._taken_action(action, group_shape, (net.n_actions,) * net.n_agents)
-            observation = td.get(module.in_keys[0])
-            with self.value_network_params.to_module(
-                self.value_network, preserve_module_state=False
-            ):
-                return net.joint_payoff(observation, action).unsqueeze(-1)  # [*B, N, 1]
-        utility, pairwise = self._payoffs(td, self.value_network_params)
+            observation = td.get(self._q_network(target=False).in_keys[0])
+            return net.joint_payoff(observation, action).unsqueeze(-1)  # [*B, N, 1]
+        utility, pairwise = self._payoffs(td)
         self._check_payoffs(utility, pairwise, group_shape)
         action = self._taken_action(action, group_shape, (utility.shape[-1],) * group_shape[-1])
         return polymatrix_joint_payoff(utility, pairwise, action).unsqueeze(-1)  # [*B, N, 1]
 
     def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
-        online_u, online_p = self._payoffs(next_td, self.value_network_params.data)
+        online_u, online_p = self._payoffs(next_td)
         strategies = self.nash_stage.solve(online_u, online_p).strategies.to(online_u.dtype)
-        target_u, target_p = self._payoffs(next_td, self.target_value_network_params)
+        target_u, target_p = self._payoffs(next_td, target=True)
         vectors = polymatrix_payoff_vectors(target_u, target_p, strategies)
         return (vectors * strategies).sum(-1, keepdim=True)

@@ -1,14 +1,38 @@
-"""Per-agent MLP that tells a shared network which agent it computes for."""
+"""Per-agent MLP as batched products, telling a shared network which agent it computes for."""
 
 from __future__ import annotations
 
+import math
+import re
+from collections.abc import Mapping
+
 import torch
 from torch import nn
-from torchrl.modules import MultiAgentMLP
+
+__all__ = [
+    "AgentMLP",
+    "check_observation",
+    "convert_legacy_state_dict",
+    "refuse_legacy_state_dict",
+]
+
+# A parameter of the AgentMLP built on TorchRL's MultiAgentMLP: ``<prefix>mlp.params.<j>.<name>``,
+# ``j`` the index in TorchRL's MLP ``Sequential`` (Linear layers at even ``j``, activations at odd).
+_LEGACY_KEY = re.compile(r"^(?P<prefix>.*?)mlp\.params\.(?P<index>\d+)\.(?P<name>weight|bias)$")
 
 
 class AgentMLP(nn.Module):
-    r"""TorchRL's :class:`~torchrl.modules.MultiAgentMLP` with the agent's identity in its input.
+    r"""Per-agent MLP whose layers are batched products over the agents, with the agent's identity
+    in its input.
+
+    Computes what TorchRL's :class:`~torchrl.modules.MultiAgentMLP` computes (``depth`` hidden
+    layers of ``num_cells``, ``activation_class`` between the layers, none after the last), but
+    each layer is one product over all agents: with one network per agent, one
+    :func:`torch.baddbmm` over the agents' stacked weights ``[n_agents, out, in]``; with shared
+    parameters, one ordinary linear layer over the agent-flattened batch. No ``vmap`` and no
+    parameter swapping per call. Parameters are initialised as ``MultiAgentMLP`` initialises
+    them (each agent's layers as ``nn.Linear`` does, agent by agent), so the same seed gives the
+    same weights.
 
     Maps ``obs [*B, n_agents, obs_dim]`` to ``[*B, n_agents, n_agent_outputs]``. With shared
     parameters (the default) every agent runs the same network, so on an env whose observation
@@ -23,6 +47,12 @@ class AgentMLP(nn.Module):
     ``centralized=True``: agent ``k`` reads all agents' observations ``[n_agents * obs_dim]``
     (plus its index). Unlike TorchRL's shared centralized MLP, whose agents all get the same
     output, a shared network here still gives each agent its own output.
+
+    Parameters: ``layers.<i>.weight`` and ``layers.<i>.bias`` for layer ``i``, ``[n_agents, out,
+    in]`` and ``[n_agents, out]`` with one network per agent, ``[out, in]`` and ``[out]`` when
+    shared (``nn.Linear``'s layout, per agent).
+    A ``state_dict`` of the ``MultiAgentMLP``-based layout (``mlp.params.<j>.weight``) is refused
+    by :meth:`load_state_dict` with a message; :func:`convert_legacy_state_dict` maps it.
 
     Args:
         n_agent_inputs: per-agent observation size ``obs_dim``.
@@ -47,6 +77,8 @@ class AgentMLP(nn.Module):
         torch.Size([3, 2, 5])
         >>> bool((q[:, 0] != q[:, 1]).any())  # the shared network still tells them apart
         True
+        >>> AgentMLP(4, 5, n_agents=2, num_cells=16, share_params=False).layers[0].weight.shape
+        torch.Size([2, 16, 4])
     """
 
     def __init__(
@@ -65,25 +97,35 @@ class AgentMLP(nn.Module):
     ) -> None:
         super().__init__()
         self.n_agents, self.obs_dim = n_agents, n_agent_inputs
-        self.centralized = centralized
+        self.share_params, self.centralized = share_params, centralized
         self.agent_index = share_params if agent_index is None else agent_index
+        cells = [num_cells] * depth if isinstance(num_cells, int) else list(num_cells)
         inputs = n_agent_inputs * (n_agents if centralized else 1)
-        self.mlp = MultiAgentMLP(
-            n_agent_inputs=inputs + (n_agents if self.agent_index else 0),
-            n_agent_outputs=n_agent_outputs,
-            n_agents=n_agents,
-            centralized=False,  # done here, so that a shared network still sees whose input it is
-            share_params=share_params,
-            depth=depth,
-            num_cells=num_cells,
-            activation_class=activation_class,
-            device=device,
+        sizes = [inputs + (n_agents if self.agent_index else 0), *cells, n_agent_outputs]
+        stack = () if share_params else (n_agents,)
+        self.layers = nn.ModuleList(
+            LayerParameters(stack, inp, out, device=device)
+            for inp, out in zip(sizes[:-1], sizes[1:], strict=True)
         )
+        self.activations = nn.ModuleList(activation_class() for _ in cells)
         self.register_buffer("one_hot", torch.eye(n_agents, device=device), persistent=False)
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        """``nn.Linear``'s initialisation for each agent's layers, in ``MultiAgentMLP``'s order
+        (agent by agent, each agent's layers first to last, weight then bias)."""
+        for k in range(1 if self.share_params else self.n_agents):
+            for layer in self.layers:
+                w, b = (layer.weight, layer.bias)
+                w, b = (w, b) if self.share_params else (w[k], b[k])
+                nn.init.kaiming_uniform_(w, a=math.sqrt(5))
+                bound = 1.0 / math.sqrt(w.shape[1]) if w.shape[1] > 0 else 0.0
+                nn.init.uniform_(b, -bound, bound)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``observation [*B, n_agents, obs_dim]`` -> ``[*B, n_agents, n_agent_outputs]``."""
-        return self.mlp(self._inputs(observation))
+        return self._layers(self._inputs(observation), len(self.layers))
 
     def _inputs(self, observation: torch.Tensor) -> torch.Tensor:
         """Each agent's network input ``[*B, n_agents, inputs]`` (see the class docstring)."""
@@ -95,6 +137,30 @@ class AgentMLP(nn.Module):
             x = torch.cat([x, self.one_hot.expand(*batch, -1, -1).to(x.dtype)], dim=-1)
         return x
 
+    def _layers(self, x: torch.Tensor, count: int) -> torch.Tensor:
+        """The first ``count`` layers on ``x [*B, N, in]`` -> ``[*B, N, out]`` (an activation
+        after every layer but the network's last).
+
+        The products run feature-major, ``W @ h`` on ``h [in, rows]``: with a narrow output (a
+        15-action head) this is about twice as fast as ``h @ W.T`` with torch's CPU kernels, and
+        no slower for the wide layers.
+        """
+        lead, n = x.shape[:-2], self.n_agents
+        params = [(layer.weight, layer.bias.unsqueeze(-1)) for layer in self.layers][:count]
+        activations = list(self.activations)  # one per hidden layer: none after the head
+        if self.share_params:  # one product over the agent-flattened batch: h [in, prod(B) * N]
+            h = x.reshape(-1, x.shape[-1]).T
+            for i, (weight, bias) in enumerate(params):
+                h = torch.addmm(bias, weight, h)
+                h = activations[i](h) if i < len(activations) else h
+            return h.T.reshape(*lead, n, h.shape[0])
+        # agent-major h [N, in, prod(B)]: agent k's columns times agent k's weights
+        h = x.reshape(-1, n, x.shape[-1]).permute(1, 2, 0)
+        for i, (weight, bias) in enumerate(params):
+            h = torch.baddbmm(bias, weight, h)
+            h = activations[i](h) if i < len(activations) else h
+        return h.permute(2, 0, 1).reshape(*lead, n, h.shape[1])
+
     def hidden_and_head(
         self, observation: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -105,37 +171,74 @@ class AgentMLP(nn.Module):
         layer, ``forward(obs) == hidden @ weight.T + bias``); with one network per agent
         ``weight [n_agents, n_agent_outputs, num_cells[-1]]`` and ``bias [n_agents,
         n_agent_outputs]`` (agent ``k``'s output is ``hidden[..., k, :] @ weight[k].T +
-        bias[k]``). Differentiable in the parameters (the current ones, also under a loss's
-        functional parameters).
-
-        Raises:
-            ValueError: the network's last layer is not ``nn.Linear``.
+        bias[k]``). Differentiable in the parameters (the module's own, also when a loss has put
+        its functional parameters in place).
         """
-        net = self.mlp._empty_net  # TorchRL's MLP: [..., Linear, activation, Linear]
-        *body, (head_name, head) = net.named_children()
-        if not isinstance(head, nn.Linear):
-            raise ValueError(f"the network's last layer is {type(head).__name__}, not Linear")
-        hidden = self._inputs(observation)
-        if self.mlp.share_params:
-            with self.mlp.params.to_module(net, preserve_module_state=False):
-                for _, layer in body:
-                    hidden = layer(hidden)
-                return hidden, head.weight, head.bias
-        # One network per agent: the stacked parameters [n_agents, ...] as batched products
-        # (what MultiAgentMLP's vmap computes, without vmap).
-        params = self.mlp.params
-        for name, layer in body:
-            if isinstance(layer, nn.Linear):
-                hidden = per_agent_linear(hidden, params[name, "weight"], params[name, "bias"])
-            else:
-                hidden = layer(hidden)
-        return hidden, params[head_name, "weight"], params[head_name, "bias"]
+        hidden = self._layers(self._inputs(observation), len(self.layers) - 1)
+        return hidden, self.layers[-1].weight, self.layers[-1].bias
+
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
+    ) -> None:
+        refuse_legacy_state_dict(state_dict, prefix)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
+        )
 
 
-def per_agent_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """Agent ``k``'s linear layer on its row: ``x [*B, N, in]``, ``weight [N, out, in]``,
-    ``bias [N, out]`` -> ``[*B, N, out]``."""
-    return torch.einsum("...ni,noi->...no", x, weight) + bias
+class LayerParameters(nn.Module):
+    """One layer's parameters for :class:`AgentMLP`: ``weight [*S, out, in]`` and ``bias [*S,
+    out]``, ``S`` ``(n_agents,)`` for one network per agent or ``()`` for a shared one (the
+    products are :class:`AgentMLP`'s)."""
+
+    def __init__(self, stack: tuple[int, ...], inputs: int, outputs: int, *, device=None) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(*stack, outputs, inputs, device=device))
+        self.bias = nn.Parameter(torch.empty(*stack, outputs, device=device))
+
+
+def refuse_legacy_state_dict(state_dict: Mapping[str, object], prefix: str = "") -> None:
+    """Raises a RuntimeError naming :func:`convert_legacy_state_dict` if ``state_dict`` holds
+    AgentMLP parameters (under ``prefix``) in the ``MultiAgentMLP``-based layout."""
+    legacy = sorted(
+        k for k in state_dict if k.startswith(prefix) and _LEGACY_KEY.match(k[len(prefix) :])
+    )
+    if legacy:
+        raise RuntimeError(
+            f"the state_dict holds {len(legacy)} AgentMLP parameter(s) in the MultiAgentMLP "
+            f"layout (e.g. {legacy[0]!r}), which AgentMLP now stores as layers.<i>.weight / "
+            ".bias; convert it with marl_manip.modules.agent_mlp.convert_legacy_state_dict("
+            "state_dict) and load the result."
+        )
+
+
+def convert_legacy_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Maps the parameters of a ``MultiAgentMLP``-based AgentMLP to this AgentMLP's names.
+
+    ``state_dict`` may be any module's (a network's, a loss's with online and target
+    parameters, a policy's): every key ``<prefix>mlp.params.<j>.weight`` / ``.bias``, ``j`` the
+    index in TorchRL's MLP ``Sequential``, becomes ``<prefix>layers.<j // 2>.weight`` / ``.bias``
+    for a Linear layer (even ``j``) and
+    ``<prefix>activations.<j // 2>.<name>`` for an activation's parameter (odd ``j``). The tensors
+    are the same (a per-agent layer is ``[n_agents, out, in]`` in both layouts). Every other key
+    is kept as is, so a converted or current ``state_dict`` comes back unchanged.
+
+    Examples:
+        >>> import torch
+        >>> old = {"q.mlp.params.0.weight": torch.ones(8, 4), "q.mlp.params.2.bias": torch.ones(3)}
+        >>> sorted(convert_legacy_state_dict(old))
+        ['q.layers.0.weight', 'q.layers.1.bias']
+    """
+    converted = {}
+    for key, value in state_dict.items():
+        match = _LEGACY_KEY.match(key)
+        if match is None:
+            converted[key] = value
+            continue
+        layer, activation = divmod(int(match["index"]), 2)
+        owner = "activations" if activation else "layers"  # odd j: an activation's (PReLU's)
+        converted[f"{match['prefix']}{owner}.{layer}.{match['name']}"] = value
+    return converted
 
 
 def check_observation(observation: torch.Tensor, n_agents: int, obs_dim: int | None = None) -> None:

@@ -33,11 +33,12 @@ class JointActionQNet(nn.Module):
     r"""Per-agent joint-action Q values from per-agent observations.
 
     Maps ``obs [*B, n_agents, obs_dim]`` to ``Q [*B, n_agents, A_1, ..., A_N]`` where
-    ``Q[..., k, a_1, ..., a_N]`` is :math:`Q^k(s, a^1, \ldots, a^N)`, through TorchRL's
-    :class:`~marl_manip.modules.AgentMLP` (TorchRL's ``MultiAgentMLP``) with ``prod(A_i)`` outputs
-    per agent. Axis ``1 + i`` of agent ``k``'s table is agent ``i``'s action, so agent ``k`` must
-    know that it is ``k``: a shared network appends the one-hot agent index to its input itself
-    (``agent_index``), and the default learns on envs whose observations do not identify the agent.
+    ``Q[..., k, a_1, ..., a_N]`` is :math:`Q^k(s, a^1, \ldots, a^N)`, through
+    :class:`~marl_manip.modules.AgentMLP` with ``prod(A_i)`` outputs per agent
+    (:meth:`joint_payoff` computes only the outputs of one joint action). Axis ``1 + i`` of agent
+    ``k``'s table is agent ``i``'s action, so agent ``k`` must know that it is ``k``: a shared
+    network appends the one-hot agent index to its input itself (``agent_index``), and the default
+    learns on envs whose observations do not identify the agent.
 
     Args:
         obs_dim: per-agent observation size.
@@ -89,8 +90,29 @@ class JointActionQNet(nn.Module):
             n_agents,
             **mlp_options,
         )
+        # row-major strides of the joint index (a list, not a buffer: no new state_dict entry)
+        self.strides = [math.prod(n_actions[i + 1 :]) for i in range(n_agents)]
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """``observation [*B, n_agents, obs_dim]`` -> ``Q [*B, n_agents, A_1, ..., A_N]``."""
         check_observation(observation, self.n_agents)
         return self.mlp(observation).unflatten(-1, self.n_actions)
+
+    def joint_payoff(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Each agent's :math:`Q^k(s, a)` ``[*B, N]`` at the joint action ``action int64 [*B, N]``.
+
+        Equal to ``self(observation)`` at ``action`` (values and gradients), but only the one
+        output of each agent's head that the joint action selects is computed (its row of the
+        output layer, agent ``k``'s own layer when each agent has one, dotted with the last
+        hidden layer). The action is not range-checked here (the loss checks it).
+        """
+        check_observation(observation, self.n_agents)
+        hidden, weight, bias = self.mlp.hidden_and_head(observation)  # [*B, N, H]
+        strides = torch.tensor(self.strides, device=action.device)
+        joint = (action * strides).sum(-1, keepdim=True)  # [*B, 1]: row-major joint index
+        if weight.ndim == 3:  # one output layer per agent [N, prod A, H]: agent k's row
+            agent = torch.arange(self.n_agents, device=action.device)
+            rows, offset = weight[agent, joint], bias[agent, joint]  # [*B, N, H], [*B, N]
+        else:  # [*B, 1, H], [*B, 1]: the same row for every agent
+            rows, offset = weight[joint], bias[joint]
+        return (hidden * rows).sum(-1) + offset

@@ -45,7 +45,7 @@ class PairwiseQNet(nn.Module):
 
     Maps ``obs [*B, n_agents, obs_dim]`` to ``(utility [*B, n_agents, A],
     pairwise [*B, n_agents, n_agents, A, A])`` through :class:`~marl_manip.modules.AgentMLP`
-    (TorchRL's ``MultiAgentMLP``; a shared one appends the agent index itself) with
+    (per-agent layers as batched products; a shared one appends the agent index itself) with
     ``A + (N-1) A^2`` outputs per agent (``rank=R``: ``A + 2 (N-1) R A``, the factors of each
     pair table). ``share_params=False``: each agent has its own network,
     trunk and both heads (its utility ``u^k`` and its pair tables ``f^{kj}``), so no robot's

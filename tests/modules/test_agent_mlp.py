@@ -1,11 +1,14 @@
-"""AgentMLP: a shared network knows which agent it computes for; separate ones need no index."""
+"""AgentMLP: a shared network knows which agent it computes for; separate ones need no index; the
+function, gradients and initialisation of TorchRL's MultiAgentMLP; old state dicts converted."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from torchrl.modules import MultiAgentMLP
 
 from marl_manip.modules import AgentMLP
+from marl_manip.modules.agent_mlp import convert_legacy_state_dict
 
 N_AGENTS, OBS_DIM, OUT = 3, 4, 5
 
@@ -57,3 +60,88 @@ def test_an_observation_of_the_wrong_layout_is_rejected():
     net = AgentMLP(OBS_DIM, OUT, N_AGENTS, num_cells=16)
     with pytest.raises(ValueError, match=r"\[\*B, n_agents=3, obs_dim=4\]"):
         net(torch.randn(6, 2, OBS_DIM))
+
+
+def _torchrl_twin(net: AgentMLP, share_params: bool, cells: list[int]) -> MultiAgentMLP:
+    """TorchRL's MultiAgentMLP on ``net``'s inputs (index and centralization are AgentMLP's)."""
+    return MultiAgentMLP(
+        n_agent_inputs=net.layers[0].weight.shape[-1],
+        n_agent_outputs=OUT,
+        n_agents=N_AGENTS,
+        centralized=False,
+        share_params=share_params,
+        depth=len(cells),
+        num_cells=cells,
+        activation_class=torch.nn.Tanh,
+    )
+
+
+@pytest.mark.parametrize("centralized", [False, True], ids=["local", "centralized"])
+@pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
+def test_the_function_and_gradients_of_torchrl_multiagent_mlp(share_params, centralized):
+    cells = [16, 8]
+    net = AgentMLP(
+        OBS_DIM,
+        OUT,
+        N_AGENTS,
+        share_params=share_params,
+        centralized=centralized,
+        num_cells=cells,
+        activation_class=torch.nn.Tanh,
+    )
+    torch.manual_seed(1)  # other weights than net's own: the copy below must carry them
+    twin = _torchrl_twin(net, share_params, cells)
+    net.load_state_dict(
+        convert_legacy_state_dict({f"mlp.{k}": v for k, v in twin.state_dict().items()})
+    )
+    obs = torch.randn(3, 5, N_AGENTS, OBS_DIM, requires_grad=True)  # [*B] = [3, 5]
+    obs_twin = obs.detach().clone().requires_grad_()
+    out, out_twin = net(obs), twin(net._inputs(obs_twin))
+    assert out.shape == (3, 5, N_AGENTS, OUT)
+    torch.testing.assert_close(out, out_twin, msg="the outputs differ from MultiAgentMLP's")
+    weights = torch.randn_like(out)
+    (out * weights).sum().backward()
+    (out_twin * weights).sum().backward()
+    torch.testing.assert_close(obs.grad, obs_twin.grad, msg="input gradients differ")
+    for i, layer in enumerate(net.layers):
+        for name in ("weight", "bias"):
+            theirs = twin.params[str(2 * i), name].grad
+            torch.testing.assert_close(getattr(layer, name).grad, theirs, msg=f"{i}.{name}")
+
+
+@pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
+def test_a_seed_gives_the_weights_multiagent_mlp_draws(share_params):
+    cells = [16, 8]
+    torch.manual_seed(7)
+    net = AgentMLP(OBS_DIM, OUT, N_AGENTS, share_params=share_params, num_cells=cells)
+    torch.manual_seed(7)
+    twin = _torchrl_twin(net, share_params, cells)
+    for i, layer in enumerate(net.layers):
+        assert torch.equal(layer.weight, twin.params[str(2 * i), "weight"]), f"layer {i} weight"
+        assert torch.equal(layer.bias, twin.params[str(2 * i), "bias"]), f"layer {i} bias"
+
+
+def test_a_network_without_batch_dims_and_hidden_and_head_agree():
+    net = AgentMLP(OBS_DIM, OUT, N_AGENTS, share_params=False, num_cells=16)
+    obs = torch.randn(N_AGENTS, OBS_DIM)  # no [*B]
+    hidden, weight, bias = net.hidden_and_head(obs)
+    assert hidden.shape == (N_AGENTS, 16) and weight.shape == (N_AGENTS, OUT, 16)
+    expected = torch.einsum("nh,noh->no", hidden, weight) + bias
+    torch.testing.assert_close(net(obs), expected)
+
+
+def test_legacy_state_dicts_are_converted_or_refused_with_the_way_out():
+    net = AgentMLP(OBS_DIM, OUT, N_AGENTS, share_params=False, num_cells=16)
+    twin = _torchrl_twin(net, False, [16, 16])
+    legacy = {f"mlp.{k}": v for k, v in twin.state_dict().items()}  # the previous AgentMLP's
+    with pytest.raises(RuntimeError, match=r"MultiAgentMLP layout.*convert_legacy_state_dict"):
+        net.load_state_dict(legacy)
+    converted = convert_legacy_state_dict(legacy)
+    assert sorted(converted) == sorted(net.state_dict()), "the converted keys are not AgentMLP's"
+    assert convert_legacy_state_dict(converted) == converted, "a current state_dict changed"
+    net.load_state_dict(converted)
+    assert torch.equal(net.layers[2].bias, twin.params["4", "bias"])
+    wrapped = {"loss.value_network_params.module.0.module.mlp.params.2.weight": torch.zeros(1)}
+    assert list(convert_legacy_state_dict(wrapped)) == [
+        "loss.value_network_params.module.0.module.layers.1.weight"
+    ], "a nested AgentMLP's prefix is lost"
