@@ -28,6 +28,7 @@ SPEED_BENCHMARKS = {
     "env_throughput.py": "env_throughput",
     "nash_throughput.py": "nash_throughput",
     "learner_step.py": "learner_step",
+    "learner_update.py": "learner_update",
 }
 
 

@@ -1,8 +1,9 @@
 """The benchmark scripts write the results files BENCHMARKS.md reads.
 
-Each script (nash_throughput, learner_step, ablation, paper_reproduction, run_all) runs in its
-``--quick`` mode into a temporary folder; the file it writes must carry the shared header (command
-as run, date, detected machine) and the fields its ``render`` (the table in BENCHMARKS.md) reads.
+Each script (nash_throughput, learner_step, learner_update, ablation, paper_reproduction, run_all)
+runs in its ``--quick`` mode into a temporary folder; the file it writes must carry the shared
+header (command as run, date, detected machine) and the fields its ``render`` (the table in
+BENCHMARKS.md) reads.
 The committed results files must render to the tables BENCHMARKS.md shows. No timing is asserted.
 """
 
@@ -73,6 +74,33 @@ def test_learner_step_quick(tmp_path):
     )
     assert payload["settings"]["updates"] == 4 and payload["settings"]["params"] == "shared"
     assert importlib.import_module("learner_step").render(payload) in proc.stdout
+
+
+@pytest.mark.slow
+def test_learner_update_quick(tmp_path):
+    args = ("--quick", "--updates", "2", "--warmup", "1", "--cells", "da_rl_n2")
+    proc = _run("learner_update.py", *args, "--out-dir", str(tmp_path))
+    payload = read_results(tmp_path / "learner_update.json")
+    _check_header(payload, "learner_update", "learner_update.py")
+    (row,) = payload["results"]["rows"]
+    assert row["cell"] == "da_rl_n2" and row["n_agents"] == 2
+    assert row["first_loss_new"] == pytest.approx(row["first_loss_previous"], rel=1e-5), (
+        "the new and the previous path compute different losses"
+    )
+    assert (
+        row["gflop"] > 0
+        and row["limit_ms"] > 0
+        and set(row["phases_cpu_ms"]["new"])
+        == {
+            "sample",
+            "loss",
+            "backward",
+            "clip",
+            "adam",
+            "target_update",
+        }
+    )
+    assert importlib.import_module("learner_update").render(payload) in proc.stdout
 
 
 @pytest.mark.parametrize(
@@ -148,6 +176,7 @@ def test_run_all_forwards_flags_and_checks_the_file(tmp_path):
         ("nash_throughput_2threads", "nash_throughput"),
         ("learner_step", "learner_step"),
         ("learner_step_independent", "learner_step"),
+        ("learner_update", "learner_update"),
         ("dynamic_diagnosis", "dynamic_diagnosis"),
         ("dynamic_learning", "dynamic_learning"),
         ("dynamic_transfer", "dynamic_transfer"),
