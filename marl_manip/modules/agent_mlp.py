@@ -201,7 +201,9 @@ def refuse_legacy_state_dict(state_dict: Mapping[str, object], prefix: str = "")
     """Raises a RuntimeError naming :func:`convert_legacy_state_dict` if ``state_dict`` holds
     AgentMLP parameters (under ``prefix``) in the ``MultiAgentMLP``-based layout."""
     legacy = sorted(
-        k for k in state_dict if k.startswith(prefix) and _LEGACY_KEY.match(k[len(prefix) :])
+        k
+        for k in state_dict
+        if isinstance(k, str) and k.startswith(prefix) and _LEGACY_KEY.match(k[len(prefix) :])
     )
     if legacy:
         raise RuntimeError(
@@ -221,7 +223,8 @@ def convert_legacy_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict[st
     for a Linear layer (even ``j``) and
     ``<prefix>activations.<j // 2>.<name>`` for an activation's parameter (odd ``j``). The tensors
     are the same (a per-agent layer is ``[n_agents, out, in]`` in both layouts). Every other key
-    is kept as is, so a converted or current ``state_dict`` comes back unchanged.
+    is kept as is (keys that are not strings too), so a converted or current ``state_dict`` comes
+    back unchanged.
 
     Examples:
         >>> import torch
@@ -231,7 +234,7 @@ def convert_legacy_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict[st
     """
     converted = {}
     for key, value in state_dict.items():
-        match = _LEGACY_KEY.match(key)
+        match = _LEGACY_KEY.match(key) if isinstance(key, str) else None
         if match is None:
             converted[key] = value
             continue

@@ -173,7 +173,9 @@ def save_checkpoint(state: dict[str, Any], path: str | Path, *, keep_previous: b
 
 def load_checkpoint(path: str | Path, parts: Iterable[str] = CHECKPOINT_PARTS) -> dict[str, Any]:
     """Load a checkpoint written by :func:`save_checkpoint` (on the CPU, weights only: no code in
-    the file runs). A checkpoint of the earlier pickled format is converted (module doc).
+    the file runs). A checkpoint of the earlier pickled format is converted (module doc), and
+    per-agent network weights of the ``MultiAgentMLP``-based AgentMLP are renamed
+    (:func:`~marl_manip.modules.agent_mlp.convert_legacy_state_dict`).
 
     Args:
         path: the checkpoint file.
@@ -207,7 +209,25 @@ def load_checkpoint(path: str | Path, parts: Iterable[str] = CHECKPOINT_PARTS) -
             raise CheckpointError(
                 f"no {part!r} in {str(path)!r}; expected a checkpoint written by marl-manip train"
             )
-    return state
+    return _current_network_names(state)
+
+
+def _current_network_names(value: Any) -> Any:
+    """``value`` with the AgentMLP parameters of every state_dict nested in it (the loss's, the
+    policy's, the collector's copy of the policy) renamed from the ``MultiAgentMLP`` layout."""
+    # imported here: the networks' package is not needed to read or write a checkpoint
+    from marl_manip.modules.agent_mlp import convert_legacy_state_dict
+
+    if not isinstance(value, dict):
+        return value
+    inner = {k: _current_network_names(v) for k, v in value.items()}
+    converted = convert_legacy_state_dict(inner)
+    if list(converted) == list(value) and all(converted[k] is value[k] for k in value):
+        return value  # nothing renamed: the same object (a state_dict keeps its _metadata)
+    renamed = type(value)(converted)
+    if hasattr(value, "_metadata"):
+        renamed._metadata = value._metadata
+    return renamed
 
 
 def _read(path: Path) -> Any:

@@ -7,9 +7,7 @@ targets. :func:`init_weights` (``init_from=<checkpoint>`` in training) copies ex
 and target, into a freshly built algorithm; nothing else crosses over: not the optimiser's moments,
 the replay buffer, epsilon's annealing, the counters, the RNG states nor the value estimator's
 settings (``gamma`` is the new run's). The acting policy shares its parameters with the loss module,
-so it acts with the loaded weights too. A checkpoint whose per-agent networks have the
-``MultiAgentMLP``-based AgentMLP layout is read through
-:func:`~marl_manip.modules.agent_mlp.convert_legacy_state_dict`.
+so it acts with the loaded weights too.
 """
 
 from __future__ import annotations
@@ -19,7 +17,6 @@ import dataclasses
 import torch
 from torchrl.objectives import LossModule
 
-from marl_manip.modules.agent_mlp import convert_legacy_state_dict
 from marl_manip.trainers.config import ConfigError, TrainConfig
 
 __all__ = ["network_weights", "check_compatible", "init_weights"]
@@ -84,7 +81,7 @@ def init_weights(loss: LossModule, checkpoint: dict, cfg: TrainConfig, origin: s
             names the first mismatch and the ``algo.*``/``env.*`` settings that differ).
     """
     own = loss.state_dict()
-    source = network_weights(convert_legacy_state_dict(checkpoint["loss"]))
+    source = network_weights(checkpoint["loss"])
     target = network_weights(own)
     check_compatible(source, target, origin, checkpoint.get("config"), dataclasses.asdict(cfg))
     loss.load_state_dict({**own, **{k: source[k] for k in target}})
