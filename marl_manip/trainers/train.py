@@ -196,6 +196,7 @@ def train(cfg: TrainConfig) -> dict:
         if k not in alg.loss.in_keys and k not in proto_env.action_keys
     ]
     optimizer = make_optimizer(alg.loss, cfg)
+    parameters = list(alg.loss.parameters())  # walked once, not at every gradient clip
     buffer = make_replay_buffer(
         cfg.replay.capacity,
         cfg.algo.batch_size,
@@ -342,7 +343,7 @@ def train(cfg: TrainConfig) -> dict:
                     loss_td = alg.loss(sample)
                     optimizer.zero_grad(set_to_none=True)
                     loss_td["loss"].backward()
-                    torch.nn.utils.clip_grad_norm_(alg.loss.parameters(), cfg.algo.max_grad_norm)
+                    torch.nn.utils.clip_grad_norm_(parameters, cfg.algo.max_grad_norm)
                     optimizer.step()
                     alg.target_updater.step()  # hard copy every N updates, or Polyak averaging
                     if cfg.replay.sampler == "prioritized":
