@@ -61,6 +61,8 @@ CELLS = {
     "sawyer2_rs2": Cell(("env=sawyer2_kinematic", "reward=rs2"), 3000, reach=0.8, hold=0.7),
     "sawyer6_rs1": Cell(("env=sawyer6_kinematic", "reward=rs1"), 5000),
     "sawyer2_dynamic_rs1": Cell(("env=sawyer2_dynamic", "env.physics_threads=1"), 1500),
+    # two planar arms, the default tolerances (5 cm, 0.1 rad)
+    "planar2": Cell(("env=planar2", "algo.eps_anneal_frames=15000"), 600, eval_every=50),
     # tests/trainers/test_learning.py's default-suite run: two planar arms, tight tolerances,
     # evaluated as the test does.
     "planar2_test": Cell(
@@ -78,6 +80,9 @@ VARIANTS = {
     "gt_rl:lr_decay": ("algo=gt_rl", "algo.lr_end=0.0001"),
     # a constant, lower learning rate
     "da_rl:lr_3e-4": ("algo=da_rl", "algo.lr=0.0003"),
+    # hysteretic Q-learning: negative TD errors weigh 0.5 (0.2)
+    "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
+    "da_rl:hysteretic_0.2": ("algo=da_rl", "algo.hysteresis=0.2"),
 }
 QUICK = ("env.num_envs=4", "env.horizon=20", "collector.frames_per_batch=40")
 QUICK += ("collector.init_random_frames=40", "algo.batch_size=32", "algo.hidden=[16,16]")

@@ -136,6 +136,7 @@ class GroupQLoss(LossModule):
         self.reduction = reduction
         self.delay_value = delay_value
         self.use_prioritized_weights = use_prioritized_weights
+        self.negative_td_weight = 1.0  # < 1: hysteretic (IndependentQLoss's ``hysteresis``)
         self._in_keys = None
 
     def _require_target(self, option: str, enabled: bool) -> None:
@@ -449,6 +450,8 @@ class GroupQLoss(LossModule):
             sq_err = (pred - target).pow(2)
             tensordict.set(self.tensor_keys.priority, sq_err.mean(-1), inplace=True)
         loss = distance_loss(pred, target, self.loss_function)
+        if self.negative_td_weight != 1.0:  # hysteretic: disappointments weigh less
+            loss = torch.where(target < pred, loss * self.negative_td_weight, loss)
         per_agent = self._reduce_per_agent(loss, tensordict)
         n_agents = pred.shape[-1]
         batch_dims = tuple(range(sq_err.ndim - 1))

@@ -58,10 +58,18 @@ class IndependentQLoss(GroupQLoss):
             Defaults to ``True``.
         double_dqn (bool): next action from the online network, its value from the target
             network. Requires ``delay_value=True``. Defaults to ``False``.
+        hysteresis (float): weight in ``(0, 1]`` of the loss on negative TD errors (hysteretic
+            Q-learning, see below). Defaults to ``1.0``.
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``. Applied over the batch
             for each agent; ``"loss"`` is the sum of the per-agent terms.
         use_prioritized_weights (bool or "auto"): weight the loss by
             ``tensor_keys.priority_weight`` when present. Defaults to ``"auto"``.
+
+    Hysteretic Q-learning (Matignon et al., IROS 2007; Omidshafiei et al., ICML 2017) for
+    independent learners of a cooperative task: ``hysteresis=beta < 1`` weights the loss of a
+    transition whose TD error is negative (target below the prediction, often a teammate's
+    exploratory action) by ``beta``, so each agent learns slower from disappointments than from
+    successes; ``1`` (default) is plain Q-learning.
 
     Value estimators: TD(0) (default), TD(1) and TD(λ) through :meth:`make_value_estimator`.
     n-step returns: TorchRL's :class:`~torchrl.data.postprocs.MultiStep` (with
@@ -132,6 +140,7 @@ class IndependentQLoss(GroupQLoss):
         loss_function: str = "l2",
         delay_value: bool = True,
         double_dqn: bool = False,
+        hysteresis: float = 1.0,
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
@@ -143,6 +152,11 @@ class IndependentQLoss(GroupQLoss):
         )
         self._require_target("double_dqn", double_dqn)
         self.double_dqn = double_dqn
+        if isinstance(hysteresis, bool) or not isinstance(hysteresis, int | float):
+            raise TypeError(f"hysteresis={hysteresis!r}; expected a float in (0, 1]")
+        if not 0 < hysteresis <= 1:
+            raise ValueError(f"hysteresis={hysteresis!r}; expected a float in (0, 1]")
+        self.negative_td_weight = float(hysteresis)
         # Q network, then the greedy stage: the estimator's value network is the pair.
         self._set_value_network(value_network, GreedyStateValue(self.tensor_keys))
 

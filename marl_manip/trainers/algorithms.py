@@ -140,7 +140,11 @@ def _egreedy(cfg: TrainConfig, spec, action_key) -> EGreedyModule:
 def _da_rl(cfg, env):
     qnet = _per_agent_q(cfg, env)
     loss = IndependentQLoss(
-        qnet, loss_function=cfg.algo.loss_function, delay_value=True, double_dqn=cfg.algo.double_dqn
+        qnet,
+        loss_function=cfg.algo.loss_function,
+        delay_value=True,
+        double_dqn=cfg.algo.double_dqn,
+        hysteresis=cfg.algo.hysteresis,
     )
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(qnet, _greedy_per_agent(env), explore), explore, loss

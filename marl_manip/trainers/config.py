@@ -166,6 +166,9 @@ class AlgoConfig:
     batch_size: int = 256
     utd: int = 8
     loss_function: str = "smooth_l1"
+    # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
+    # hysteresis); 1 is plain Q-learning.
+    hysteresis: float = 1.0
     double_dqn: bool = True
     value_estimator: str = "td0"  # td0 | td1 | td_lambda
     lmbda: float = 0.9
@@ -200,6 +203,20 @@ class AlgoConfig:
         for key in ("lr", "tau", "max_grad_norm"):
             _positive(f"algo.{key}", getattr(self, key))
         _check(0 <= self.gamma < 1, "algo.gamma", self.gamma, "a discount in [0, 1)")
+        _check(
+            isinstance(self.hysteresis, int | float)
+            and not isinstance(self.hysteresis, bool)
+            and 0 < self.hysteresis <= 1,
+            "algo.hysteresis",
+            self.hysteresis,
+            "a number in (0, 1] (1: plain Q-learning)",
+        )
+        _check(
+            self.hysteresis == 1 or self.name == "da_rl",
+            "algo.hysteresis",
+            self.hysteresis,
+            "1 unless algo.name is 'da_rl' (hysteresis is for DA-RL's independent learners)",
+        )
         lr_end_ok = isinstance(self.lr_end, int | float) and not isinstance(self.lr_end, bool)
         _check(
             self.lr_end is None or (lr_end_ok and self.lr_end > 0),

@@ -111,6 +111,27 @@ def test_loss_matches_hand_computed_td0_target():
     assert torch.allclose(data["td_error"], err.pow(2).mean(-1), atol=ATOL), "priority wrong"
 
 
+@pytest.mark.parametrize("beta", [0.25, 1.0])
+def test_hysteresis_weighs_negative_td_errors_by_beta(beta):
+    loss, data = _loss(hysteresis=beta), _batch()
+    with torch.no_grad():
+        online, target = _tables(loss)
+        target.add_(torch.randn_like(target))
+        online_v, target_v = online.clone(), target.clone()
+    out = loss(data)
+    err = _pred(data, online_v) - _hand_target(data, target_v)  # [B, n]; > 0: a disappointment
+    assert (err > 0).any() and (err < 0).any(), "the batch needs TD errors of both signs"
+    weights = torch.where(err > 0, beta, 1.0)
+    assert torch.allclose(out["agents", "loss"], (weights * err.pow(2)).mean(0), atol=ATOL)
+    assert torch.allclose(data["td_error"], err.pow(2).mean(-1), atol=ATOL), "priority weighted"
+
+
+@pytest.mark.parametrize("beta,error", [(0.0, ValueError), (1.5, ValueError), (True, TypeError)])
+def test_hysteresis_outside_the_unit_interval_is_refused(beta, error):
+    with pytest.raises(error, match=rf"hysteresis={beta!r}; expected a float in \(0, 1\]"):
+        _loss(hysteresis=beta)
+
+
 def test_double_dqn_takes_the_online_argmax_and_the_target_value():
     loss, data = _loss(double_dqn=True), _batch()
     with torch.no_grad():
