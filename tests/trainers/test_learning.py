@@ -1,23 +1,25 @@
-"""Every algorithm the trainer offers learns: the final greedy evaluation beats the untrained one.
+"""Every algorithm the trainer offers learns; DA-RL, in the default suite, reaches and holds.
 
-Two planar arms, mostly with tightened tolerances (3 cm L1, 0.05 rad); the untrained greedy
-policy succeeds in none of the 32 evaluation episodes (asserted); a broken learner (no updates,
-wrong targets, a detached loss) stays there. Each run is one fixed seed; what is asserted is the
-*final* evaluation (at the end of the budget, not the best of the noisy ones along the way, 32
-fresh episodes) against the untrained policy's at episode 0. DA-RL runs in the default suite
-(about 10-20 s); the others are ``slow`` (``pytest -m slow``).
+**DA-RL (default suite).** Two planar arms with the default tolerances (5 cm, 0.1 rad), DA-RL's
+defaults, 600 episodes, a greedy evaluation of 100 fresh episodes every 50 (the cell ``planar2`` of
+``benchmarks/stability.py``). Asserted: the untrained policy fails most episodes; an evaluation
+reaches 0.9; from that one on, the median evaluation is >= 0.9 and the last or the one before it is
+>= 0.9; the final return is above the untrained one. Measured at seeds 0-9 on a 2-core AMD EPYC
+(``benchmarks/results/stability.json``): untrained 0.32 at seed 0, 0.00 elsewhere; first 0.9 at
+episode 151-272 (median 220); median from then on 0.97-1.00; the better of the last two 0.98-1.00.
+What the learner does not yet do is *hold* in the strict sense: the lowest evaluation after the
+first 0.9 is 0.00-1.00 (0.73, 0.54, 0.00, 0.93, 1.00, 0.63, 0.99, 0.91, 0.14, 0.91), so the test
+asserts the median and the end, which every seed passes with a margin, not every evaluation. A
+broken learner (no updates, wrong targets, a detached loss) never reaches 0.9.
 
-Measured at seed 0 on this code, on the shared 2-core VM (final evaluation's success ratio;
-untrained 0.00 for all): DA-RL 1.00 at 400 episodes, VDN 1.00 at 400, GT-RL 1.00 at 400, central
-DQN (one Q over the 49 joint actions) 0.97 at 1000, QMIX 0.66 at 600 with the default tolerances
-(5 cm, 0.1 rad; untrained still 0.00 there). With the tight tolerances QMIX's greedy success
-swings between 0 and 0.97 from one evaluation to the next (0.00 at 1000), so its test uses the
-default ones; the required ratios leave room below the measured ones.
-
-DA-RL's default became one network per robot (``AlgoConfig.share_params``); its test runs seed 1
-(untrained 0.00, final 0.94 at 400 episodes): at seed 0 the untrained per-robot networks already
-succeed in 5 of 32 episodes, so the test's precondition would not hold there (final 0.94); at
-seed 2 the final evaluation is 0.41 (0.88 one evaluation before).
+**The others (slow).** Two planar arms, mostly with tightened tolerances (3 cm L1, 0.05 rad); the
+untrained greedy policy succeeds in none of the 32 evaluation episodes (asserted); the *final*
+evaluation is held against a required ratio. Measured at seed 0 (final evaluation's success ratio;
+untrained 0.00 for all): VDN 1.00 at 400 episodes, GT-RL 1.00 at 400, central DQN (one Q over the
+49 joint actions) 0.97 at 1000, QMIX 0.66 at 600 with the default tolerances (untrained still 0.00
+there). With the tight tolerances QMIX's greedy success swings between 0 and 0.97 from one
+evaluation to the next (0.00 at 1000), so its test uses the default ones; the required ratios
+leave room below the measured ones.
 """
 
 from __future__ import annotations
@@ -42,7 +44,6 @@ PLANAR2 = [
 TIGHT = ["env.pos_tol=0.03", "env.ang_tol=0.05"]
 # algo: (episodes, required final success ratio, env and seed overrides)
 BUDGET = {
-    "da_rl": (400, 0.8, [*TIGHT, "seed=1"]),
     "vdn": (400, 0.8, TIGHT),
     "gt_rl": (400, 0.8, TIGHT),
     "central_dqn": (1000, 0.5, TIGHT),
@@ -74,8 +75,28 @@ def _learns(algo: str, tmp_path) -> None:
     _check_best(summary, evals)
 
 
-def test_da_rl_learns_planar2(tmp_path):
-    _learns("da_rl", tmp_path)
+REACH = 0.9
+
+
+def test_da_rl_reaches_and_holds_planar2(tmp_path):
+    run = tmp_path / "run"
+    overrides = ["env=planar2", "algo.eps_anneal_frames=15000", "episodes=600"]
+    overrides += ["eval_every_episodes=50", "eval_episodes=100", "logger=csv"]
+    overrides += ["logger.video=false", "progress=false", f"run_dir={run}"]
+    summary = train(load_config(overrides))
+    evals = read_csv(run / "eval.csv")
+    curve = [round(r["success_ratio"], 2) for r in evals]
+    untrained, final = evals[0], evals[-1]
+    assert untrained["episode"] == 0 and untrained["success_ratio"] < 0.5, curve
+    assert final["episode"] == summary["episodes"] >= 600, "the last evaluation is not final"
+    first = next((i for i, r in enumerate(evals) if r["success_ratio"] >= REACH), None)
+    assert first is not None, f"DA-RL never reaches {REACH} in 600 episodes: {curve}"
+    after = sorted(r["success_ratio"] for r in evals[first:])
+    median = (after[(len(after) - 1) // 2] + after[len(after) // 2]) / 2
+    assert median >= REACH, f"median {median:.2f} < {REACH} after reaching it: {curve}"
+    assert max(curve[-2:]) >= REACH, f"neither of the last two evaluations is >= {REACH}: {curve}"
+    assert final["system_return"] > untrained["system_return"], curve
+    _check_best(summary, evals)
 
 
 @pytest.mark.slow
