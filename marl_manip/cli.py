@@ -15,7 +15,11 @@ take ``env.KEY=VALUE`` and ``reward.KEY=VALUE`` overrides of the checkpoint's sa
 a checkpoint runs no code from it (weights-only). A user's mistake (an unknown key,
 a bad value, a missing or unreadable checkpoint, a run directory that cannot be written, a bad
 argument) prints one line on stderr and exits with status 2; ``--traceback`` (or
-``MARL_MANIP_TRACEBACK=1``) shows the traceback instead.
+``MARL_MANIP_TRACEBACK=1``) shows the traceback instead. A training run stopped by an error (a
+collector past ``collector.max_restarts``, a non-finite loss, an exception in a loss or the env)
+checkpoints first, then prints one line naming the cause, the checkpoint and ``resume=true``; it
+exits with status 2 when the cause is in the config or data (a non-finite loss, a run directory
+that cannot be written), 1 otherwise.
 """
 
 from __future__ import annotations
@@ -33,9 +37,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["EXIT_USAGE", "TRACEBACK_ENV", "UsageError", "main", "user_error"]
+__all__ = ["EXIT_FAILURE", "EXIT_USAGE", "TRACEBACK_ENV", "UsageError", "main", "user_error"]
 
 EXIT_USAGE = 2  # a user's mistake (the status argparse uses for a bad command line)
+EXIT_FAILURE = 1  # a run stopped by something else (a lost cluster, a bug), after its checkpoint
 TRACEBACK_ENV = "MARL_MANIP_TRACEBACK"
 GROUPS = ("algo", "env", "reward", "collector", "logger")  # TrainConfig's hydra groups
 
@@ -64,6 +69,15 @@ def user_error(exc: BaseException) -> str | None:
             return _one_line(str(exc))
         return f"{exc.strerror or type(exc).__name__}: {str(exc.filename)!r}"
     return None
+
+
+def _failure_status(exc: BaseException) -> int:
+    """The exit status of a run stopped by :class:`~marl_manip.trainers.fatal.TrainingFailed`."""
+    from marl_manip.trainers.fatal import NonFiniteLossError
+
+    cause = exc.__cause__
+    users = isinstance(cause, NonFiniteLossError) or (cause is not None and user_error(cause))
+    return EXIT_USAGE if users else EXIT_FAILURE
 
 
 def _one_line(message: str) -> str:
@@ -475,12 +489,16 @@ def main(argv: list[str] | None = None) -> int:
             verb = {"train": _train, "sweep": _sweep, **KEY_VERBS}[args.command]
             return verb(args.pairs)
         except Exception as exc:
-            line = user_error(exc)
+            from marl_manip.trainers.fatal import TrainingFailed
+
+            line, status = user_error(exc), EXIT_USAGE
+            if isinstance(exc, TrainingFailed):  # checkpointed: the message says how to resume
+                line, status = _one_line(str(exc)), _failure_status(exc)
             if line is None or show_traceback:
                 raise
             verb = f" {argv[0]}" if argv and not argv[0].startswith("-") else ""
             print(f"marl-manip{verb}: error: {line}", file=sys.stderr)
-            return EXIT_USAGE
+            return status
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@
   (:class:`~torchrl.collectors.MultiSyncCollector`) or ``"ray"``
   (:class:`~torchrl.collectors.distributed.RayCollector`), policy weights kept in sync through
   ``collector.update_policy_weights_()``.
+- :class:`FaultTolerantCollector`: wraps one of them; a lost worker process or Ray actor is
+  replaced by a rebuilt collector (current weights) and iteration goes on.
 - :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap
   storage, uniform or (where TorchRL's C++ extension loads) prioritized sampling;
   :func:`replay_state` / :func:`load_replay_state`: its checkpoint state, written rows only.
@@ -17,6 +19,12 @@ from marl_manip.collectors.factory import (
     make_collector,
     worker_seeds,
 )
+from marl_manip.collectors.fault_tolerant import (
+    CollectorFailure,
+    CollectorRestartWarning,
+    FaultTolerantCollector,
+    lost_worker,
+)
 from marl_manip.collectors.replay import (
     REPLAY_SAMPLERS,
     REPLAY_STORAGES,
@@ -29,12 +37,16 @@ from marl_manip.collectors.replay import (
 
 __all__ = [
     "COLLECTOR_KINDS",
+    "CollectorFailure",
+    "CollectorRestartWarning",
+    "FaultTolerantCollector",
     "DEFAULT_RAY_INIT_KWARGS",
     "DEFAULT_RAY_REMOTE_CONFIG",
     "REPLAY_SAMPLERS",
     "REPLAY_STORAGES",
     "SeededEnvFactory",
     "load_replay_state",
+    "lost_worker",
     "make_collector",
     "make_replay_buffer",
     "prioritized_replay_available",

@@ -263,6 +263,7 @@ def make_collector(
 
 def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_config, common):
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # before Ray starts: no network calls
+    from ray import is_initialized as ray_is_running
     from torchrl.collectors.distributed import RayCollector
 
     init_kwargs = dict(DEFAULT_RAY_INIT_KWARGS if ray_init_kwargs is None else ray_init_kwargs)
@@ -276,6 +277,8 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
                 f"{len(env_fns) * actor_cpus} CPUs, "
                 f"but ray_init_kwargs gives num_cpus={cluster_cpus}"
             )
+    if ray_is_running():  # joined already (a rebuild, or the caller's ray.init): its nodes now
+        _check_ray_capacity(len(env_fns), remote_config)
     collector = RayCollector(
         env_fns,
         policy,
@@ -287,6 +290,21 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
     )
     collector.update_policy_weights_()  # the actors start from the driver's current weights
     return collector
+
+
+def _check_ray_capacity(actors: int, remote_config: dict) -> None:
+    """Refuse actors the running Ray cluster's live nodes cannot hold (they would wait forever)."""
+    import ray
+
+    available = ray.cluster_resources()
+    for name, option in (("CPU", "num_cpus"), ("GPU", "num_gpus")):
+        need = actors * remote_config.get(option, 1 if name == "CPU" else 0)
+        if need > available.get(name, 0):
+            raise ValueError(
+                f"num_workers={actors} Ray actors of {option}={remote_config.get(option, 1)} need "
+                f"{need} {name}s, but the Ray cluster's live nodes have "
+                f"{available.get(name, 0):g}"
+            )
 
 
 def _env_batch_numel(env: EnvBase) -> int:

@@ -168,6 +168,9 @@ class AlgoConfig:
 class CollectorConfig:
     """``kind``: sync (one process), multiprocess (``num_workers`` processes) or ray.
 
+    A ``multiprocess`` worker or Ray actor that is lost (killed, its node gone) is replaced, up to
+    ``max_restarts`` times in a run; the episodes it had in flight are dropped.
+
     ``kind=ray`` runs ``num_workers`` collector actors, each reserving ``ray_num_cpus`` CPUs and
     ``ray_num_gpus`` GPUs; the learner stays in the launching process. ``ray_address=None`` starts
     a local 2-CPU Ray; ``"auto"`` or ``"host:port"`` joins an existing cluster (``ray start``).
@@ -177,6 +180,7 @@ class CollectorConfig:
     frames_per_batch: int = 320
     num_workers: int = 2
     init_random_frames: int = 1_280  # a multiple of frames_per_batch (TorchRL rounds up to one)
+    max_restarts: int = 3  # lost workers survived (each rebuilds the collector); then the run stops
     ray_address: str | None = None
     ray_num_cpus: float = 1.0
     ray_num_gpus: float = 0.0
@@ -312,6 +316,12 @@ class TrainConfig:
             "algo.polymatrix_random_starts",
             a.polymatrix_random_starts,
             "an int >= 0",
+        )
+        _check(
+            is_int(c.max_restarts) and c.max_restarts >= 0,
+            "collector.max_restarts",
+            c.max_restarts,
+            "an int >= 0 (lost collector workers survived per run)",
         )
         _check(
             a.pairwise_rank is None or (is_int(a.pairwise_rank) and a.pairwise_rank >= 1),

@@ -28,6 +28,8 @@ from torchrl.objectives import HardUpdate
 from tqdm import tqdm
 
 from marl_manip.collectors import (
+    CollectorFailure,
+    FaultTolerantCollector,
     load_replay_state,
     make_collector,
     make_replay_buffer,
@@ -47,6 +49,7 @@ from marl_manip.trainers.checkpoint import (
 )
 from marl_manip.trainers.config import TrainConfig
 from marl_manip.trainers.evaluate import BEST_NAME, policy_state
+from marl_manip.trainers.fatal import NonFiniteLossError, checkpoint_before_stop
 from marl_manip.trainers.run_logger import RunLogger, read_csv
 from marl_manip.trainers.weights import init_weights
 
@@ -69,6 +72,12 @@ class EpisodeTracker:
 
     def load_state_dict(self, state: dict) -> None:
         self._ret, self._len, self._agent = state["ret"], state["len"], state["agent"]
+
+    def reset(self) -> int:
+        """Forget the episodes still running (their envs are gone); returns how many there were."""
+        running = 0 if self._len is None else int((self._len > 0).sum())
+        self._ret = self._len = self._agent = None
+        return running
 
     def update(self, batch: TensorDictBase, episode: int, frames: int) -> list[dict]:
         batch = batch.reshape(-1, batch.shape[-1])  # [E, T]
@@ -205,18 +214,36 @@ def train(cfg: TrainConfig) -> dict:
     logger = RunLogger(
         cfg, run_dir, proto_env.n_agents, resume_episode=counters["episodes"] if resume else None
     )
-    collector = make_collector(
-        cfg.collector.kind,
-        functools.partial(make_env, seed=env_seed),
-        alg.policy,
-        frames_per_batch=cfg.collector.frames_per_batch,
-        num_workers=cfg.collector.num_workers,
-        init_random_frames=0 if ckpt and not restore_episodes else cfg.collector.init_random_frames,
-        seed=env_seed,
-        **cfg.collector.ray_kwargs(),
+
+    def build_collector(init_random_frames: int):
+        """A collector acting with ``alg.policy``'s current weights, its envs seeded past the
+        batches played so far (a rebuilt one plays fresh episodes)."""
+        seed = cfg.seed + 1_000_003 * counters["batches"]
+        return make_collector(
+            cfg.collector.kind,
+            functools.partial(make_env, seed=seed),
+            alg.policy,
+            frames_per_batch=cfg.collector.frames_per_batch,
+            num_workers=cfg.collector.num_workers,
+            init_random_frames=init_random_frames,
+            seed=seed,
+            **cfg.collector.ray_kwargs(),
+        )
+
+    collector = build_collector(
+        0 if ckpt and not restore_episodes else cfg.collector.init_random_frames
     )
     proto_env.close()
     tracker = EpisodeTracker()
+    dropped = []  # episodes in flight on a lost collector, per restart
+    # A lost worker (multiprocess, Ray) is replaced by a rebuilt collector. The sync collector,
+    # which exact resume reads, runs in this process: no worker to lose, never rebuilt.
+    batches = FaultTolerantCollector(
+        collector,
+        lambda: build_collector(max(cfg.collector.init_random_frames - counters["frames"], 0)),
+        max_restarts=cfg.collector.max_restarts,
+        on_restart=lambda: dropped.append(tracker.reset()),
+    )
     if restore_episodes:
         restore_collection(collector, tracker, ckpt["collection"])
 
@@ -224,7 +251,7 @@ def train(cfg: TrainConfig) -> dict:
     # The best evaluation so far, whose policy is best.pt (as SB3's EvalCallback keeps it).
     best = dict(ckpt["best_eval"]) if ckpt and "best_eval" in ckpt else None
 
-    def checkpoint() -> None:
+    def checkpoint(with_collection: bool = True) -> None:
         state = {
             "config": dataclasses.asdict(cfg),
             "counters": dict(counters),
@@ -239,7 +266,7 @@ def train(cfg: TrainConfig) -> dict:
             state["best_eval"] = dict(best)
         if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
             state["target_updater"] = {"counter": alg.target_updater.counter}
-        if exact_resume:
+        if exact_resume and with_collection:  # not after the collector failed mid-batch
             state["collection"] = collection_state(collector, tracker)
         if cfg.replay.in_checkpoint:
             state["replay"] = replay_state(buffer)
@@ -304,7 +331,7 @@ def train(cfg: TrainConfig) -> dict:
     torn = True  # until the loop ends between batches; a second Ctrl-C mid-batch leaves it torn
     try:
         for batch in (
-            collector if counters["episodes"] < cfg.episodes else ()
+            batches if counters["episodes"] < cfg.episodes else ()
         ):  # a finished run resumes as is
             # -- bookkeeping: episodes that ended in this batch (Figure 2's data)
             rows = tracker.update(batch, counters["episodes"], counters["frames"])
@@ -322,6 +349,12 @@ def train(cfg: TrainConfig) -> dict:
                 for _ in range(cfg.algo.utd):
                     sample = buffer.sample()
                     loss_td = alg.loss(sample)
+                    if not torch.isfinite(loss_td["loss"]).all():  # before it reaches the weights
+                        raise NonFiniteLossError(
+                            f"the loss is {float(loss_td['loss'].detach().sum())} at update "
+                            f"{counters['updates'] + 1} (episode {counters['episodes']}); expected "
+                            f"a finite loss: lower algo.lr, or check the rewards"
+                        )
                     optimizer.zero_grad(set_to_none=True)
                     loss_td["loss"].backward()
                     torch.nn.utils.clip_grad_norm_(alg.loss.parameters(), cfg.algo.max_grad_norm)
@@ -334,7 +367,7 @@ def train(cfg: TrainConfig) -> dict:
             alg.exploration.step(batch.numel())  # anneal epsilon by frames
             for group in optimizer.param_groups:  # and the learning rate (constant by default)
                 group["lr"] = learning_rate(cfg, counters["frames"])
-            collector.update_policy_weights_()
+            batches.update_policy_weights_()
 
             # -- logging
             fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
@@ -344,6 +377,7 @@ def train(cfg: TrainConfig) -> dict:
                 "charts/fps": fps,
                 "charts/episodes": counters["episodes"],
                 "charts/updates": counters["updates"],
+                "charts/collector_restarts": batches.restarts,
             }
             if rows:
                 metrics.update(
@@ -386,8 +420,20 @@ def train(cfg: TrainConfig) -> dict:
         torn = False
     except KeyboardInterrupt:
         pass
+    except Exception as err:  # fatal: the learner state is saved first, then one line says why
+        try:
+            failure = checkpoint_before_stop(
+                err,
+                functools.partial(checkpoint, not isinstance(err, CollectorFailure)),
+                ckpt_path,
+            )
+        finally:
+            batches.shutdown()
+            logger.close()
+            eval_env.close()
+        raise failure from err
     except BaseException:
-        collector.shutdown()
+        batches.shutdown()
         raise
     finally:
         interrupted = stop.requested
@@ -405,7 +451,7 @@ def train(cfg: TrainConfig) -> dict:
             if changed:  # an unchanged state is not written again over the previous checkpoint
                 checkpoint()  # before the collector shuts down: the episodes in progress go with it
     finally:
-        collector.shutdown()
+        batches.shutdown()
         torch.set_num_threads(cfg.torch_threads)  # collectors may change it on shutdown
     video = None
     if cfg.logger.video and not interrupted:
@@ -422,6 +468,8 @@ def train(cfg: TrainConfig) -> dict:
         "episodes": counters["episodes"],
         "frames": counters["frames"],
         "updates": counters["updates"],
+        "collector_restarts": batches.restarts,
+        "episodes_dropped": sum(dropped),  # in flight on a lost collector, never logged
         "final_success": last_eval["success_ratio"],
         "best_success": best["success_ratio"] if best else None,
         "best_episode": best["episode"] if best else None,
