@@ -176,7 +176,7 @@ def make_collector(
         ValueError: unknown ``kind``; ``frames_per_batch <= 0`` or not divisible by ``W * B``;
             ``total_frames`` neither ``-1`` nor a positive multiple of ``frames_per_batch``;
             ``num_workers < 1``; ``init_random_frames < 0``; more Ray actors' CPUs than
-            ``ray.init``'s.
+            ``ray.init``'s, or (Ray already running) than the live nodes of its cluster hold.
         TypeError: a non-callable ``create_env_fn``, a policy that is not a
             :class:`~tensordict.nn.TensorDictModuleBase`, a non-integer count or seed.
 

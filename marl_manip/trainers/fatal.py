@@ -56,7 +56,7 @@ def checkpoint_before_stop(
     if write_error is None:
         try:
             checkpoint()
-        except OSError as err:
+        except Exception as err:  # whatever stops the write, the cause is still the one to report
             write_error = err
     if write_error is None:
         return TrainingFailed(

@@ -1,18 +1,19 @@
 """Faults a run survives or stops cleanly on.
 
 - A collector worker lost mid-run (a ``multiprocess`` worker process, a Ray actor, SIGKILLed by a
-  watcher thread once the run has logged a few episodes) is replaced: the run finishes its budget,
+  watcher thread once the run has logged a few episodes; the workers are found as the shipped
+  ``benchmarks/fault_recovery.py`` finds them) is replaced: the run finishes its budget,
   says so in one warning, and its episode log holds every delivered episode once.
-- A loss that turns NaN stops the run with a checkpoint of the batch it came in and one line.
+- A loss that turns NaN stops the run with a checkpoint of the batch it came in and one line
+  (status 2), and the run resumes from it; an exception in the env does the same (status 1).
 - A checkpoint write that fails halfway leaves the previous checkpoint readable, and says so.
 """
 
 from __future__ import annotations
 
-import contextlib
 import errno
+import functools
 import io
-import multiprocessing
 import os
 import signal
 import sys
@@ -33,29 +34,13 @@ from marl_manip.trainers.fatal import TrainingFailed
 from marl_manip.trainers.run_logger import read_csv
 from marl_manip.trainers.train import train
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+from fault_recovery import collector_workers  # noqa: E402
+
 KILL_AFTER_EPISODES = 8
 WATCH_TIMEOUT_S = 120.0
 # Two workers of four envs: a budget three times the kill point, so the kill lands mid-run.
 FAULT_RUN = ["collector.num_workers=2", "episodes=24", "checkpoint_every_episodes=100"]
-
-
-def ray_collector_pids() -> list[int]:
-    """The Ray collector actors' processes among this process's descendants (its own local Ray)."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])  # "pid (comm) state ppid"
-        except (OSError, IndexError, ValueError):
-            continue
-        children.setdefault(ppid, []).append(int(stat.parent.name))
-    found, stack = [], list(children.get(os.getpid(), []))
-    while stack:
-        pid = stack.pop()
-        stack += children.get(pid, [])
-        with contextlib.suppress(OSError):
-            if Path(f"/proc/{pid}/cmdline").read_bytes().startswith(b"ray::Collector"):
-                found.append(pid)
-    return sorted(found)
 
 
 def _main_thread_waits_for_a_batch() -> bool:
@@ -126,7 +111,7 @@ def _assert_budget_and_log(summary: dict, cfg, restarts: list) -> None:
 def test_a_killed_multiprocess_worker_is_replaced_and_the_run_finishes(tiny_overrides):
     cfg = load_config(tiny_overrides("collector=multiprocess", *FAULT_RUN))
     summary, restarts = _train_through_a_kill(
-        cfg, lambda: [p.pid for p in multiprocessing.active_children()]
+        cfg, functools.partial(collector_workers, os.getpid(), "multiprocess")
     )
     _assert_budget_and_log(summary, cfg, restarts)
     assert "collector worker" in str(restarts[0].message) and "signal 9" in str(
@@ -140,7 +125,9 @@ def test_a_killed_ray_actor_is_replaced_and_the_run_finishes(tiny_overrides):
 
     assert not ray.is_initialized(), "another test left Ray running"
     cfg = load_config(tiny_overrides("collector=ray", *FAULT_RUN))
-    summary, restarts = _train_through_a_kill(cfg, ray_collector_pids)
+    summary, restarts = _train_through_a_kill(
+        cfg, functools.partial(collector_workers, os.getpid(), "ray")
+    )
     assert not ray.is_initialized(), "the run should stop the local Ray it started"
     _assert_budget_and_log(summary, cfg, restarts)
     assert "Ray collector actor" in str(restarts[0].message), restarts[0].message
