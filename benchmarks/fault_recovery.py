@@ -6,10 +6,11 @@ or a ``ray::Collector`` actor process of the run's own local Ray) among the trai
 once the run's episode log reaches each of the ``--kill-at`` episode counts (plus a seeded random
 delay of up to half a second, so that the kill lands anywhere in a batch). Per run it records:
 finished (exit status 0 with the whole budget logged, every episode once), the restarts the run
-logged, the episodes in flight it dropped (``episodes_dropped`` of ``summary.json``) and, per fault,
+logged, the episodes it dropped (``episodes_dropped`` of ``summary.json``: episodes whose first
+frames had been delivered when their collector was lost, so they never ended) and, per fault,
 the time to recover: from the kill to the run's one-line restart warning (detection plus rebuild;
 the warning is printed once the new collector is built). Writes
-``benchmarks/results/fault_recovery.json``.
+``benchmarks/results/fault_recovery.json`` (with the load average before and after).
 
     python benchmarks/fault_recovery.py                 # both collectors, 3 runs each
     python benchmarks/fault_recovery.py --quick         # one multiprocess run, one fault
@@ -159,21 +160,21 @@ def render(payload: dict) -> str:
     """The BENCHMARKS.md table: one row per collector kind."""
     lines = [
         "| collector | runs | faults injected (SIGKILL of one worker, at episodes) | runs "
-        "finished | restarts logged | episodes lost per fault (mean, max) | time to recover, s "
-        "(median, max) |",
-        "|---|---|---|---|---|---|---|",
+        "finished | restarts logged | episodes dropped (all runs) | per fault | time to recover, "
+        "s (median, max) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for kind in payload["kinds"]:
         runs = [r for r in payload["results"] if r["kind"] == kind]
         faults = sum(r["faults"] for r in runs)
-        lost = [r["episodes_dropped"] / r["faults"] for r in runs if r["faults"] and r["restarts"]]
+        dropped = sum(r["episodes_dropped"] or 0 for r in runs)
         recover = [s for r in runs for s in r["recover_s"]]
         at = ", ".join(str(e) for e in payload["kill_at"])
         lines.append(
             f"| {kind} | {len(runs)} | {faults} ({len(payload['kill_at'])} per run, at {at}) | "
             f"{sum(r['finished'] for r in runs)} of {len(runs)} | "
-            f"{sum(r['restarts'] or 0 for r in runs)} | "
-            + (f"{np.mean(lost):.1f}, {max(lost):.1f} | " if lost else "- | ")
+            f"{sum(r['restarts'] or 0 for r in runs)} | {dropped} | "
+            + (f"{dropped / faults:.1f} | " if faults else "- | ")
             + (f"{np.median(recover):.1f}, {max(recover):.1f} |" if recover else "- |")
         )
     return "\n".join(lines)
@@ -195,13 +196,14 @@ def main() -> None:
     kinds = ["multiprocess"] if args.quick else args.kinds.split(",")
     kill_at = [8] if args.quick else [int(e) for e in args.kill_at.split(",")]
     runs, episodes = (1, 16) if args.quick else (args.runs, args.episodes)
-    results = []
+    results, load_before = [], os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="fault_recovery") as work:
         for kind in kinds:
             for seed in range(runs):
                 results.append(run_once(kind, episodes, kill_at, seed, Path(work)))
                 print(json.dumps(results[-1]), flush=True)
     payload = {"kinds": kinds, "kill_at": kill_at, "episodes": episodes}
+    payload["load_avg"] = {"before": load_before, "after": os.getloadavg()}
     path = write_results(NAME, results, out_dir=args.out_dir, **payload)
     print(render(read_results(path)))
     print(f"wrote {path}")
