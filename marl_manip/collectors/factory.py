@@ -61,6 +61,7 @@ __all__ = [
     "COLLECTOR_KINDS",
     "DEFAULT_RAY_INIT_KWARGS",
     "DEFAULT_RAY_REMOTE_CONFIG",
+    "RAY_CAPACITY_WAIT_S",
     "SeededEnvFactory",
     "make_collector",
     "worker_seeds",
@@ -74,6 +75,9 @@ COLLECTOR_KINDS = ("sync", "multiprocess", "ray")
 DEFAULT_RAY_INIT_KWARGS = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False}
 #: ``ray.remote`` options of each collector actor when ``ray_remote_config`` is ``None``.
 DEFAULT_RAY_REMOTE_CONFIG = {"num_cpus": 1}
+#: How long :func:`make_collector` waits for room for its actors on a Ray cluster it has already
+#: joined (a collector rebuilt after a lost actor) before it refuses them.
+RAY_CAPACITY_WAIT_S = 60.0
 # RayCollector loops ``while collected_frames < total_frames``: TorchRL's "-1 = endless" would
 # yield nothing there, so endless Ray collection asks for this many frames instead.
 _RAY_ENDLESS_FRAMES = sys.maxsize
@@ -176,7 +180,8 @@ def make_collector(
         ValueError: unknown ``kind``; ``frames_per_batch <= 0`` or not divisible by ``W * B``;
             ``total_frames`` neither ``-1`` nor a positive multiple of ``frames_per_batch``;
             ``num_workers < 1``; ``init_random_frames < 0``; more Ray actors' CPUs than
-            ``ray.init``'s, or (Ray already running) than the live nodes of its cluster hold.
+            ``ray.init``'s, or (Ray already running) actors its cluster's live nodes find no room
+            for within :data:`RAY_CAPACITY_WAIT_S`.
         TypeError: a non-callable ``create_env_fn``, a policy that is not a
             :class:`~tensordict.nn.TensorDictModuleBase`, a non-integer count or seed.
 
@@ -278,7 +283,7 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
                 f"but ray_init_kwargs gives num_cpus={cluster_cpus}"
             )
     if ray_is_running():  # joined already (a rebuild, or the caller's ray.init): its nodes now
-        _check_ray_capacity(len(env_fns), remote_config)
+        _wait_for_ray_capacity(len(env_fns), remote_config)
     collector = RayCollector(
         env_fns,
         policy,
@@ -292,19 +297,32 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
     return collector
 
 
-def _check_ray_capacity(actors: int, remote_config: dict) -> None:
-    """Refuse actors the running Ray cluster's live nodes cannot hold (they would wait forever)."""
+def _wait_for_ray_capacity(actors: int, remote_config: dict) -> None:
+    """Wait until the running Ray cluster can place ``actors`` actors of ``remote_config``'s CPUs
+    and GPUs (a placement group of one bundle per actor, reserved, then released), or refuse them
+    after :data:`RAY_CAPACITY_WAIT_S`: actors that fit nowhere would wait forever, and a node that
+    just died may still be counted in the cluster's resources."""
     import ray
+    from ray.util.placement_group import placement_group, remove_placement_group
 
-    available = ray.cluster_resources()
-    for name, option in (("CPU", "num_cpus"), ("GPU", "num_gpus")):
-        need = actors * remote_config.get(option, 1 if name == "CPU" else 0)
-        if need > available.get(name, 0):
-            raise ValueError(
-                f"num_workers={actors} Ray actors of {option}={remote_config.get(option, 1)} need "
-                f"{need} {name}s, but the Ray cluster's live nodes have "
-                f"{available.get(name, 0):g}"
-            )
+    bundle = {
+        name: remote_config.get(option, default)
+        for name, option, default in (("CPU", "num_cpus", 1), ("GPU", "num_gpus", 0))
+        if remote_config.get(option, default)
+    }
+    if not bundle:
+        return
+    group = placement_group([bundle] * actors)
+    try:
+        placed = group.wait(timeout_seconds=RAY_CAPACITY_WAIT_S)
+    finally:
+        remove_placement_group(group)
+    if not placed:
+        have = {k: v for k, v in ray.available_resources().items() if k in bundle}
+        raise ValueError(
+            f"num_workers={actors} Ray actors of {bundle} found no room on the Ray cluster's live "
+            f"nodes within {RAY_CAPACITY_WAIT_S:g} s (available now: {have})"
+        )
 
 
 def _env_batch_numel(env: EnvBase) -> int:

@@ -39,6 +39,7 @@ from fault_recovery import collector_workers  # noqa: E402
 
 KILL_AFTER_EPISODES = 8
 WATCH_TIMEOUT_S = 120.0
+RUN_TIMEOUT_S = 480.0
 # Two workers of four envs: a budget three times the kill point, so the kill lands mid-run.
 FAULT_RUN = ["collector.num_workers=2", "episodes=24", "checkpoint_every_episodes=100"]
 
@@ -57,7 +58,8 @@ def _main_thread_waits_for_a_batch() -> bool:
 
 class Killer(threading.Thread):
     """SIGKILLs the first pid ``find()`` returns once ``run_dir/episodes.csv`` has ``after`` rows,
-    while the driver waits for a batch."""
+    while the driver waits for a batch; a run still going ``RUN_TIMEOUT_S`` after the kill is
+    asked to stop (SIGTERM, the run's clean stop), which fails the test."""
 
     def __init__(self, run_dir: Path, find, after: int = KILL_AFTER_EPISODES) -> None:
         super().__init__(daemon=True)
@@ -74,8 +76,10 @@ class Killer(threading.Thread):
                 if pids and _main_thread_waits_for_a_batch():
                     os.kill(pids[0], signal.SIGKILL)
                     self.killed = pids[0]
-                    return
+                    break
             time.sleep(0.005)
+        if not self.done.wait(timeout=RUN_TIMEOUT_S):
+            os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _train_through_a_kill(cfg, find) -> tuple[dict, list]:

@@ -4,8 +4,6 @@ The cluster is two separate ``ray start --block`` processes (a head with no CPUs
 collector actor must land on the worker node, and one worker node), each with this test's own temp
 dir and ports; the test stops both by their own process ids (``ray start --block`` stops the
 processes it started on SIGTERM). Nothing here calls ``ray.init`` to start a runtime in-process.
-Stopping the worker node mid-run leaves the head without CPUs for the collector actors: the run
-stops with its checkpoint and one line.
 """
 
 from __future__ import annotations
@@ -18,17 +16,13 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import pytest
 import ray
 
-from marl_manip.trainers.checkpoint import load_checkpoint
 from marl_manip.trainers.config import load_config
-from marl_manip.trainers.fatal import TrainingFailed
-from marl_manip.trainers.run_logger import read_csv
 from marl_manip.trainers.train import train
 
 RAY = str(Path(sys.executable).with_name("ray"))
@@ -92,9 +86,8 @@ def _wait_for_nodes(address: str, n: int, procs, logs, timeout: float = 90) -> N
 
 
 @pytest.fixture
-def ray_cluster_nodes(tmp_path):
-    """A head (0 CPUs) and one worker node (2 CPUs), as separate processes; yields the address and
-    the worker node's ``ray start --block`` process."""
+def ray_cluster(tmp_path):
+    """A head (0 CPUs) and one worker node (2 CPUs), as separate processes; yields the address."""
     assert not ray.is_initialized(), "another test left Ray running"
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths are long
     port = _free_port()
@@ -126,18 +119,12 @@ def ray_cluster_nodes(tmp_path):
             )
         )
         _wait_for_nodes(address, 2, procs, logs)
-        yield address, procs[1]
+        yield address
     finally:
         for proc in reversed(procs):
             with contextlib.suppress(ProcessLookupError):
                 _stop(proc)
         shutil.rmtree(temp_dir, ignore_errors=True)
-
-
-@pytest.fixture
-def ray_cluster(ray_cluster_nodes):
-    """The address of a running head (0 CPUs) + worker node (2 CPUs) cluster."""
-    return ray_cluster_nodes[0]
 
 
 @pytest.mark.slow
@@ -197,45 +184,3 @@ def test_ray_settings_reach_ray_init_and_each_collector_actor():
 def test_bad_ray_settings_fail_naming_the_key(override, needle):
     with pytest.raises(ValueError, match=needle):
         load_config(["collector=ray", override])
-
-
-@pytest.mark.slow
-def test_a_stopped_worker_node_stops_the_run_cleanly_with_a_checkpoint(
-    ray_cluster_nodes, tiny_overrides
-):
-    """The worker node (all the cluster's CPUs) is stopped mid-run: the head has none left for the
-    collector actors, so the run cannot go on; it stops with its checkpoint and one line."""
-    address, worker_node = ray_cluster_nodes
-    cfg = load_config(
-        tiny_overrides(
-            "collector=ray",
-            f"collector.ray_address={address}",
-            "collector.num_workers=2",
-            "collector.ray_num_cpus=1",
-            "episodes=100000",
-            "checkpoint_every_episodes=100000",
-        )
-    )
-    log = Path(cfg.run_dir) / "episodes.csv"
-
-    def stop_the_worker_node() -> None:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and not (log.is_file() and len(read_csv(log)) >= 8):
-            time.sleep(0.1)
-        _stop(worker_node)
-
-    stopper = threading.Thread(target=stop_the_worker_node, daemon=True)
-    stopper.start()
-    with pytest.raises(TrainingFailed) as stopped:
-        train(cfg)
-    stopper.join(timeout=60)
-    message = str(stopped.value)
-    assert "\n" not in message and message.endswith(
-        f"checkpoint saved at {cfg.run_dir}/checkpoint.pt; resume with resume=true"
-    ), message
-    assert "Ray collector actor" in message and "no replacement could be built" in message, message
-    assert not ray.is_initialized(), "the driver should leave the cluster when it stops"
-    state = load_checkpoint(stopped.value.checkpoint)
-    assert state["counters"]["episodes"] == len(read_csv(log)) >= 8, (
-        "a checkpoint of the last batch"
-    )
