@@ -85,8 +85,11 @@ def lost_worker(error: BaseException, collector: BaseCollector) -> str | None:
 
         if isinstance(error, _ray_losses()) and not isinstance(error, rex.RayTaskError):
             return f"a Ray collector actor was lost ({_first_line(error)})"
-        # Other errors (a weight update's broken connection) may hide a dead actor: ask them all.
-        return _dead_ray_actor(getattr(collector, "remote_collectors", None) or [])
+        # Other errors (a weight update's broken connection) may hide a dead actor: ask them all
+        # (never with no actors: a Ray call would start a Ray runtime).
+        actors = getattr(collector, "remote_collectors", None)
+        if actors:
+            return _dead_ray_actor(actors)
     return None
 
 

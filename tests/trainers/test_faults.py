@@ -221,6 +221,9 @@ def test_a_checkpoint_write_failing_halfway_leaves_the_previous_one(monkeypatch,
     writes = []
 
     def disk_fills_on_the_second_write(obj, f, *args, **kwargs):
+        target = Path(os.readlink(f"/proc/self/fd/{f.fileno()}")).name
+        if not target.startswith(f".{CHECKPOINT_NAME}."):  # another file (best.pt)
+            return save(obj, f, *args, **kwargs)
         writes.append(1)
         if len(writes) == 1:
             return save(obj, f, *args, **kwargs)
