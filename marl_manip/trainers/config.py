@@ -301,6 +301,9 @@ ALGOS = tuple(ALGO_OPTIONS)
 class CollectorConfig:
     """``kind``: sync (one process), multiprocess (``num_workers`` processes) or ray.
 
+    A ``multiprocess`` worker or Ray actor that is lost (killed, its node gone) is replaced, up to
+    ``max_restarts`` times in a run; the episodes it had in flight are dropped.
+
     ``kind=ray`` runs ``num_workers`` collector actors, each reserving ``ray_num_cpus`` CPUs and
     ``ray_num_gpus`` GPUs; the learner stays in the launching process. ``ray_address=None`` starts
     a local 2-CPU Ray; ``"auto"`` or ``"host:port"`` joins an existing cluster (``ray start``).
@@ -310,6 +313,7 @@ class CollectorConfig:
     frames_per_batch: int = 320
     num_workers: int = 2
     init_random_frames: int = 1_280  # a multiple of frames_per_batch (TorchRL rounds up to one)
+    max_restarts: int = 3  # lost workers survived (each rebuilds the collector); then the run stops
     ray_address: str | None = None
     ray_num_cpus: float = 1.0
     ray_num_gpus: float = 0.0
@@ -320,6 +324,12 @@ class CollectorConfig:
                 "collector.frames_per_batch": self.frames_per_batch,
                 "collector.num_workers": self.num_workers,
             }
+        )
+        _check(
+            is_int(self.max_restarts) and self.max_restarts >= 0,
+            "collector.max_restarts",
+            self.max_restarts,
+            "an int >= 0 (lost collector workers survived per run)",
         )
         for key in ("ray_num_cpus", "ray_num_gpus"):
             value = getattr(self, key)
