@@ -5,7 +5,8 @@
     python benchmarks/stability.py --quick --out-dir /tmp/stability   # smoke run (tiny)
 
 A cell is a task and a budget (the targets' table: 2 Sawyers RS-1 and RS-2 for 3,000 episodes, 6
-Sawyers for 5,000, ``sawyer2_dynamic`` for 1,500, and the default suite's learning test); a variant
+Sawyers for 5,000, ``sawyer2_dynamic`` for 1,500; two planar arms, the default suite's learning
+test, and the same with tight tolerances); a variant
 is an algorithm with the overrides under study. Each run is ``marl-manip train ... resume=true`` in
 its own process (``--parallel`` at once; an interrupted study resumes its runs from their
 checkpoints and skips finished ones), with a greedy evaluation of ``--eval-episodes`` fresh
@@ -61,11 +62,10 @@ CELLS = {
     "sawyer2_rs2": Cell(("env=sawyer2_kinematic", "reward=rs2"), 3000, reach=0.8, hold=0.7),
     "sawyer6_rs1": Cell(("env=sawyer6_kinematic", "reward=rs1"), 5000),
     "sawyer2_dynamic_rs1": Cell(("env=sawyer2_dynamic", "env.physics_threads=1"), 1500),
-    # two planar arms, the default tolerances (5 cm, 0.1 rad)
+    # two planar arms, the default tolerances (5 cm, 0.1 rad): the default suite's learning test
     "planar2": Cell(("env=planar2", "algo.eps_anneal_frames=15000"), 600, eval_every=50),
-    # tests/trainers/test_learning.py's default-suite run: two planar arms, tight tolerances,
-    # evaluated as the test does.
-    "planar2_test": Cell(
+    # two planar arms, tight tolerances (3 cm L1, 0.05 rad), 32-episode evaluations
+    "planar2_tight": Cell(
         ("env=planar2", "env.pos_tol=0.03", "env.ang_tol=0.05", "algo.eps_anneal_frames=15000"),
         400,
         eval_every=50,
@@ -230,8 +230,8 @@ def main(argv: list[str] | None = None) -> None:
         return
     cells = {name: CELLS[name] for name in args.cells}
     if args.quick:
-        quick = Cell((*CELLS["planar2_test"].overrides, *QUICK), 8, eval_every=4, eval_episodes=4)
-        cells, args.seeds = {"planar2_test": quick}, args.seeds[:1]
+        quick = Cell((*CELLS["planar2"].overrides, *QUICK), 8, eval_every=4, eval_episodes=4)
+        cells, args.seeds = {"planar2": quick}, args.seeds[:1]
     root = Path(args.runs)
     jobs = [
         (name, variant, seed) for name in cells for variant in args.variants for seed in args.seeds

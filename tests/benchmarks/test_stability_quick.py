@@ -84,9 +84,9 @@ def test_quick_run_writes_the_results_file_and_its_table(tmp_path, capsys):
         + ["--out-dir", str(tmp_path)]
     )
     payload = json.loads((tmp_path / "stability.json").read_text())
-    assert payload["name"] == "stability" and payload["cells"]["planar2_test"]["episodes"] == 8
-    (record,) = payload["results"]["planar2_test"]["da_rl"]["runs"].values()
+    assert payload["name"] == "stability" and payload["cells"]["planar2"]["episodes"] == 8
+    (record,) = payload["results"]["planar2"]["da_rl"]["runs"].values()
     assert "error" not in record, record
     assert record["curve"][0][0] == 0 and record["curve"][-1][0] >= 8
     table = capsys.readouterr().out
-    assert table == stability.render(payload) + "\n" and "| planar2_test | da_rl | 8 | 1 |" in table
+    assert table == stability.render(payload) + "\n" and "| planar2 | da_rl | 8 | 1 |" in table
