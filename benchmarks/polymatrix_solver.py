@@ -91,7 +91,7 @@ def learner_games(algo: str, n: int, batch: int) -> tuple[torch.Tensor, torch.Te
     env.close()
     loss = alg.loss
     with torch.no_grad():
-        return loss._payoffs(data["next"].clone(), loss.target_value_network_params)
+        return loss._payoffs(data["next"].clone(), target=True)
 
 
 def trained_run(runs: Path, algo: str, n: int) -> Path | None:
@@ -110,7 +110,7 @@ def trained_games(run_dir: Path, batch: int) -> tuple[torch.Tensor, torch.Tensor
     env.close()
     loss.load_state_dict(state["loss"])
     with torch.no_grad():
-        return loss._payoffs(replay_batch(state, batch)["next"], loss.target_value_network_params)
+        return loss._payoffs(replay_batch(state, batch)["next"], target=True)
 
 
 def measure(utility: torch.Tensor, pairwise: torch.Tensor, repeats: int) -> list[dict]:

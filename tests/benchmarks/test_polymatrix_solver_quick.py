@@ -106,7 +106,7 @@ def test_trained_games_come_from_the_runs_checkpoint(tiny_pairwise_run):
     env.close()
     data = script.replay_batch(state, 8)["next"]
     with torch.no_grad():
-        fresh_utility, _ = fresh._payoffs(data, fresh.target_value_network_params)
+        fresh_utility, _ = fresh._payoffs(data, target=True)
         fresh.load_state_dict(state["loss"])
-        loaded_utility, _ = fresh._payoffs(data, fresh.target_value_network_params)
+        loaded_utility, _ = fresh._payoffs(data, target=True)
     assert torch.equal(utility, loaded_utility) and not torch.allclose(utility, fresh_utility)
