@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -11,19 +11,8 @@ import numpy as np
 import pytest
 from scipy.stats import trim_mean
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _load_script():
-    path = ROOT / "benchmarks" / "stability.py"
-    spec = importlib.util.spec_from_file_location("stability_benchmark", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("stability_benchmark", module)
-    spec.loader.exec_module(module)
-    return module
-
-
-stability = _load_script()
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+stability = importlib.import_module("stability")
 
 
 @pytest.mark.parametrize("n", [4, 5, 10, 13])

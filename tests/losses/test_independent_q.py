@@ -97,12 +97,17 @@ def test_output_layout_and_priority():
     assert data["td_error"].shape == (B,), "priority must be written as [*B]"
 
 
-def test_loss_matches_hand_computed_td0_target():
-    loss, data = _loss(), _batch()
+def _apart(loss: IndependentQLoss):
+    """Moves the target table away from the online one; returns copies of both."""
     with torch.no_grad():
         online, target = _tables(loss)
         target.add_(torch.randn_like(target))  # target != online
-        online_v, target_v = online.clone(), target.clone()
+        return online.clone(), target.clone()
+
+
+def test_loss_matches_hand_computed_td0_target():
+    loss, data = _loss(), _batch()
+    online_v, target_v = _apart(loss)
     out = loss(data)
     err = _pred(data, online_v) - _hand_target(data, target_v)  # [B, n]
     assert torch.allclose(out["agents", "loss"], err.pow(2).mean(0), atol=ATOL), (
@@ -114,10 +119,7 @@ def test_loss_matches_hand_computed_td0_target():
 @pytest.mark.parametrize("beta", [0.25, 1.0])
 def test_hysteresis_weighs_negative_td_errors_by_beta(beta):
     loss, data = _loss(hysteresis=beta), _batch()
-    with torch.no_grad():
-        online, target = _tables(loss)
-        target.add_(torch.randn_like(target))
-        online_v, target_v = online.clone(), target.clone()
+    online_v, target_v = _apart(loss)
     out = loss(data)
     err = _pred(data, online_v) - _hand_target(data, target_v)  # [B, n]; > 0: a disappointment
     assert (err > 0).any() and (err < 0).any(), "the batch needs TD errors of both signs"
