@@ -7,10 +7,10 @@ reaches 0.9; from that one on, the median evaluation is >= 0.9 and the last or t
 >= 0.9; the final return is above the untrained one. Measured at seeds 0-9 on a 2-core AMD EPYC
 (``benchmarks/results/stability.json``): untrained 0.32 at seed 0, 0.00 elsewhere; first 0.9 at
 episode 151-272 (median 220); median from then on 0.97-1.00; the better of the last two 0.98-1.00.
-What the learner does not yet do is *hold* in the strict sense: the lowest evaluation after the
+What the learner does not do is *hold* in the strict sense: the lowest evaluation after the
 first 0.9 is 0.00-1.00 (0.73, 0.54, 0.00, 0.93, 1.00, 0.63, 0.99, 0.91, 0.14, 0.91), so the test
 asserts the median and the end, which every seed passes with a margin, not every evaluation. A
-broken learner (no updates, wrong targets, a detached loss) never reaches 0.9.
+learner that does not learn (``algo.lr=1e-12``: 0.27-0.37 at every evaluation, seed 0) fails it.
 
 **The others (slow).** Two planar arms, mostly with tightened tolerances (3 cm L1, 0.05 rad); the
 untrained greedy policy succeeds in none of the 32 evaluation episodes (asserted); the *final*
