@@ -173,8 +173,8 @@ def save_checkpoint(state: dict[str, Any], path: str | Path, *, keep_previous: b
 
 def load_checkpoint(path: str | Path, parts: Iterable[str] = CHECKPOINT_PARTS) -> dict[str, Any]:
     """Load a checkpoint written by :func:`save_checkpoint` (on the CPU, weights only: no code in
-    the file runs). A checkpoint of the earlier pickled format is converted (module doc), and
-    per-agent network weights of the ``MultiAgentMLP``-based AgentMLP are renamed
+    the file runs). A checkpoint of the earlier pickled format is converted (module doc), its
+    per-agent network weights of the ``MultiAgentMLP``-based AgentMLP renamed
     (:func:`~marl_manip.modules.agent_mlp.convert_legacy_state_dict`).
 
     Args:
@@ -209,7 +209,7 @@ def load_checkpoint(path: str | Path, parts: Iterable[str] = CHECKPOINT_PARTS) -
             raise CheckpointError(
                 f"no {part!r} in {str(path)!r}; expected a checkpoint written by marl-manip train"
             )
-    return _current_network_names(state)
+    return state
 
 
 def _current_network_names(value: Any) -> Any:
@@ -294,23 +294,14 @@ def _legacy_globals() -> list[tuple[Any, str]]:
 
 def _from_format_1(state: dict[str, Any]) -> dict[str, Any]:
     """A format-1 state in the current format: NumPy's generator state and the collector's
-    observations as plain data."""
+    observations as plain data, the per-agent networks' parameters under their current names."""
     state = dict(state)
     if "rng" in state and isinstance(state["rng"].get("numpy"), tuple):
-        name, key, pos, has_gauss, gauss = state["rng"]["numpy"]
-        state["rng"] = {
-            **state["rng"],
-            "numpy": {
-                "bit_generator": name,
-                "key": torch.from_numpy(np.asarray(key).astype(np.int64)),
-                "pos": int(pos),
-                "has_gauss": int(has_gauss),
-                "gauss": float(gauss),
-            },
-        }
+        state["rng"] = {**state["rng"], "numpy": _numpy_state(*state["rng"]["numpy"])}
     collection = state.get("collection")
     if collection is not None and isinstance(collection.get("carrier"), TensorDictBase):
         state["collection"] = {**collection, "carrier": _tensordict_to_plain(collection["carrier"])}
+    state = _current_network_names(state)
     state["format"] = CHECKPOINT_FORMAT
     check_plain(state)
     return state
@@ -375,17 +366,21 @@ def load_resume_checkpoint(path: str | Path) -> dict[str, Any] | None:
 
 def rng_state() -> dict[str, Any]:
     """The global RNG states of Python, NumPy and torch, as plain data."""
-    numpy = np.random.get_state(legacy=False)
     return {
         "python": random.getstate(),
-        "numpy": {
-            "bit_generator": numpy["bit_generator"],
-            "key": torch.from_numpy(numpy["state"]["key"].astype(np.int64)),
-            "pos": int(numpy["state"]["pos"]),
-            "has_gauss": int(numpy["has_gauss"]),
-            "gauss": float(numpy["gauss"]),
-        },
+        "numpy": _numpy_state(*np.random.get_state()),
         "torch": torch.get_rng_state(),
+    }
+
+
+def _numpy_state(name: str, key: np.ndarray, pos: int, has_gauss: int, gauss: float) -> dict:
+    """NumPy's legacy generator state (``np.random.get_state()``'s tuple) as plain data."""
+    return {
+        "bit_generator": name,
+        "key": torch.from_numpy(np.asarray(key).astype(np.int64)),
+        "pos": int(pos),
+        "has_gauss": int(has_gauss),
+        "gauss": float(gauss),
     }
 
 

@@ -14,7 +14,6 @@ shapes (``env.n_agents``, ``env.target``, ``env.actions``) fails when the weight
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import torch
@@ -24,7 +23,7 @@ from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollou
 from marl_manip.trainers.algorithms import Algorithm, build_algorithm
 from marl_manip.trainers.checkpoint import CHECKPOINT_NAME, load_checkpoint, save_checkpoint
 from marl_manip.trainers.config import ConfigError, TrainConfig, merge_config, register_configs
-from marl_manip.trainers.weights import check_compatible, network_weights
+from marl_manip.trainers.weights import init_weights, network_weights
 
 __all__ = [
     "BEST_NAME",
@@ -75,16 +74,9 @@ def load_trained(
     cfg = merge_config(state["config"], overrides)
     env = CooperativeCarryEnv(num_envs=1, **cfg.carry_kwargs())
     alg = build_algorithm(cfg, env)
-    check_compatible(
-        network_weights(state["loss"]),
-        network_weights(alg.loss.state_dict()),
-        str(checkpoint),
-        state["config"],
-        dataclasses.asdict(cfg),
-    )
-    # The networks alone: the rest of the loss's state (the value estimator's gamma) is the
-    # config's, and an exported policy carries only the networks.
-    alg.loss.load_state_dict({**alg.loss.state_dict(), **network_weights(state["loss"])})
+    # The networks alone, shape-checked: the rest of the loss's state (the value estimator's gamma)
+    # is the config's, and an exported policy carries only the networks.
+    init_weights(alg.loss, state, cfg, origin=str(checkpoint))
     alg.policy.load_state_dict(state["policy"])
     env.close()
     return cfg, alg

@@ -192,9 +192,12 @@ def train(cfg: TrainConfig) -> dict:
     # those played.
     exact_resume = cfg.collector.kind == "sync"
     restore_episodes = exact_resume and ckpt is not None and "collection" in ckpt
-    env_seed = cfg.seed + 1_000_003 * counters["batches"]
+
+    def env_seed() -> int:  # seeds the training envs past the batches played so far
+        return cfg.seed + 1_000_003 * counters["batches"]
+
     make_env = functools.partial(CooperativeCarryEnv, num_envs=cfg.env.num_envs, **env_kwargs)
-    proto_env = make_env(seed=env_seed)
+    proto_env = make_env(seed=env_seed())
     eval_env = CooperativeCarryEnv(num_envs=cfg.eval_episodes, seed=cfg.seed + 99_991, **env_kwargs)
     alg = build_algorithm(cfg, proto_env)
     # What the policy writes only for acting (Q values, strategies) stays out of the replay buffer:
@@ -239,7 +242,7 @@ def train(cfg: TrainConfig) -> dict:
     def build_collector(init_random_frames: int):
         """A collector acting with ``alg.policy``'s current weights, its envs seeded past the
         batches played so far (a rebuilt one plays fresh episodes)."""
-        seed = cfg.seed + 1_000_003 * counters["batches"]
+        seed = env_seed()
         return make_collector(
             cfg.collector.kind,
             functools.partial(make_env, seed=seed),
@@ -384,15 +387,17 @@ def train(cfg: TrainConfig) -> dict:
                     outputs.append(loss_td.detach())
                     counters["updates"] += 1
             alg.exploration.step(batch.numel())  # anneal epsilon by frames
-            for group in optimizer.param_groups:  # and the learning rate (constant by default)
-                group["lr"] = learning_rate(cfg, counters["frames"])
+            # and the learning rate (constant by default)
+            lr = learning_rate(cfg, counters["frames"])
+            for group in optimizer.param_groups:
+                group["lr"] = lr
             batches.update_policy_weights_()
 
             # -- logging
             fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
             metrics = {
                 "charts/epsilon": float(alg.exploration.eps),
-                "charts/learning_rate": optimizer.param_groups[0]["lr"],
+                "charts/learning_rate": lr,
                 "charts/fps": fps,
                 "charts/episodes": counters["episodes"],
                 "charts/updates": counters["updates"],
