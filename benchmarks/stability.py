@@ -2,6 +2,7 @@
 
     python benchmarks/stability.py [--cells NAME ...] [--variants NAME ...] [--seeds 0 1 ...]
     python benchmarks/stability.py --summary          # the table, from the results file alone
+    python benchmarks/stability.py --summary --figures docs   # and docs/stability_<cell>.png
     python benchmarks/stability.py --quick --out-dir /tmp/stability   # smoke run (tiny)
 
 A cell is a task and a budget (the targets' table: 2 Sawyers RS-1 and RS-2 for 3,000 episodes, 6
@@ -40,6 +41,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import RESULTS_DIR, read_results, write_results  # noqa: E402
 
+from marl_manip.trainers.plotting import iqm_ci95, plot_figure, success_curve  # noqa: E402
 from marl_manip.trainers.run_logger import (  # noqa: E402
     first_episode_reaching,
     lowest_after_reaching,
@@ -86,7 +88,6 @@ VARIANTS = {
 }
 QUICK = ("env.num_envs=4", "env.horizon=20", "collector.frames_per_batch=40")
 QUICK += ("collector.init_random_frames=40", "algo.batch_size=32", "algo.hidden=[16,16]")
-BOOTSTRAP_RESAMPLES = 2000
 
 
 def run_dir(root: Path, cell: str, variant: str, seed: int) -> Path:
@@ -139,21 +140,10 @@ def train_run(cmd: list[str], out: Path, cell: Cell) -> dict:
     return run_record(cell, out)
 
 
-def iqm(values: np.ndarray) -> float:
-    """The mean of the middle 50% (scipy's trim_mean(0.25), as rliable computes it)."""
-    values = np.sort(np.asarray(values, dtype=float))
-    cut = int(np.floor(0.25 * len(values)))
-    return float(values[cut : len(values) - cut].mean())
-
-
-def iqm_ci(values: list[float], seed: int = 0) -> tuple[float, float, float]:
-    """IQM and its 95% percentile-bootstrap interval over runs."""
-    values = np.asarray(values, dtype=float)
-    rng = np.random.default_rng(seed)
-    resamples = rng.choice(values, size=(BOOTSTRAP_RESAMPLES, len(values)), replace=True)
-    stats = np.array([iqm(r) for r in resamples])
-    low, high = np.percentile(stats, [2.5, 97.5])
-    return iqm(values), float(low), float(high)
+def iqm_ci(values: list[float]) -> tuple[float, float, float]:
+    """IQM and its 95% percentile-bootstrap interval over runs (seeded: the same file, the same
+    interval)."""
+    return tuple(float(x) for x in iqm_ci95(np.asarray(values, dtype=float)))
 
 
 def summarize(cell: Cell, runs: list[dict]) -> dict:
@@ -213,6 +203,23 @@ def render(payload: dict) -> str:
     return "\n".join(lines) + "\n\n" + "\n".join(per_seed)
 
 
+def plot(payload: dict, out_dir: Path) -> list[Path]:
+    """``stability_<cell>.png`` per cell: each variant's success ratio over training, the IQM over
+    its seeds with a 95% bootstrap band (Figure 3's statistic)."""
+    paths = []
+    for cell_name, variants in payload["results"].items():
+        curves = {}
+        for variant, block in variants.items():
+            runs = [r for r in block["runs"].values() if "error" not in r]
+            curve = success_curve([[tuple(point) for point in r["curve"]] for r in runs])
+            if curve is not None:
+                curves[variant] = {"seeds": len(runs), "success_ratio": curve}
+        title = f"{cell_name}: {', '.join(payload['cells'][cell_name]['overrides'])}"
+        path = out_dir / f"stability_{cell_name}.png"
+        paths.append(plot_figure(curves, "success_ratio", path, title=title))
+    return paths
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", nargs="+", choices=sorted(CELLS), default=sorted(CELLS))
@@ -222,11 +229,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--runs", default="runs/stability", help="run directories (resumable)")
     parser.add_argument("--out-dir", default=None, help="results folder (benchmarks/results)")
     parser.add_argument("--summary", action="store_true", help="print the results file's table")
+    parser.add_argument("--figures", default=None, help="write stability_<cell>.png here (docs)")
     parser.add_argument("--quick", action="store_true", help="smoke run: planar2, 1 seed, tiny")
     args = parser.parse_args(argv)
     path = Path(args.out_dir or RESULTS_DIR) / "stability.json"
     if args.summary:
         print(render(read_results(path)))
+        if args.figures:
+            print("\n".join(map(str, plot(read_results(path), Path(args.figures)))))
         return
     cells = {name: CELLS[name] for name in args.cells}
     if args.quick:
@@ -264,6 +274,8 @@ def main(argv: list[str] | None = None) -> None:
             block["summary"] = summarize(cell, list(block["runs"].values()))
     out = write_results("stability", results, out_dir=args.out_dir, cells=cell_info)
     print(render(read_results(out)))
+    if args.figures:
+        print("\n".join(map(str, plot(read_results(out), Path(args.figures)))))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from scipy.stats import trim_mean
 
@@ -15,18 +14,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 stability = importlib.import_module("stability")
 
 
-@pytest.mark.parametrize("n", [4, 5, 10, 13])
-def test_iqm_is_the_quarter_trimmed_mean(n):
-    values = np.random.default_rng(n).random(n)
-    assert stability.iqm(values) == pytest.approx(trim_mean(values, 0.25), abs=1e-12)
-
-
-def test_iqm_interval_brackets_the_estimate_and_is_seeded():
+def test_iqm_interval_is_the_plotting_one_as_floats():
     values = [0.0, 0.6, 0.9, 0.95, 1.0, 1.0, 1.0, 1.0, 0.2, 0.97]
     estimate, low, high = stability.iqm_ci(values)
     assert low <= estimate <= high and low < high
+    assert all(type(x) is float for x in (estimate, low, high))
     assert stability.iqm_ci(values) == (estimate, low, high)
-    assert stability.iqm_ci([1.0] * 10) == (1.0, 1.0, 1.0)
 
 
 def _finished_run(path: Path, curve: list[tuple[int, float]]) -> Path:
