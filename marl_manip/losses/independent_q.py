@@ -60,6 +60,8 @@ class IndependentQLoss(GroupQLoss):
             network. Requires ``delay_value=True``. Defaults to ``False``.
         hysteresis (float): weight in ``(0, 1]`` of the loss on negative TD errors (hysteretic
             Q-learning, see below). Defaults to ``1.0``.
+        advantage_learning (float): ``alpha`` in ``[0, 1)`` of the advantage-learning target (see
+            below). Defaults to ``0.0`` (the Q-learning target).
         reduction (str): ``"mean"`` (default), ``"sum"`` or ``"none"``. Applied over the batch
             for each agent; ``"loss"`` is the sum of the per-agent terms.
         use_prioritized_weights (bool or "auto"): weight the loss by
@@ -70,6 +72,14 @@ class IndependentQLoss(GroupQLoss):
     transition whose TD error is negative (target below the prediction, often a teammate's
     exploratory action) by ``beta``, so each agent learns slower from disappointments than from
     successes; ``1`` (default) is plain Q-learning.
+
+    Advantage learning (Baird, 1999; Bellemare et al., AAAI 2016, "Increasing the Action Gap"):
+    ``advantage_learning=alpha > 0`` lowers the target of the action taken by ``alpha`` times its
+    gap to the greedy one under the target network,
+    :math:`y - \alpha\,(\max_b Q^k_{target}(s, b) - Q^k_{target}(s, a^k))`. The greedy actions of
+    the fixed point are Q-learning's, but every other action's value sits further below, so the
+    small per-update errors of a network trained on a slowly changing reward (RS-1's per-step
+    distance, a few hundredths near the target) no longer flip the greedy action.
 
     Value estimators: TD(0) (default), TD(1) and TD(λ) through :meth:`make_value_estimator`.
     n-step returns: TorchRL's :class:`~torchrl.data.postprocs.MultiStep` (with
@@ -141,6 +151,7 @@ class IndependentQLoss(GroupQLoss):
         delay_value: bool = True,
         double_dqn: bool = False,
         hysteresis: float = 1.0,
+        advantage_learning: float = 0.0,
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
@@ -157,6 +168,15 @@ class IndependentQLoss(GroupQLoss):
         if not 0 < hysteresis <= 1:
             raise ValueError(f"hysteresis={hysteresis!r}; expected a float in (0, 1]")
         self.negative_td_weight = float(hysteresis)
+        if isinstance(advantage_learning, bool) or not isinstance(advantage_learning, int | float):
+            raise TypeError(
+                f"advantage_learning={advantage_learning!r}; expected a float in [0, 1)"
+            )
+        if not 0 <= advantage_learning < 1:
+            raise ValueError(
+                f"advantage_learning={advantage_learning!r}; expected a float in [0, 1)"
+            )
+        self.advantage_learning = float(advantage_learning)
         # Q network, then the greedy stage: the estimator's value network is the pair.
         self._set_value_network(value_network, GreedyStateValue(self.tensor_keys))
 
@@ -186,3 +206,13 @@ class IndependentQLoss(GroupQLoss):
         next_a = self._q_values(next_td).argmax(-1)
         next_q = self._q_values(next_td, target=True)
         return next_q.gather(-1, next_a.unsqueeze(-1))
+
+    def _value_target(self, td: TensorDictBase, group_shape: torch.Size) -> torch.Tensor:
+        target = super()._value_target(td, group_shape)
+        if not self.advantage_learning:
+            return target
+        with torch.no_grad():  # the taken action's gap to the greedy one, under the target net
+            q = self._q_values(td, target=True)  # [*B, n_agents, A]
+            action = self._categorical_action(td.get(self.tensor_keys.action), group_shape)
+            gap = q.max(-1, keepdim=True).values - q.gather(-1, action.unsqueeze(-1))
+        return target - self.advantage_learning * gap

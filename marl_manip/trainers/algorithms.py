@@ -145,6 +145,7 @@ def _da_rl(cfg, env):
         delay_value=True,
         double_dqn=cfg.algo.double_dqn,
         hysteresis=cfg.algo.hysteresis,
+        advantage_learning=cfg.algo.advantage_learning,
     )
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(qnet, _greedy_per_agent(env), explore), explore, loss

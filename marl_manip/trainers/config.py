@@ -169,6 +169,9 @@ class AlgoConfig:
     # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
     # hysteresis); 1 is plain Q-learning.
     hysteresis: float = 1.0
+    # DA-RL: advantage learning's alpha in [0, 1) (IndependentQLoss's advantage_learning); 0 is
+    # the Q-learning target.
+    advantage_learning: float = 0.0
     double_dqn: bool = True
     value_estimator: str = "td0"  # td0 | td1 | td_lambda
     lmbda: float = 0.9
@@ -216,6 +219,20 @@ class AlgoConfig:
             "algo.hysteresis",
             self.hysteresis,
             "1 unless algo.name is 'da_rl' (hysteresis is for DA-RL's independent learners)",
+        )
+        _check(
+            isinstance(self.advantage_learning, int | float)
+            and not isinstance(self.advantage_learning, bool)
+            and 0 <= self.advantage_learning < 1,
+            "algo.advantage_learning",
+            self.advantage_learning,
+            "a number in [0, 1) (0: the Q-learning target)",
+        )
+        _check(
+            self.advantage_learning == 0 or self.name == "da_rl",
+            "algo.advantage_learning",
+            self.advantage_learning,
+            "0 unless algo.name is 'da_rl' (IndependentQLoss's advantage_learning)",
         )
         lr_end_ok = isinstance(self.lr_end, int | float) and not isinstance(self.lr_end, bool)
         _check(

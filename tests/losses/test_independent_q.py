@@ -134,6 +134,25 @@ def test_hysteresis_outside_the_unit_interval_is_refused(beta, error):
         _loss(hysteresis=beta)
 
 
+@pytest.mark.parametrize("alpha", [0.0, 0.9])
+def test_advantage_learning_lowers_the_target_by_alpha_times_the_action_gap(alpha):
+    loss, data = _loss(advantage_learning=alpha), _batch()
+    online_v, target_v = _apart(loss)
+    out = loss(data)
+    q_s = target_v[data["state"].argmax(-1)]  # [B, n, A], the target network at s
+    taken = q_s.gather(-1, data["agents", "action"].unsqueeze(-1)).squeeze(-1)
+    gap = q_s.max(-1).values - taken  # [B, n], >= 0
+    assert alpha == 0 or (gap > 0).any(), "the batch needs non-greedy actions"
+    err = _pred(data, online_v) - (_hand_target(data, target_v) - alpha * gap)
+    assert torch.allclose(out["agents", "loss"], err.pow(2).mean(0), atol=ATOL)
+
+
+@pytest.mark.parametrize("alpha,error", [(1.0, ValueError), (-0.1, ValueError), (True, TypeError)])
+def test_advantage_learning_outside_zero_one_is_refused(alpha, error):
+    with pytest.raises(error, match=rf"advantage_learning={alpha!r}; expected a float in \[0, 1\)"):
+        _loss(advantage_learning=alpha)
+
+
 def test_double_dqn_takes_the_online_argmax_and_the_target_value():
     loss, data = _loss(double_dqn=True), _batch()
     with torch.no_grad():

@@ -153,11 +153,14 @@ def test_unparsable_override_fails_naming_it():
         ("logger.backends=[wandb,mlflow]", "logger.backends"),
         ("episodes=0", "episodes"),
         ("env.robot=ur5", "unknown robot 'ur5'; expected one of"),
+        ("algo.advantage_learning=1.0", r"algo.advantage_learning.*\[0, 1\)"),
+        ("algo.hysteresis=0", r"algo.hysteresis.*\(0, 1\]"),
+        (["algo=gt_rl", "algo.advantage_learning=0.5"], "0 unless algo.name is 'da_rl'"),
     ],
 )
 def test_bad_values_fail_naming_the_key(override, needle):
     with pytest.raises(ConfigError, match=needle):
-        load_config([override])
+        load_config(override if isinstance(override, list) else [override])
     assert issubclass(ConfigError, ValueError)  # callers catching ValueError keep working
 
 
