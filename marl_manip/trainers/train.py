@@ -18,13 +18,16 @@ import resource
 import signal
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import HardUpdate
+from torchrl.objectives import HardUpdate, LossModule
 from tqdm import tqdm
 
 from marl_manip.collectors import (
@@ -54,7 +57,29 @@ from marl_manip.trainers.resume import CONFIG_NAME, check_resume
 from marl_manip.trainers.run_logger import RunLogger, read_csv
 from marl_manip.trainers.weights import init_weights
 
-__all__ = ["train", "EpisodeTracker"]
+__all__ = ["train", "BatchInfo", "EpisodeTracker"]
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchInfo:
+    """What :func:`train`'s ``on_batch`` callback sees after each collected batch's updates.
+
+    Attributes:
+        counters: the run's counters so far (``frames``, ``episodes``, ``updates``, ``batches``),
+            a copy.
+        loss: the loss module (online and target parameters).
+        policy: the acting policy (greedy under ``ExplorationType.DETERMINISTIC``).
+        replay: the replay buffer, this batch included.
+        epsilon: the exploration rate the next batch is collected with.
+        learning_rate: the learning rate of the next batch's updates.
+    """
+
+    counters: dict[str, int]
+    loss: LossModule
+    policy: TensorDictSequential
+    replay: TensorDictReplayBuffer
+    epsilon: float
+    learning_rate: float
 
 
 class EpisodeTracker:
@@ -164,8 +189,14 @@ def _progress(recent_success: deque[int], last_eval: dict | None, fps: float | N
     return postfix
 
 
-def train(cfg: TrainConfig) -> dict:
-    """Run one training job; returns a summary (episodes, frames, final success ratio, paths)."""
+def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None) -> dict:
+    """Run one training job; returns a summary (episodes, frames, final success ratio, paths).
+
+    ``on_batch``, if given, is called with a :class:`BatchInfo` after each collected batch's
+    updates, its epsilon and learning-rate steps, before the batch is logged and any evaluation or
+    checkpoint. It is meant to observe (a diagnosis, a probe): the run goes on from the learner
+    as the callback leaves it.
+    """
     # ----------------------------------------------------------- set-up: seeds, run dir, threads
     torch.set_num_threads(cfg.torch_threads)
     run_dir = Path(cfg.run_dir)
@@ -392,6 +423,12 @@ def train(cfg: TrainConfig) -> dict:
             for group in optimizer.param_groups:
                 group["lr"] = lr
             batches.update_policy_weights_()
+            if on_batch is not None:
+                on_batch(
+                    BatchInfo(
+                        dict(counters), alg.loss, alg.policy, buffer, float(alg.exploration.eps), lr
+                    )
+                )
 
             # -- logging
             fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)

@@ -11,7 +11,7 @@ from marl_manip.trainers.checkpoint import load_checkpoint
 from marl_manip.trainers.config import ALGOS, load_config
 from marl_manip.trainers.plotting import plot_runs
 from marl_manip.trainers.run_logger import read_csv
-from marl_manip.trainers.train import train
+from marl_manip.trainers.train import BatchInfo, train
 
 from .conftest import TINY
 
@@ -104,3 +104,22 @@ def test_replay_holds_transitions_not_the_acting_q_values(tiny_overrides):
     stored = set(load_checkpoint(summary["checkpoint"])["replay"]["_storage"]["_storage"])
     assert {"agents.action", "agents.observation", "next.agents.reward", "next.done"} <= stored
     assert not stored & {"agents.joint_action_value", "agents.nash_strategy"}, sorted(stored)
+
+
+def test_on_batch_sees_every_batch_after_its_updates(tiny_overrides):
+    seen = []
+
+    def on_batch(info: BatchInfo) -> None:
+        seen.append((info.counters, len(info.replay), info.epsilon, info.learning_rate))
+        info.counters["frames"] = -1  # a copy: the run's own counters stay as they are
+
+    cfg = load_config(tiny_overrides("algo.lr_end=0.0001", "algo.eps_anneal_frames=200"))
+    summary = train(cfg, on_batch=on_batch)
+    assert [c["batches"] for c, *_ in seen] == list(range(1, len(seen) + 1))
+    last, replay_size, epsilon, lr = seen[-1]
+    assert last["episodes"] == summary["episodes"] and last["updates"] == summary["updates"]
+    assert replay_size == summary["frames"] == len(seen) * cfg.collector.frames_per_batch
+    # each call comes after its batch's updates (utd per batch once the buffer fills a minibatch)
+    assert [c["updates"] for c, *_ in seen] == [cfg.algo.utd * b for b in range(1, len(seen) + 1)]
+    assert (epsilon, lr) == (pytest.approx(cfg.algo.eps_end), pytest.approx(1e-4)), (epsilon, lr)
+    assert seen[0][2] < cfg.algo.eps_start, "epsilon is the one after the batch's anneal step"
