@@ -357,6 +357,8 @@ class CollapseProbe:
             "epsilon": info.epsilon,
             "lr": info.learning_rate,
             "success": success,
+            # the undiscounted system return, as the trainer's evaluation sums it
+            "system_return": float((ep["reward"].sum(-1) * ep["live"]).sum(0).mean()),
             "q": q_against_returns(ep, cfg.algo.gamma),
             "behaviour": failure_behaviour(ep),
             "action_gap_near_goal": gap[self.probe_near].mean(0).tolist(),
@@ -494,7 +496,7 @@ def run_config(cell: Cell, algo: str, seed: int, run_dir: Path, env: str | None)
 
 def quick_cell(cell: Cell) -> Cell:
     """The smoke run's cell: tiny, and every evaluation reaches (so that collapses occur)."""
-    return Cell((*cell.overrides, *QUICK), 16, eval_every=4, eval_episodes=8, reach=0.0)
+    return Cell((*cell.overrides, *QUICK), 8, eval_every=4, eval_episodes=8, reach=0.0)
 
 
 def diagnose(cell: Cell, algo: str, seed: int, run_dir: Path, env: str | None) -> dict:
@@ -503,12 +505,14 @@ def diagnose(cell: Cell, algo: str, seed: int, run_dir: Path, env: str | None) -
     cfg = run_config(cell, algo, seed, run_dir, env)
     probe = CollapseProbe(cfg, cell)
     summary = train(cfg, on_batch=probe)
-    trainer = {int(r["episode"]): r["success_ratio"] for r in read_csv(run_dir / "eval.csv")}
+    trainer = {int(r["episode"]): r for r in read_csv(run_dir / "eval.csv")}
     for row in probe.evals:
-        row["trainer_success"] = trainer.get(row["episode"])
+        own = trainer.get(row["episode"], {})
+        row["trainer_success"] = own.get("success_ratio")
+        row["trainer_system_return"] = own.get("system_return")
     return {
         "probe": {"size": len(probe.probe_obs), "near_goal": int(probe.probe_near.sum())},
-        "untrained_success": trainer.get(0),
+        "untrained_success": trainer[0]["success_ratio"],
         "evals": probe.evals,
         "batches": probe.batches,
         "wall_clock_s": round(summary["wall_clock_s"], 1),

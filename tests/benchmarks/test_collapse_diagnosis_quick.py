@@ -37,15 +37,17 @@ def test_churn_counts_changed_greedy_actions_per_robot_and_near_the_goal():
     }
 
 
+@pytest.mark.slow  # two tiny trainings and the probe set: ~18 s of CPU on a 2-core EPYC
 def test_quick_run_replays_the_trainer_and_writes_its_tables(tmp_path, capsys):
     collapse.main(["--quick", "--runs", str(tmp_path / "runs"), "--out-dir", str(tmp_path)])
     payload = json.loads((tmp_path / "collapse_diagnosis.json").read_text())
-    assert payload["name"] == "collapse_diagnosis" and payload["cell"]["episodes"] == 16
+    assert payload["name"] == "collapse_diagnosis" and payload["cell"]["episodes"] == 8
     (run,) = payload["results"].values()
     evals = run["evals"]
-    assert [e["episode"] for e in evals][-1] >= 16 and len(evals) >= 4
+    assert [e["episode"] for e in evals][-1] >= 8 and len(evals) >= 2
     for e in evals:  # the same episodes as the trainer's evaluation: the same success ratio
         assert e["success"] == e["trainer_success"], (e["episode"], e["success"])
+        assert e["system_return"] == pytest.approx(e["trainer_system_return"], rel=1e-5), e
         assert e["replay"]["size"] == e["frames"]
     churned = [b for b in run["batches"] if "churn" in b]
     assert len(churned) == len(run["batches"]) - 1
