@@ -27,10 +27,12 @@ and is greedy under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
@@ -82,12 +84,23 @@ class Algorithm:
         exploration: its ``EGreedyModule`` (``.step(frames)`` anneals epsilon; ``.eps`` reads it).
         loss: the TorchRL loss module (holds the online and target parameters).
         target_updater: ``HardUpdate`` or ``SoftUpdate`` on ``loss``; ``.step()`` once per update.
+        acting_q: with ``algo.acting_network="target"``, the policy's own copy of the Q network,
+            which :meth:`sync_acting_network` sets to the target parameters; ``None`` when the
+            policy acts on the online network itself (it shares the loss's parameters).
     """
 
     policy: TensorDictSequential
     exploration: EGreedyModule
     loss: LossModule
     target_updater: HardUpdate | SoftUpdate
+    acting_q: TensorDictModule | None = None
+
+    def sync_acting_network(self) -> None:
+        """Copy the target network's parameters into the policy's Q network (a no-op when the
+        policy acts on the online one). The trainer calls it after each batch's updates."""
+        if self.acting_q is not None:
+            target = self.loss.target_value_network_params["module", "0"]
+            TensorDict.from_module(self.acting_q).data.update_(target.data)
 
 
 class JointActionDecoder(nn.Module):
@@ -355,4 +368,11 @@ def build_algorithm(cfg: TrainConfig, env: CooperativeCarryEnv) -> Algorithm:
         updater = HardUpdate(loss, value_network_update_interval=a.target_update_interval)
     else:
         updater = SoftUpdate(loss, tau=a.tau)
-    return Algorithm(policy=policy, exploration=explore, loss=loss, target_updater=updater)
+    acting_q = None
+    if a.acting_network == "target":  # the policy acts on its own copy, synced to the target
+        assert policy[0] is loss.value_network.module[0], "the policy's Q network is the loss's"
+        acting_q = copy.deepcopy(policy[0])
+        policy.module[0] = acting_q
+    alg = Algorithm(policy, explore, loss, updater, acting_q)
+    alg.sync_acting_network()
+    return alg

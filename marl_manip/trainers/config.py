@@ -169,6 +169,10 @@ class AlgoConfig:
     # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
     # hysteresis); 1 is plain Q-learning.
     hysteresis: float = 1.0
+    # The network the policy acts on, in training and evaluation: "online" (the network being
+    # trained) or "target" (DA-RL, GT-RL: the target network, a Polyak average of the online one
+    # over about 1/tau updates, copied into the policy after each batch's updates).
+    acting_network: str = "online"
     # DA-RL: advantage learning's alpha in [0, 1) (IndependentQLoss's advantage_learning); 0 is
     # the Q-learning target.
     advantage_learning: float = 0.0
@@ -227,6 +231,13 @@ class AlgoConfig:
             "algo.advantage_learning",
             self.advantage_learning,
             "a number in [0, 1) (0: the Q-learning target)",
+        )
+        _check(
+            self.acting_network == "online"
+            or (self.acting_network == "target" and self.name in ("da_rl", "gt_rl")),
+            "algo.acting_network",
+            self.acting_network,
+            "'online', or 'target' with algo.name 'da_rl' or 'gt_rl'",
         )
         _check(
             self.advantage_learning == 0 or self.name == "da_rl",

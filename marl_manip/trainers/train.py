@@ -262,6 +262,7 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
             eval_env.set_episode_state(ckpt["eval_env"])
     elif cfg.init_from:  # network + target weights only; optimiser, replay, counters start fresh
         init_weights(alg.loss, load_checkpoint(cfg.init_from), cfg, origin=cfg.init_from)
+        alg.sync_acting_network()
     logger = RunLogger(
         cfg,
         run_dir,
@@ -422,6 +423,7 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
             lr = learning_rate(cfg, counters["frames"])
             for group in optimizer.param_groups:
                 group["lr"] = lr
+            alg.sync_acting_network()  # algo.acting_network=target: the policy acts on the target
             batches.update_policy_weights_()
             if on_batch is not None:
                 on_batch(
