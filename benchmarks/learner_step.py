@@ -41,7 +41,7 @@ from torchrl.modules import MultiAgentMLP
 from torchrl.objectives import SoftUpdate
 
 from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import JointActionQNet
+from marl_manip.modules import JointQNet
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
@@ -108,7 +108,7 @@ def build(method: str, device, share_params: bool):
         qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[("agents", "action_value")])
         loss = IndependentQLoss(qnet, double_dqn=True)
     else:
-        net = JointActionQNet(
+        net = JointQNet(
             OBS_DIM,
             N_ACTIONS,
             N_AGENTS,

@@ -264,7 +264,7 @@ def main() -> None:
                 nashpy_rows.append({"kind": kind, "actions": a, **r})
     settings = {
         "torch_threads": args.torch_threads,
-        "numba_kernels": kernels,
+        "numba_bimatrix": kernels,
         "nash_tol": NASH_TOL,
         "dist_tol": DIST_TOL,
         "repeats": args.repeats,
@@ -308,7 +308,7 @@ def render(payload: dict) -> str:
     st, res = payload["settings"], payload["results"]
     lines = [
         f"nash_throughput: {payload['machine']['cpu']}, torch {payload['machine']['torch']} "
-        f"({st['torch_threads']} threads), numba kernels {st['numba_kernels']}, "
+        f"({st['torch_threads']} threads), numba kernels {st['numba_bimatrix']}, "
         f"tol {st['nash_tol']}, dist tol {st['dist_tol']}",
         "",
         HEADER,

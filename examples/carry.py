@@ -5,7 +5,7 @@ Two planar 3-joint arms carry one object to a target (RS-1 reward per arm) in a 
 buffer and target updater around our loss, as ``marl-manip train`` runs it with more around it. DA-
 RL learns one Q per agent with :class:`~marl_manip.losses.IndependentQLoss`; GT-RL learns each
 agent's joint-action Q with :class:`~marl_manip.losses.NashQLoss` and acts on the stage game's Nash
-equilibrium (:class:`~marl_manip.modules.EquilibriumPolicy`). Both networks share their parameters
+equilibrium (:class:`~marl_manip.modules.NashPolicy`). Both networks share their parameters
 across agents and add the agent index themselves (this env's observation carries one too; a second
 costs a few weights).
 

@@ -21,7 +21,7 @@ from torchrl.modules import QValueModule
 from torchrl.objectives import LossModule
 
 from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import AgentMLP, EquilibriumPolicy, JointActionQNet
+from marl_manip.modules import AgentMLP, JointQNet, NashPolicy
 
 OBS, ACTION = ("agents", "observation"), ("agents", "action")
 REWARD = ("next", "agents", "reward")
@@ -101,8 +101,8 @@ def make_greedy_policy_and_loss(
     ``da_rl``: an :class:`~marl_manip.modules.AgentMLP` writes per-agent action values
     ``[*B, n_agents, A]``, TorchRL's ``QValueModule`` takes their argmax, and
     :class:`~marl_manip.losses.IndependentQLoss` trains it. ``gt_rl``: a
-    :class:`~marl_manip.modules.JointActionQNet` writes each agent's joint-action Q
-    ``[*B, n_agents, A, A]``, :class:`~marl_manip.modules.EquilibriumPolicy` plays the stage game's
+    :class:`~marl_manip.modules.JointQNet` writes each agent's joint-action Q
+    ``[*B, n_agents, A, A]``, :class:`~marl_manip.modules.NashPolicy` plays the stage game's
     Nash equilibrium, and :class:`~marl_manip.losses.NashQLoss` trains it. Both losses keep a target
     network (``delay_value=True``). ``spec`` is the env's unbatched full action spec.
     """
@@ -121,9 +121,9 @@ def make_greedy_policy_and_loss(
             ),
         )
         return greedy, IndependentQLoss(qnet, delay_value=True)
-    net = JointActionQNet(obs_dim, n_actions, n_agents, num_cells=num_cells)
+    net = JointQNet(obs_dim, n_actions, n_agents, num_cells=num_cells)
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
-    greedy = TensorDictSequential(qnet, EquilibriumPolicy(n_agents=n_agents))
+    greedy = TensorDictSequential(qnet, NashPolicy(n_agents=n_agents))
     return greedy, NashQLoss(qnet, delay_value=True)
 
 

@@ -5,7 +5,7 @@ nearest agent, and a penalty for collisions); the PettingZoo parallel env (packa
 wrapped by TorchRL with both agents in one ``"agents"`` group, so the losses' default keys apply.
 DA-RL learns one Q per agent with :class:`~marl_manip.losses.IndependentQLoss`; GT-RL learns each
 agent's joint-action Q with :class:`~marl_manip.losses.NashQLoss` and acts on the stage game's Nash
-equilibrium (:class:`~marl_manip.modules.EquilibriumPolicy`). Both networks share their parameters
+equilibrium (:class:`~marl_manip.modules.NashPolicy`). Both networks share their parameters
 across agents and add the agent index themselves: MPE observations say nothing of it.
 
     python examples/pettingzoo_simple_spread.py --algo gt_rl

@@ -6,7 +6,7 @@ agent order (``observe_all_goals=True``), so which goal is its own is written no
 observation: only its index tells. DA-RL learns one Q per agent with
 :class:`~marl_manip.losses.IndependentQLoss`; GT-RL learns each agent's joint-action Q with
 :class:`~marl_manip.losses.NashQLoss` and acts on the stage game's Nash equilibrium
-(:class:`~marl_manip.modules.EquilibriumPolicy`). Both networks share their parameters across
+(:class:`~marl_manip.modules.NashPolicy`). Both networks share their parameters across
 agents and, at their defaults, append the agent index themselves.
 
     python examples/vmas_navigation.py --algo gt_rl

@@ -352,7 +352,7 @@ class GroupQLoss(LossModule):
 
     def _joint_payoff_network(self, group_shape: torch.Size) -> torch.nn.Module | None:
         """The online Q network's module when it computes ``Q^k`` at a joint action itself
-        (``joint_payoff(observation, action) -> [*B, N]``, as :class:`JointActionQNet` and
+        (``joint_payoff(observation, action) -> [*B, N]``, as :class:`JointQNet` and
         :class:`PairwiseQNet` do: only the selected outputs) and reads one observation key;
         otherwise ``None``.
 

@@ -13,8 +13,7 @@ from tensordict.utils import NestedKey
 
 from marl_manip.losses.nash_target import NashStage, NashTargetLoss
 from marl_manip.modules.joint_q import MAX_JOINT_ACTIONS, joint_action_count
-from marl_manip.modules.stage_game import expected_payoffs, solve_stage_games
-from marl_manip.nash import NashValueOperator
+from marl_manip.nash import NashValueOperator, expected_payoffs, solve_stage_games
 
 
 class NashStateValue(NashStage):
@@ -59,7 +58,7 @@ class NashQLoss(NashTargetLoss):
     r"""Nash-Q learning on joint-action Q values (GT-RL, eq. 7 of the paper).
 
     Each agent ``k`` has a joint-action Q ``Q^k(s, a^1, a^2)`` (network output
-    ``[*B, n_agents, A1, A2]``, e.g. :class:`~marl_manip.modules.JointActionQNet`). The prediction
+    ``[*B, n_agents, A1, A2]``, e.g. :class:`~marl_manip.modules.JointQNet`). The prediction
     is ``Q^k`` at the joint action taken; the TD(0) target is
 
     .. math:: r^k + \gamma (1 - \text{terminated})\, \pi^1(s')^\top Q^k_{target}(s')\, \pi^2(s')
@@ -109,10 +108,10 @@ class NashQLoss(NashTargetLoss):
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
         >>> from marl_manip.losses import NashQLoss
-        >>> from marl_manip.modules import JointActionQNet
+        >>> from marl_manip.modules import JointQNet
         >>> B, n_agents, obs_dim, A = 8, 2, 5, 3
         >>> qnet = TensorDictModule(
-        ...     JointActionQNet(obs_dim, A, n_agents, num_cells=16),
+        ...     JointQNet(obs_dim, A, n_agents, num_cells=16),
         ...     in_keys=[("agents", "observation")], out_keys=[("agents", "joint_action_value")])
         >>> loss = NashQLoss(qnet)
         >>> loss.make_value_estimator(gamma=0.9)  # doctest: +ELLIPSIS
@@ -194,7 +193,7 @@ class NashQLoss(NashTargetLoss):
     def _predicted_q(self, td, action, group_shape) -> torch.Tensor:
         net = self._joint_payoff_network(group_shape)
         if net is not None:
-            # The network computes Q at the taken joint action itself (JointActionQNet: one
+            # The network computes Q at the taken joint action itself (JointQNet: one
             # output per agent instead of its whole table), with the values and gradients of
             # the path below.
             action = self._taken_action(action, group_shape, net.n_actions)

@@ -6,6 +6,12 @@ their stage game; both bootstrap on the stage-game Nash value of the next state,
 ``double_nash`` and report the solver on the next states under ``"nash"``. :class:`NashStage` holds
 the solving stage's bookkeeping (last solution, seconds spent solving, diagnostics) and
 :class:`NashTargetLoss` the loss's part (the stage, ``double_nash``, the ``"nash"`` output).
+
+:class:`NashStage` solves nothing itself: it is the keyed adapter between a loss's
+``tensor_keys`` and the solvers (:mod:`marl_manip.nash.stage_game` for a joint Q,
+:func:`~marl_manip.nash.solve_polymatrix` for a pairwise Q). It stays with the losses because
+what it adds (keys read from the owning loss at call time, the solve timer, the ``"nash"``
+diagnostics) is the loss's, and :mod:`marl_manip.nash` does not depend on the losses.
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from marl_manip.deprecation import renamed_attributes
 from marl_manip.modules.agent_mlp import AgentMLP, check_observation
 
 # Largest joint-action count |A_1| x ... x |A_N| a joint-Q head may have by default. The head's
@@ -29,7 +30,7 @@ def joint_action_count(n_actions: Sequence[int], max_joint_actions: int = MAX_JO
     return count
 
 
-class JointActionQNet(nn.Module):
+class JointQNet(nn.Module):
     r"""Per-agent joint-action Q values from per-agent observations.
 
     Maps ``obs [*B, n_agents, obs_dim]`` to ``Q [*B, n_agents, A_1, ..., A_N]`` where
@@ -55,8 +56,8 @@ class JointActionQNet(nn.Module):
     Examples:
         >>> import torch
         >>> from tensordict.nn import TensorDictModule
-        >>> from marl_manip.modules import JointActionQNet
-        >>> net = JointActionQNet(obs_dim=22, n_actions=15, n_agents=2, num_cells=64)
+        >>> from marl_manip.modules import JointQNet
+        >>> net = JointQNet(obs_dim=22, n_actions=15, n_agents=2, num_cells=64)
         >>> net(torch.randn(8, 2, 22)).shape  # [*B, n_agents, A1, A2]
         torch.Size([8, 2, 15, 15])
         >>> module = TensorDictModule(net, in_keys=[("agents", "observation")],
@@ -116,3 +117,8 @@ class JointActionQNet(nn.Module):
         else:  # [*B, 1, H], [*B, 1]: the same row for every agent
             rows, offset = weight[joint], bias[joint]
         return (hidden * rows).sum(-1) + offset
+
+
+__getattr__ = renamed_attributes(
+    __name__, {"JointActionQNet": (f"{__name__}.JointQNet", JointQNet)}
+)

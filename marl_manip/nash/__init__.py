@@ -11,7 +11,9 @@ Public names:
   best-response dynamics otherwise), else a fictitious-play ε-equilibrium, every profile verified
   by :func:`polymatrix_gap`.
 - :class:`NashValueOperator` — a no-grad TensorDict module mapping joint Q-values to Nash
-  strategies and values (GT-RL, eq. 7 of the paper).
+  strategies and values (GT-RL, eq. 7 of the paper); :func:`solve_stage_games` (the strategies
+  of a joint Q's stage games) and :func:`expected_payoffs` (each agent's payoff under them) are
+  its steps, all in :mod:`marl_manip.nash.stage_game`.
 - :class:`BimatrixSolution`, :class:`NormalFormSolution`, :class:`PolymatrixSolution` — frozen
   results.
 - Tolerance constants: :data:`NASH_TOL`, :data:`DIST_TOL`, :data:`TIE_TOL`, :data:`PIVOT_TOL`,
@@ -19,13 +21,13 @@ Public names:
   :data:`MAX_PIVOTS`.
 """
 
+from .bimatrix import solve_bimatrix
 from .normal_form import solve_normal_form
-from .operator import NashValueOperator
 from .polymatrix import solve_polymatrix
 from .polymatrix_game import polymatrix_gap, polymatrix_to_normal_form
 from .pure import pure_equilibria
 from .result import BimatrixSolution, NormalFormSolution, PolymatrixSolution
-from .solve import solve_bimatrix
+from .stage_game import NashValueOperator, expected_payoffs, solve_stage_games
 from .tolerances import (
     DIST_TOL,
     FICTITIOUS_PLAY_ITERS,
@@ -45,6 +47,8 @@ __all__ = [
     "polymatrix_to_normal_form",
     "PolymatrixSolution",
     "NashValueOperator",
+    "expected_payoffs",
+    "solve_stage_games",
     "BimatrixSolution",
     "NormalFormSolution",
     "pure_equilibria",

@@ -23,9 +23,9 @@ from ._validation import (
     check_positive_int,
     check_tensor,
 )
+from .bimatrix import solve_bimatrix
 from .result import NormalFormSolution
 from .selection import select_candidates, selection_score, selections_for
-from .solve import solve_bimatrix
 from .tolerances import FICTITIOUS_PLAY_ITERS, NASH_TOL, TIE_TOL
 from .verify import normalize_payoffs, payoff_vector, profile_gap
 

@@ -11,7 +11,7 @@
   vectorised pass over the payoffs per game; the full best-response scan runs only otherwise.
 
 This module holds the torch adapters and the thread policy (:data:`PARALLEL_MIN_GAMES`,
-:func:`launch_threads`); the kernels are in :mod:`marl_manip.nash.numba_kernels`, the launch lock,
+:func:`launch_threads`); the kernels are in :mod:`marl_manip.nash.numba_bimatrix`, the launch lock,
 compilation and intrinsics in :mod:`marl_manip.nash.numba_runtime`. Each game runs its own path
 (no game waits for the slowest one of the batch); large calls spread the games over numba's
 threads with ``numba.prange``. Kernels are compiled on first use and cached on disk. numba is
@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from . import numba_kernels as kernels
+from . import numba_bimatrix as kernels
 from ._validation import check_choice
 from .numba_runtime import AVAILABLE, launch, num_chunks, numba, require_numba
 

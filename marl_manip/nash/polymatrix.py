@@ -31,7 +31,7 @@ Backends (``backend=``): ``"torch"`` runs the three phases as batched tensor ops
 per game with incremental payoff vectors (``O(N A)`` per best-response move, ``O(N^2 A)`` per
 fictitious-play iteration, one payoff vector per player and profile of the others when
 enumerating) and verifies with the compiled twin of ``verify_profiles``
-(:mod:`marl_manip.nash.polymatrix_numba`, which says what it does differently).
+(:mod:`marl_manip.nash.numba_polymatrix`, which says what it does differently).
 ``benchmarks/polymatrix_solver.py`` and ``benchmarks/scaling.py`` measure it.
 """
 
@@ -46,13 +46,13 @@ from marl_manip.checks import is_int
 
 from ._validation import check_choice, check_positive, check_positive_int
 from .numba_backend import resolve_backend
+from .numba_polymatrix import polymatrix_search_numba, verify_profiles_numba
 from .polymatrix_game import (
     check_polymatrix,
     polymatrix_payoff_ranges,
     polymatrix_to_normal_form,
     verify_profiles,
 )
-from .polymatrix_numba import polymatrix_search_numba, verify_profiles_numba
 from .result import PolymatrixSolution
 from .selection import select_candidates, selection_score, selections_for
 from .tolerances import (
@@ -237,7 +237,7 @@ def solve_polymatrix(
         random_starts: random starts of best-response dynamics, ``POLYMATRIX_RANDOM_STARTS = 8``.
         br_rounds: best-response rounds per start, ``POLYMATRIX_BR_ROUNDS = 10``.
         backend: ``"torch"`` (batched tensor ops, CPU or CUDA), ``"numba"`` (CPU only, one
-            compiled pass per game, :mod:`marl_manip.nash.polymatrix_numba`) or ``"auto"``
+            compiled pass per game, :mod:`marl_manip.nash.numba_polymatrix`) or ``"auto"``
             (numba for CPU tensors where it is installed, torch otherwise).
 
     Returns:

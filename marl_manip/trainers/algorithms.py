@@ -48,10 +48,10 @@ from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
 from marl_manip.modules import (
     AgentMLP,
-    EquilibriumPolicy,
-    JointActionQNet,
+    JointQNet,
+    NashPolicy,
+    PairwiseNashPolicy,
     PairwiseQNet,
-    PolymatrixPolicy,
 )
 from marl_manip.nash import NashValueOperator, solve_polymatrix
 from marl_manip.trainers.config import ConfigError, TrainConfig
@@ -190,20 +190,20 @@ def _gt_rl(cfg, env):
 
 
 def _gt_rl_full(cfg, env):
-    """Joint-action Q net, :class:`NashQLoss` and :class:`EquilibriumPolicy`."""
+    """Joint-action Q net, :class:`NashQLoss` and :class:`NashPolicy`."""
     a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
-    net = JointActionQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
+    net = JointQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
     operator = NashValueOperator(
         n_agents=env.n_agents, method=a.nash_method, selection=a.nash_selection
     )
     loss = NashQLoss(qnet, operator=operator, **_nash_loss_options(cfg))
-    return qnet, loss, EquilibriumPolicy(operator, mode=_acting_mode(cfg))
+    return qnet, loss, NashPolicy(operator, mode=_acting_mode(cfg))
 
 
 def _gt_rl_pairwise(cfg, env):
-    """Pairwise Q net, :class:`PairwiseNashQLoss` and :class:`PolymatrixPolicy`."""
+    """Pairwise Q net, :class:`PairwiseNashQLoss` and :class:`PairwiseNashPolicy`."""
     a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
     net = PairwiseQNet(
@@ -217,7 +217,7 @@ def _gt_rl_pairwise(cfg, env):
         max_iter=a.polymatrix_max_iter,
     )
     loss = PairwiseNashQLoss(qnet, solver=solver, **_nash_loss_options(cfg))
-    return qnet, loss, PolymatrixPolicy(solver, mode=_acting_mode(cfg))
+    return qnet, loss, PairwiseNashPolicy(solver, mode=_acting_mode(cfg))
 
 
 def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:

@@ -7,7 +7,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
 
 from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import EquilibriumPolicy, JointActionQNet
+from marl_manip.modules import JointQNet, NashPolicy
 
 OBS, ACTION = ("agents", "observation"), ("agents", "action")
 ACTION_VALUE, CHOSEN = ("agents", "action_value"), ("agents", "chosen_action_value")
@@ -45,12 +45,12 @@ def da_rl(env, n_agents: int, n_actions: int, obs_dim: int):
 
 
 def gt_rl(env, n_agents: int, n_actions: int, obs_dim: int):
-    """Joint-action Q net, its EquilibriumPolicy + EGreedyModule policy, and a NashQLoss."""
-    net = JointActionQNet(obs_dim, n_actions, n_agents, depth=2, num_cells=NUM_CELLS)
+    """Joint-action Q net, its NashPolicy + EGreedyModule policy, and a NashQLoss."""
+    net = JointQNet(obs_dim, n_actions, n_agents, depth=2, num_cells=NUM_CELLS)
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT])
     policy = TensorDictSequential(
         qnet,
-        EquilibriumPolicy(n_agents=n_agents),
+        NashPolicy(n_agents=n_agents),
         EGreedyModule(env.full_action_spec_unbatched, eps_init=EPS, eps_end=EPS, action_key=ACTION),
     )
     loss = NashQLoss(qnet)

@@ -2,7 +2,7 @@
 
 Setup: the stage game is played ``HORIZON = 3`` times (states t = 0, 1, 2, then terminal),
 ``GAMMA = 0.9``; behaviour is uniformly random for both agents (full exploration, off-policy
-learning); the Q networks are :class:`~marl_manip.modules.JointActionQNet` /
+learning); the Q networks are :class:`~marl_manip.modules.JointQNet` /
 :class:`~torchrl.modules.MultiAgentMLP` with ``depth=0`` and independent parameters per agent
 (linear in the one-hot step, i.e. tabular), trained with SGD.
 
@@ -25,7 +25,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.modules import MultiAgentMLP
 
 from marl_manip.losses import IndependentQLoss, NashQLoss
-from marl_manip.modules import JointActionQNet
+from marl_manip.modules import JointQNet
 
 from .matrix_game_env import (
     CLIMBING,
@@ -85,7 +85,7 @@ def test_nash_q_learns_the_welfare_equilibrium_value(game):
     bimatrix, stage_value, _ = GAMES[game]
     env = repeated_matrix_game(bimatrix, HORIZON, num_envs=NUM_ENVS, seed=0)
     torch.manual_seed(0)
-    net = JointActionQNet(env.obs_dim, env.n_actions, N_AGENTS, share_params=False, depth=0)
+    net = JointQNet(env.obs_dim, env.n_actions, N_AGENTS, share_params=False, depth=0)
     qnet = TensorDictModule(net, in_keys=[OBS_KEY], out_keys=[JOINT_KEY])
     loss = NashQLoss(qnet, delay_value=False)
     loss.make_value_estimator(gamma=GAMMA)

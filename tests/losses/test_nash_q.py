@@ -10,7 +10,7 @@ from torchrl.data.postprocs import MultiStep
 from torchrl.objectives import ValueEstimators
 
 from marl_manip.losses import NashQLoss
-from marl_manip.modules import JointActionQNet
+from marl_manip.modules import JointQNet
 from marl_manip.nash import NashValueOperator
 
 from .matrix_game_env import (
@@ -197,7 +197,7 @@ def test_joint_heads_above_the_limit_are_refused():
     with pytest.raises(ValueError, match="max_joint_actions"):
         _loss(max_joint_actions=3)(_batch())
     with pytest.raises(ValueError, match="50625 joint actions"):
-        JointActionQNet(obs_dim=4, n_actions=15, n_agents=4)
+        JointQNet(obs_dim=4, n_actions=15, n_agents=4)
 
 
 def test_out_of_range_actions_are_rejected():

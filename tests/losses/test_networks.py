@@ -13,7 +13,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.objectives import SoftUpdate
 
 from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
-from marl_manip.modules import AgentMLP, JointActionQNet, PairwiseQNet
+from marl_manip.modules import AgentMLP, JointQNet, PairwiseQNet
 from marl_manip.modules.agent_mlp import convert_legacy_state_dict
 
 B, N_AGENTS, OBS_DIM, A = 8, 2, 5, 3
@@ -116,7 +116,7 @@ def test_the_loss_is_the_target_swapped_into_the_network(share_params):
 @pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
 def test_nash_q_predicts_from_the_taken_action_as_from_the_whole_table(share_params):
     torch.manual_seed(0)
-    net = JointActionQNet(OBS_DIM, A, N_AGENTS, num_cells=16, share_params=share_params)
+    net = JointQNet(OBS_DIM, A, N_AGENTS, num_cells=16, share_params=share_params)
     q = TensorDictModule(net, in_keys=[OBS], out_keys=[("agents", "joint_action_value")])
     loss = NashQLoss(q)
     data = _batch()

@@ -1,20 +1,20 @@
-"""JointActionQNet: output layout, parameter sharing, size limit and bad input."""
+"""JointQNet: output layout, parameter sharing, size limit and bad input."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from marl_manip.modules import MAX_JOINT_ACTIONS, JointActionQNet
+from marl_manip.modules import MAX_JOINT_ACTIONS, JointQNet
 
 
 def test_output_is_one_joint_table_per_agent():
-    net = JointActionQNet(obs_dim=22, n_actions=15, n_agents=2, num_cells=32)
+    net = JointQNet(obs_dim=22, n_actions=15, n_agents=2, num_cells=32)
     assert net(torch.randn(5, 7, 2, 22)).shape == (5, 7, 2, 15, 15), "[*B, n, A1, A2] expected"
 
 
 def test_heterogeneous_action_counts():
-    net = JointActionQNet(obs_dim=4, n_actions=(2, 3, 4), n_agents=3, num_cells=8)
+    net = JointQNet(obs_dim=4, n_actions=(2, 3, 4), n_agents=3, num_cells=8)
     assert net(torch.randn(6, 3, 4)).shape == (6, 3, 2, 3, 4), "[*B, n, A1, A2, A3] expected"
 
 
@@ -25,7 +25,7 @@ def test_heterogeneous_action_counts():
 )
 def test_agents_with_equal_observations_get_their_own_tables(share_params, agent_index, coincide):
     torch.manual_seed(0)
-    net = JointActionQNet(
+    net = JointQNet(
         obs_dim=3,
         n_actions=2,
         n_agents=2,
@@ -43,7 +43,7 @@ def test_agents_with_equal_observations_get_their_own_tables(share_params, agent
 
 
 def test_gradients_reach_every_agent_head():
-    net = JointActionQNet(obs_dim=3, n_actions=2, n_agents=2, num_cells=8, share_params=False)
+    net = JointQNet(obs_dim=3, n_actions=2, n_agents=2, num_cells=8, share_params=False)
     net(torch.randn(4, 2, 3))[:, 1].sum().backward()
     grads = [p.grad for p in net.parameters() if p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads), "no finite gradient"
@@ -51,8 +51,8 @@ def test_gradients_reach_every_agent_head():
 
 def test_joint_heads_above_the_limit_are_refused():
     with pytest.raises(ValueError, match=f"max_joint_actions={MAX_JOINT_ACTIONS}"):
-        JointActionQNet(obs_dim=4, n_actions=9, n_agents=4)  # 6561 joint actions
-    JointActionQNet(obs_dim=4, n_actions=9, n_agents=4, max_joint_actions=7000, num_cells=4)
+        JointQNet(obs_dim=4, n_actions=9, n_agents=4)  # 6561 joint actions
+    JointQNet(obs_dim=4, n_actions=9, n_agents=4, max_joint_actions=7000, num_cells=4)
 
 
 @pytest.mark.parametrize(
@@ -66,10 +66,10 @@ def test_joint_heads_above_the_limit_are_refused():
 def test_bad_arguments_are_rejected(kwargs, match):
     args = {"obs_dim": 4, "n_actions": 3, "n_agents": 2, **kwargs}
     with pytest.raises(ValueError, match=match):
-        JointActionQNet(**args)
+        JointQNet(**args)
 
 
 def test_observation_without_the_agent_dim_is_rejected():
-    net = JointActionQNet(obs_dim=4, n_actions=3, n_agents=2, num_cells=8)
+    net = JointQNet(obs_dim=4, n_actions=3, n_agents=2, num_cells=8)
     with pytest.raises(ValueError, match=r"\[\*B, n_agents=2, obs_dim\]"):
         net(torch.randn(5, 4))

@@ -1,4 +1,4 @@
-"""PairwiseQNet (factored GT-RL Q) and PolymatrixPolicy (acting on its stage game)."""
+"""PairwiseQNet (factored GT-RL Q) and PairwiseNashPolicy (acting on its stage game)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from marl_manip.modules import AgentMLP, PairwiseQNet, PolymatrixPolicy, pairwise_output_count
+from marl_manip.modules import AgentMLP, PairwiseNashPolicy, PairwiseQNet, pairwise_output_count
 from marl_manip.nash import solve_polymatrix
 from marl_manip.nash.polymatrix_game import polymatrix_joint_payoff
 
@@ -191,7 +191,7 @@ def _games():
 def test_policy_plays_the_equilibrium_of_each_stage_game():
     utility, pairwise = _games()
     td = TensorDict({UTILITY: utility, PAIRWISE: pairwise}, [2])
-    PolymatrixPolicy()(td)
+    PairwiseNashPolicy()(td)
     sol = solve_polymatrix(utility, pairwise)
     assert td[ACTION].dtype == torch.int64 and td[ACTION].shape == (2, 3)
     assert td[ACTION][0].tolist() == [1, 1, 1]
@@ -204,7 +204,7 @@ def test_sample_mode_draws_from_mixed_strategies_only_while_exploring():
     td = TensorDict(
         {UTILITY: utility[1].expand(n, 3, 2), PAIRWISE: pairwise[1].expand(n, 3, 3, 2, 2)}, [n]
     )
-    policy = PolymatrixPolicy(mode="sample")
+    policy = PairwiseNashPolicy(mode="sample")
     with set_exploration_type(ExplorationType.RANDOM):
         freq = policy(td.clone())[ACTION].float().mean(0)
     assert torch.allclose(freq, torch.full((3,), 0.5), atol=0.04), freq
@@ -214,10 +214,10 @@ def test_sample_mode_draws_from_mixed_strategies_only_while_exploring():
 
 def test_policy_composes_after_the_network_with_custom_keys():
     net = TensorDictModule(PairwiseQNet(4, 3, 5, num_cells=8), in_keys=["obs"], out_keys=["u", "p"])
-    policy = TensorDictSequential(net, PolymatrixPolicy().set_keys(utility="u", pairwise="p"))
+    policy = TensorDictSequential(net, PairwiseNashPolicy().set_keys(utility="u", pairwise="p"))
     td = policy(TensorDict({"obs": torch.randn(6, 5, 4)}, [6]))
     assert td[ACTION].shape == (6, 5) and td[STRATEGY].shape == (6, 5, 3)
     with pytest.raises(ValueError, match="not a key"):
-        PolymatrixPolicy().set_keys(joint_action_value="q")
+        PairwiseNashPolicy().set_keys(joint_action_value="q")
     with pytest.raises(ValueError, match="mode"):
-        PolymatrixPolicy(mode="greedy")
+        PairwiseNashPolicy(mode="greedy")

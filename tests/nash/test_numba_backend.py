@@ -76,7 +76,7 @@ def test_parallel_launch_restores_thread_counts(monkeypatch, two_torch_threads):
 def test_parallel_kernels_have_their_own_disk_cache_entries():
     # numba keys its disk cache by function name and line: a parallel compilation sharing the
     # serial one's entry would silently load the serial code (it did, before parallel_twin).
-    from marl_manip.nash import numba_kernels as nb
+    from marl_manip.nash import numba_bimatrix as nb
 
     for serial, parallel in [
         (nb.lh_batch, nb.lh_batch_parallel),
@@ -88,7 +88,7 @@ def test_parallel_kernels_have_their_own_disk_cache_entries():
 
 
 @pytest.mark.parametrize("kind", ["uniform", "near_team"])
-def test_parallel_numba_kernels_give_identical_results(monkeypatch, two_torch_threads, kind):
+def test_parallel_numba_bimatrix_give_identical_results(monkeypatch, two_torch_threads, kind):
     from marl_manip.nash import numba_backend
 
     m1, m2 = random_games(512, 9, 9, seed=18)

@@ -12,17 +12,17 @@ from tensordict.utils import NestedKey
 from marl_manip.modules.strategy_policy import StrategyPolicy
 from marl_manip.nash import PolymatrixSolution, solve_polymatrix
 
-__all__ = ["PolymatrixPolicy"]
+__all__ = ["PairwiseNashPolicy"]
 
 
-class PolymatrixPolicy(StrategyPolicy):
+class PairwiseNashPolicy(StrategyPolicy):
     r"""Acts on the Nash equilibrium of the polymatrix stage game of a pairwise Q.
 
     Reads ``utility [*B, n_agents, A]`` and ``pairwise [*B, n_agents, n_agents, A, A]`` (written by
     a :class:`~marl_manip.modules.PairwiseQNet` module placed before it), solves every stage game
     of the batch at once with ``solver`` (no gradients) and writes each agent's action
     ``int64 [*B, n_agents]`` and strategy ``[*B, n_agents, A]``. ``mode`` is as in
-    :class:`~marl_manip.modules.EquilibriumPolicy`; append TorchRL's
+    :class:`~marl_manip.modules.NashPolicy`; append TorchRL's
     :class:`~torchrl.modules.EGreedyModule` on the action key for ε-greedy exploration.
 
     Args:
@@ -36,13 +36,13 @@ class PolymatrixPolicy(StrategyPolicy):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule, TensorDictSequential
-        >>> from marl_manip.modules import PairwiseQNet, PolymatrixPolicy
+        >>> from marl_manip.modules import PairwiseQNet, PairwiseNashPolicy
         >>> B, n_agents, obs_dim, A = 4, 5, 6, 3
         >>> qnet = TensorDictModule(
         ...     PairwiseQNet(obs_dim, A, n_agents, num_cells=16),
         ...     in_keys=[("agents", "observation")],
         ...     out_keys=[("agents", "utility"), ("agents", "pairwise")])
-        >>> policy = TensorDictSequential(qnet, PolymatrixPolicy())
+        >>> policy = TensorDictSequential(qnet, PairwiseNashPolicy())
         >>> td = TensorDict({"agents": TensorDict(
         ...     {"observation": torch.randn(B, n_agents, obs_dim)}, [B, n_agents])}, [B])
         >>> policy(td)["agents", "action"].shape  # [*B, n_agents]
@@ -53,7 +53,7 @@ class PolymatrixPolicy(StrategyPolicy):
 
     @dataclass
     class _AcceptedKeys:
-        """Keys read and written by :class:`PolymatrixPolicy`.
+        """Keys read and written by :class:`PairwiseNashPolicy`.
 
         Attributes:
             utility: input utilities ``[*B, n_agents, A]``. Defaults to ``("agents", "utility")``.

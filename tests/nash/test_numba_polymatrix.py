@@ -10,8 +10,8 @@ import torch
 from marl_manip.nash import polymatrix_to_normal_form, solve_polymatrix
 from marl_manip.nash._validation import check_finite
 from marl_manip.nash.numba_backend import AVAILABLE
+from marl_manip.nash.numba_polymatrix import verify_profiles_numba
 from marl_manip.nash.polymatrix_game import verify_profiles
-from marl_manip.nash.polymatrix_numba import verify_profiles_numba
 
 from .test_polymatrix import _random_games
 
@@ -92,7 +92,7 @@ def test_cycling_starts_end_where_every_round_would_have_left_them():
     # The kernel stops iterating a start whose end-of-round profile repeats (it cycles and never
     # settles) and reads its last-round profile back from the cycle: same profiles and rounds as
     # iterating every start for every round.
-    from marl_manip.nash import polymatrix_numba as kernels
+    from marl_manip.nash import numba_polymatrix as kernels
 
     utility, pairwise = _random_games(30, 4, 3, seed=15)
     cycled = 0

@@ -8,16 +8,15 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from marl_manip.modules.stage_game import solve_stage_games
 from marl_manip.modules.strategy_policy import StrategyPolicy
-from marl_manip.nash import NashValueOperator
+from marl_manip.nash import NashValueOperator, solve_stage_games
 
 
-class EquilibriumPolicy(StrategyPolicy):
+class NashPolicy(StrategyPolicy):
     r"""Acts on the Nash equilibrium of the stage game :math:`(Q^1(s), \ldots, Q^N(s))`.
 
     Reads the joint Q ``[*B, n_agents, A, ..., A]`` (written by a
-    :class:`~marl_manip.modules.JointActionQNet` module placed before it), solves every stage game
+    :class:`~marl_manip.modules.JointQNet` module placed before it), solves every stage game
     of the batch at once with a :class:`~marl_manip.nash.NashValueOperator` (no per-env loop, no
     gradients) and writes each agent's action ``[*B, n_agents]`` and strategy
     ``[*B, n_agents, A]``.
@@ -41,15 +40,15 @@ class EquilibriumPolicy(StrategyPolicy):
         >>> from tensordict.nn import TensorDictModule, TensorDictSequential
         >>> from torchrl.data import Categorical, Composite
         >>> from torchrl.modules import EGreedyModule
-        >>> from marl_manip.modules import EquilibriumPolicy, JointActionQNet
+        >>> from marl_manip.modules import NashPolicy, JointQNet
         >>> B, n_agents, obs_dim, A = 4, 2, 6, 3
         >>> qnet = TensorDictModule(
-        ...     JointActionQNet(obs_dim, A, n_agents, num_cells=16),
+        ...     JointQNet(obs_dim, A, n_agents, num_cells=16),
         ...     in_keys=[("agents", "observation")], out_keys=[("agents", "joint_action_value")])
         >>> spec = Composite(agents=Composite(
         ...     action=Categorical(A, shape=(n_agents,)), shape=(n_agents,)))
         >>> policy = TensorDictSequential(
-        ...     qnet, EquilibriumPolicy(),
+        ...     qnet, NashPolicy(),
         ...     EGreedyModule(spec, eps_init=0.1, action_key=("agents", "action")))
         >>> td = TensorDict({"agents": TensorDict(
         ...     {"observation": torch.randn(B, n_agents, obs_dim)}, [B, n_agents])}, [B])
@@ -61,7 +60,7 @@ class EquilibriumPolicy(StrategyPolicy):
 
     @dataclass
     class _AcceptedKeys:
-        """Keys read and written by :class:`EquilibriumPolicy`.
+        """Keys read and written by :class:`NashPolicy`.
 
         Attributes:
             joint_action_value: input joint Q ``[*B, n_agents, A, ..., A]``.

@@ -1,4 +1,4 @@
-"""EquilibriumPolicy (GT-RL acting) and TorchRL's QValueModule + EGreedyModule (DA-RL acting)."""
+"""NashPolicy (GT-RL acting) and TorchRL's QValueModule + EGreedyModule (DA-RL acting)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from torchrl.data import Categorical, Composite
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule, QValueModule
 
-from marl_manip.modules import EquilibriumPolicy
+from marl_manip.modules import NashPolicy
 from marl_manip.nash import NashValueOperator
 
 JOINT_KEY, ACTION_KEY, STRATEGY_KEY = (
@@ -41,7 +41,7 @@ def _spec(n_actions: int = 2, n_agents: int = 2) -> Composite:
 
 def test_argmax_plays_each_games_equilibrium_in_one_batched_call():
     games = torch.stack([COORD, COORD.flip(-1, -2), PENNIES])
-    td = EquilibriumPolicy()(_td(games))
+    td = NashPolicy()(_td(games))
     assert td[ACTION_KEY].shape == (3, 2), "actions must be [*B, n_agents]"
     assert td[ACTION_KEY][0].tolist() == [1, 1], "coordination: welfare equilibrium (1, 1)"
     assert td[ACTION_KEY][1].tolist() == [0, 0], "flipped coordination: (0, 0)"
@@ -52,7 +52,7 @@ def test_argmax_plays_each_games_equilibrium_in_one_batched_call():
 
 def test_sample_mode_follows_the_mixed_strategies():
     torch.manual_seed(0)
-    td = EquilibriumPolicy(mode="sample")(_td(PENNIES.expand(SAMPLES, 2, 2, 2)))
+    td = NashPolicy(mode="sample")(_td(PENNIES.expand(SAMPLES, 2, 2, 2)))
     freq_action0 = (td[ACTION_KEY] == 0).float().mean(0)
     assert torch.allclose(freq_action0, torch.tensor([0.75, 1 / 3]), atol=SAMPLE_TOL), (
         f"sampled action-0 frequencies {freq_action0.tolist()} != equilibrium (3/4, 1/3)"
@@ -60,7 +60,7 @@ def test_sample_mode_follows_the_mixed_strategies():
 
 
 def test_sample_mode_is_deterministic_under_deterministic_exploration():
-    policy = EquilibriumPolicy(mode="sample")
+    policy = NashPolicy(mode="sample")
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = policy(_td(PENNIES.expand(64, 2, 2, 2)))
     assert (td[ACTION_KEY] == torch.tensor([0, 1])).all(), "deterministic mode must take argmax"
@@ -70,7 +70,7 @@ def test_sample_mode_is_deterministic_under_deterministic_exploration():
 def test_egreedy_module_explores_per_agent(eps, expect_random):
     torch.manual_seed(0)
     policy = TensorDictSequential(
-        EquilibriumPolicy(),
+        NashPolicy(),
         EGreedyModule(_spec(), eps_init=eps, eps_end=eps, action_key=ACTION_KEY),
     )
     td = policy(_td(COORD.expand(512, 2, 2, 2)))
@@ -85,12 +85,12 @@ def test_three_agents():
     team = torch.zeros(2, 2, 2)
     team[1, 0, 1] = 1.0
     games = team.expand(4, 3, 2, 2, 2)
-    td = EquilibriumPolicy(NashValueOperator(n_agents=3))(_td(games))
+    td = NashPolicy(NashValueOperator(n_agents=3))(_td(games))
     assert (td[ACTION_KEY] == torch.tensor([1, 0, 1])).all(), "3-agent team optimum not played"
 
 
 def test_set_keys_remaps_inputs_and_outputs():
-    policy = EquilibriumPolicy().set_keys(joint_action_value="jq", action="a", strategy="pi")
+    policy = NashPolicy().set_keys(joint_action_value="jq", action="a", strategy="pi")
     td = policy(TensorDict({"jq": COORD.expand(2, 2, 2, 2)}, [2]))
     assert td["a"].tolist() == [[1, 1], [1, 1]], "remapped action key not written"
     assert policy.in_keys == ["jq"] and set(policy.out_keys) == {"a", "pi"}, "keys not synced"
@@ -100,12 +100,12 @@ def test_set_keys_remaps_inputs_and_outputs():
 
 def test_per_agent_q_is_rejected():
     with pytest.raises(ValueError, match=r"\[\*B, n_agents, A_1, \.\.\., A_N\]"):
-        EquilibriumPolicy()(_td(torch.randn(3, 2, 4)))
+        NashPolicy()(_td(torch.randn(3, 2, 4)))
 
 
 def test_unknown_mode_is_rejected():
     with pytest.raises(ValueError, match="mode"):
-        EquilibriumPolicy(mode="softmax")
+        NashPolicy(mode="softmax")
 
 
 def test_da_rl_acting_with_torchrl_qvalue_and_egreedy_modules():

@@ -1,4 +1,10 @@
-"""``NashValueOperator``: joint Q-values in a TensorDict -> Nash strategies and values."""
+"""The stage game of a joint Q, solved: equilibrium strategies and each agent's expected payoff.
+
+- :func:`solve_stage_games`: the equilibrium strategies of ``joint_q [*B, N, A_1, ..., A_N]``
+  (bimatrix solvers for ``N = 2``, :func:`~marl_manip.nash.solve_normal_form` for ``N >= 3``);
+- :func:`expected_payoffs`: each agent's payoff ``[*B, N]`` under independent mixed strategies;
+- :class:`NashValueOperator`: the TensorDict module around them (GT-RL, eq. 7 of the paper).
+"""
 
 from __future__ import annotations
 
@@ -11,9 +17,9 @@ from tensordict.utils import NestedKey
 from marl_manip.keyed_module import KeyedModule
 
 from ._validation import check_positive_int, check_tensor
+from .bimatrix import solve_bimatrix
 from .normal_form import solve_normal_form
 from .result import BimatrixSolution, NormalFormSolution
-from .solve import solve_bimatrix
 from .tolerances import NASH_TOL
 
 
@@ -147,15 +153,54 @@ class NashValueOperator(KeyedModule):
                 f"nash_strategy [*B, n_agents, A] needs equal action counts, got {tuple(actions)}; "
                 "call solve_bimatrix directly for rectangular games"
             )
-        sol = self.solve(joint_q)
-        if isinstance(sol, BimatrixSolution):
-            strategy = torch.stack([sol.pi1, sol.pi2], -2)
-        else:
-            strategy = sol.strategies
-        tensordict.set(k.nash_strategy, strategy)
+        strategies, sol = solve_stage_games(self, joint_q, self.n_agents)
+        tensordict.set(k.nash_strategy, torch.stack(strategies, -2))
         tensordict.set(k.nash_value, sol.values.unsqueeze(-1))
         if self.diagnostics:
             tensordict.set(k.gap, sol.nash_gap)
             tensordict.set(k.converged, sol.converged)
             tensordict.set(k.pure, sol.pure)
         return tensordict
+
+
+def expected_payoffs(joint_q: torch.Tensor, strategies: list[torch.Tensor]) -> torch.Tensor:
+    """Each agent's expected payoff under independent mixed strategies.
+
+    Args:
+        joint_q: ``[*B, N, A_1, ..., A_N]``.
+        strategies: ``N`` tensors ``[*B, A_i]``.
+
+    Returns:
+        ``[*B, N]``: ``sum_{a} Q^k(a_1..a_N) prod_i pi_i(a_i)``; for ``N = 2``,
+        ``pi1ᵀ Q^k pi2``.
+    """
+    value = joint_q
+    for pi in reversed(strategies):  # contract the last joint-action dim each time
+        shape = (*pi.shape[:-1], *([1] * (value.ndim - pi.ndim)), pi.shape[-1])
+        value = (value * pi.reshape(shape)).sum(-1)
+    return value
+
+
+def solve_stage_games(operator: NashValueOperator, joint_q: torch.Tensor, n_agents: int):
+    """Equilibrium strategies of ``joint_q [*B, N, A_1..A_N]`` and the solver's result.
+
+    Calls ``operator.solve`` (bimatrix solvers for ``N = 2``,
+    :func:`marl_manip.nash.solve_normal_form` for ``N >= 3``, whose cost grows with the
+    ``|A|^N`` joint actions). Returns ``(strategies, solution)`` with ``strategies`` a list of
+    ``N`` tensors ``[*B, A_i]`` and ``solution`` the solver's frozen result (``nash_gap``,
+    ``converged``, ``pure``).
+
+    Raises:
+        ValueError: if ``operator.n_agents`` differs from ``n_agents``.
+    """
+    if operator.n_agents != n_agents:
+        raise ValueError(
+            f"The NashValueOperator solves {operator.n_agents}-player games but the joint Q "
+            f"has n_agents={n_agents}; build it with NashValueOperator(n_agents={n_agents})."
+        )
+    solution = operator.solve(joint_q)
+    if isinstance(solution, BimatrixSolution):
+        return [solution.pi1, solution.pi2], solution
+    n_actions = joint_q.shape[-n_agents:]
+    strategies = [solution.strategies[..., i, : n_actions[i]] for i in range(n_agents)]
+    return strategies, solution
