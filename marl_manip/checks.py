@@ -1,11 +1,12 @@
 """Argument checks shared across the package: one copy of each.
 
-``True`` is an ``int`` in Python, so "an int" everywhere here means an int that is not a bool.
+``True`` is an ``int`` in Python, so "an int" everywhere here means an int that is not a bool, and
+"a real number" an int or a float that is not a bool.
 """
 
 from __future__ import annotations
 
-__all__ = ["check_int", "is_int"]
+__all__ = ["check_int", "is_int", "is_real"]
 
 
 def is_int(value: object) -> bool:
@@ -16,6 +17,16 @@ def is_int(value: object) -> bool:
         (True, False, False)
     """
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+def is_real(value: object) -> bool:
+    """True when ``value`` is an ``int`` or a ``float`` and not a ``bool``.
+
+    Example:
+        >>> is_real(3), is_real(0.5), is_real(False), is_real("1")
+        (True, True, False, False)
+    """
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def check_int(name: str, value: object, *, minimum: int) -> int:

@@ -36,7 +36,7 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
-from marl_manip.checks import check_int
+from marl_manip.checks import check_int, is_real
 
 __all__ = [
     "REPLAY_SAMPLERS",
@@ -179,7 +179,7 @@ def make_replay_buffer(
         sample_from = RandomSampler()
     else:
         for name, value in (("alpha", alpha), ("beta", beta)):
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
+            if not is_real(value) or value < 0:
                 raise ValueError(f"{name} must be a float >= 0, got {value!r}")
         sample_from = _prioritized_sampler(capacity, float(alpha), float(beta))
 

@@ -21,6 +21,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from marl_manip.checks import is_int
+
 __all__ = ["BatchedPhysics"]
 
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # time, qpos, qvel, act, history, plugin state
@@ -59,7 +61,7 @@ class BatchedPhysics:
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+        if not is_int(threads) or threads < 1:
             raise ValueError(f"threads must be an int >= 1, got {threads!r}")
         self.model = model
         self.num_envs = num_envs

@@ -9,6 +9,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
+from marl_manip.checks import is_real
 from marl_manip.losses.group_q import GroupQLoss
 
 
@@ -152,7 +153,7 @@ class IndependentQLoss(GroupQLoss):
         )
         self._require_target("double_dqn", double_dqn)
         self.double_dqn = double_dqn
-        if isinstance(hysteresis, bool) or not isinstance(hysteresis, int | float):
+        if not is_real(hysteresis):
             raise TypeError(f"hysteresis={hysteresis!r}; expected a float in (0, 1]")
         if not 0 < hysteresis <= 1:
             raise ValueError(f"hysteresis={hysteresis!r}; expected a float in (0, 1]")

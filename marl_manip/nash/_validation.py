@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import torch
 
-from marl_manip.checks import check_int
+from marl_manip.checks import check_int, is_real
 
 _FLOAT_DTYPES = (torch.float32, torch.float64)
 
@@ -88,7 +88,7 @@ def check_choice(value: object, name: str, choices: tuple[str, ...]) -> str:
 
 def check_positive(value: object, name: str) -> float:
     """Raise unless ``value`` is a finite positive real number."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if not is_real(value):
         raise TypeError(f"{name} must be a float, got {type(value).__name__}")
     if not (value > 0 and value < float("inf")):
         raise ValueError(f"{name} must lie in (0, inf), got {value}")

@@ -189,6 +189,7 @@ def test_prioritized_sampler_works_or_says_why():
         ({"prefetch": 0}, ValueError, "prefetch must be >= 1"),
         ({"seed": -1}, ValueError, "seed must be >= 0"),
         ({"sampler": "prioritized", "alpha": -0.5}, ValueError, "alpha must be a float >= 0"),
+        ({"sampler": "prioritized", "beta": True}, ValueError, "beta must be a float >= 0"),
     ],
 )
 def test_bad_arguments_raise_clear_errors(kwargs, error, match):
