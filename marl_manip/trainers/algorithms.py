@@ -45,6 +45,7 @@ from torchrl.objectives import (
 )
 
 from marl_manip.envs import CooperativeCarryEnv
+from marl_manip.envs.carry_env import KEYS
 from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
 from marl_manip.modules import (
     AgentMLP,
@@ -58,13 +59,29 @@ from marl_manip.trainers.config import ConfigError, TrainConfig
 
 __all__ = ["Algorithm", "build_algorithm", "learning_rate", "make_optimizer", "JointActionDecoder"]
 
-OBS = ("agents", "observation")
-ACTION = ("agents", "action")
-ACTION_VALUE = ("agents", "action_value")
-CHOSEN_VALUE = ("agents", "chosen_action_value")
-JOINT_Q = ("agents", "joint_action_value")
-UTILITY = ("agents", "utility")
-PAIRWISE = ("agents", "pairwise")
+# The keys the networks and losses share: the env's (KEYS) and the modules' declared defaults.
+OBS = KEYS.observation
+ACTION = KEYS.action
+ACTION_VALUE = IndependentQLoss.default_keys.action_value
+CHOSEN_VALUE = IndependentQLoss.default_keys.value
+JOINT_Q = NashQLoss.default_keys.joint_action_value
+UTILITY = PairwiseNashQLoss.default_keys.utility
+PAIRWISE = PairwiseNashQLoss.default_keys.pairwise
+
+
+@dataclasses.dataclass(frozen=True)
+class _SystemKeys:
+    """The root keys of the baselines that learn one Q of the system reward (``central_dqn``,
+    ``vdn``, ``qmix``): the joint action ``[*B]`` as one index, its Q ``[*B, A^N]`` and chosen
+    value ``[*B, 1]``, and the mixed value ``[*B, 1]``."""
+
+    joint_action: str = "joint_action"
+    joint_action_value: str = "joint_action_value"
+    joint_chosen_value: str = "joint_chosen_action_value"
+    mixed_value: str = "chosen_action_value"
+
+
+SYSTEM_KEYS = _SystemKeys()
 _ESTIMATORS = {
     "td0": ValueEstimators.TD0,
     "td1": ValueEstimators.TD1,
@@ -262,16 +279,20 @@ def _central_dqn(cfg, env):
     joint = env.num_actions**env.n_agents
     spec = Categorical(joint)
     mlp = MLP(in_features=env.task.state_dim, out_features=joint, num_cells=list(cfg.algo.hidden))
-    qnet = TensorDictModule(mlp, in_keys=["state"], out_keys=["joint_action_value"])
+    qnet = TensorDictModule(mlp, in_keys=[KEYS.state], out_keys=[SYSTEM_KEYS.joint_action_value])
     greedy = QValueModule(
         spec=spec,
-        action_value_key="joint_action_value",
-        out_keys=["joint_action", "joint_action_value", "joint_chosen_action_value"],
+        action_value_key=SYSTEM_KEYS.joint_action_value,
+        out_keys=[
+            SYSTEM_KEYS.joint_action,
+            SYSTEM_KEYS.joint_action_value,
+            SYSTEM_KEYS.joint_chosen_value,
+        ],
     )
-    explore = _egreedy(cfg, spec, "joint_action")
+    explore = _egreedy(cfg, spec, SYSTEM_KEYS.joint_action)
     decode = TensorDictModule(
         JointActionDecoder(env.num_actions, env.n_agents),
-        in_keys=["joint_action"],
+        in_keys=[SYSTEM_KEYS.joint_action],
         out_keys=[ACTION],
     )
     actor = TensorDictSequential(qnet, greedy)
@@ -283,12 +304,12 @@ def _central_dqn(cfg, env):
         double_dqn=cfg.algo.double_dqn,
     )
     loss.set_keys(
-        action_value="joint_action_value",
-        action="joint_action",
-        value="joint_chosen_action_value",
-        reward="system_reward",
-        done="done",
-        terminated="terminated",
+        action_value=SYSTEM_KEYS.joint_action_value,
+        action=SYSTEM_KEYS.joint_action,
+        value=SYSTEM_KEYS.joint_chosen_value,
+        reward=KEYS.system_reward,
+        done=KEYS.done,
+        terminated=KEYS.terminated,
     )
     return TensorDictSequential(actor, explore, decode), explore, loss
 
@@ -300,7 +321,7 @@ def _mixer(cfg, env):
         mixer = TensorDictModule(
             VDNMixer(n_agents=env.n_agents, device="cpu"),
             in_keys=[CHOSEN_VALUE],
-            out_keys=["chosen_action_value"],
+            out_keys=[SYSTEM_KEYS.mixed_value],
         )
     else:
         mixer = TensorDictModule(
@@ -310,8 +331,8 @@ def _mixer(cfg, env):
                 n_agents=env.n_agents,
                 device="cpu",
             ),
-            in_keys=[CHOSEN_VALUE, "state"],
-            out_keys=["chosen_action_value"],
+            in_keys=[CHOSEN_VALUE, KEYS.state],
+            out_keys=[SYSTEM_KEYS.mixed_value],
         )
     loss = QMixerLoss(
         greedy,
@@ -323,11 +344,11 @@ def _mixer(cfg, env):
     loss.set_keys(
         action_value=ACTION_VALUE,
         local_value=CHOSEN_VALUE,
-        global_value="chosen_action_value",
+        global_value=SYSTEM_KEYS.mixed_value,
         action=ACTION,
-        reward="system_reward",
-        done="done",
-        terminated="terminated",
+        reward=KEYS.system_reward,
+        done=KEYS.done,
+        terminated=KEYS.terminated,
     )
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(greedy, explore), explore, loss
