@@ -81,6 +81,52 @@ class StepOutputs(NamedTuple):
     agent_truncated: torch.Tensor
 
 
+class _EpisodeArrays(NamedTuple):
+    """The env's episode state as the kernels see it: joints ``q [B, N, J]`` float64, end effectors
+    ``ee`` and ``targets [N, 3, B]`` float64, step counters ``steps int64[B]``, physics-failure
+    flags ``failed bool[B]``, and the servo references ``command`` and measured velocities
+    ``qvel [B, N, J]`` float64 (read only for the servo state columns)."""
+
+    q: np.ndarray
+    ee: np.ndarray
+    targets: np.ndarray
+    steps: np.ndarray
+    failed: np.ndarray
+    command: np.ndarray
+    qvel: np.ndarray
+
+
+class _KinematicsArrays(NamedTuple):
+    """What :func:`_forward_kinematics` reads besides the joints: ``trig [L, N, 2, B]`` the sines
+    and cosines of every link's angle; the constants of
+    :class:`~marl_manip.envs.kinematics.ForwardKinematics` ``weights [L - 1, N, R, 4]``,
+    ``tip [N, R]``, ``columns [L, N]``; and ``u [R, B]`` scratch."""
+
+    trig: np.ndarray
+    weights: np.ndarray
+    tip: np.ndarray
+    columns: np.ndarray
+    u: np.ndarray
+
+
+class _TaskConstants(NamedTuple):
+    """The task's constants in the rewards, success and state: ``kappas [N]`` (RS-1's posture
+    weights), the success tolerances ``pos_tol`` (m) and ``ang_tol`` (rad), RS-2's
+    ``posture_weight = kappa / (N - 1)``, the step ``dt`` (s), the ``horizon`` (steps), the reward
+    structure's ``reward_code`` (its index in ``rewards.REWARD_STRUCTURES``), and whether the state
+    holds the targets (``random_target``) and the servo columns (``servo``)."""
+
+    kappas: np.ndarray
+    pos_tol: float
+    ang_tol: float
+    posture_weight: float
+    dt: float
+    horizon: int
+    reward_code: int
+    random_target: bool
+    servo: bool
+
+
 class FusedKinematicStep:
     """The kinematic step of one env's episode state, on the CPU, in one compiled pass.
 
@@ -121,14 +167,18 @@ class FusedKinematicStep:
         self._low, self._high = task.joint_low.numpy(), task.joint_high.numpy()  # [N, J]
         self._weights, self._tip = fk.link_weights, fk.tip_terms
         self._columns = fk.link_columns
-        self._kappas = task.kappas.numpy()
-        self._scalars = np.array(
-            [cfg.pos_tol, cfg.ang_tol, cfg.kappa / (task.n_agents - 1), cfg.dt], dtype=np.float64
-        )
         # The servo state columns: the kinematic model has no servo (zeros, as its torch step).
-        self._servo = int(cfg.dynamics == "dynamic" and cfg.observation == "servo")
-        self._ints = np.array(
-            [cfg.horizon, _RS[cfg.reward], cfg.target == "random", self._servo], dtype=np.int64
+        self._servo = cfg.dynamics == "dynamic" and cfg.observation == "servo"
+        self._task_constants = _TaskConstants(
+            kappas=task.kappas.numpy(),
+            pos_tol=float(cfg.pos_tol),
+            ang_tol=float(cfg.ang_tol),
+            posture_weight=float(cfg.kappa / (task.n_agents - 1)),
+            dt=float(cfg.dt),
+            horizon=int(cfg.horizon),
+            reward_code=_RS[cfg.reward],
+            random_target=cfg.target == "random",
+            servo=self._servo,
         )
         self._command, self._qvel = self._q, self._q  # read only where the servo columns are
         self._no_noise = np.zeros((1, 1, 1))
@@ -136,6 +186,13 @@ class FusedKinematicStep:
         self._trig_tensor = q.new_empty((len(self._columns), task.n_agents, 2, q.shape[0]))
         self._trig = self._trig_tensor.numpy()
         self._u = np.empty((self._tip.shape[1], q.shape[0]))  # a link's terms [R, B]
+        # The kernel's views, bound once (the arrays are updated in place).
+        self._episode = _EpisodeArrays(
+            self._q, self._ee, self._targets, self._steps, self._failed, self._command, self._qvel
+        )
+        self._kinematics = _KinematicsArrays(
+            self._trig, self._weights, self._tip, self._columns, self._u
+        )
 
     def check_actions(self, actions: np.ndarray) -> int:
         """``-1`` when every action is in ``[0, num_actions)``, else the flat index of the first
@@ -187,24 +244,7 @@ class FusedKinematicStep:
             np.empty((b, n, 1), flag),
         )
         self._trig_tensor.sin_()  # torch's vectorised sine, as the torch step's
-        _evaluate(
-            self._q,
-            self._trig,
-            self._weights,
-            self._tip,
-            self._columns,
-            self._u,
-            self._ee,
-            self._targets,
-            self._steps,
-            self._failed,
-            self._command,
-            self._qvel,
-            self._kappas,
-            self._scalars,
-            self._ints,
-            *out,
-        )
+        _evaluate(self._episode, self._kinematics, self._task_constants, StepOutputs._make(out))
         return StepOutputs._make(map(torch.from_numpy, out))
 
 
@@ -235,6 +275,7 @@ class FusedDynamicStep(FusedKinematicStep):
     ) -> None:
         super().__init__(task, fk, q, ee, targets, steps, failed)
         self._command, self._qvel = command.numpy(), qvel.numpy()
+        self._episode = self._episode._replace(command=self._command, qvel=self._qvel)
 
     def move_references(self, actions: np.ndarray, generator: torch.Generator) -> None:
         """The servo references take the task's next joints under ``actions`` (in range), the
@@ -260,6 +301,12 @@ class FusedDynamicStep(FusedKinematicStep):
 
 def _jit(fn):
     return numba.njit(cache=True, nogil=True)(fn) if AVAILABLE else fn
+
+
+def _jit_inline(fn):
+    """:func:`_jit`, inlined into its caller by numba (a call that passes arrays costs their
+    reference counting, more than a helper's arithmetic for one env)."""
+    return numba.njit(cache=True, nogil=True, inline="always")(fn) if AVAILABLE else fn
 
 
 @_jit
@@ -359,115 +406,119 @@ def _forward_kinematics(q, trig, weights, tip, columns, u, ee):
 
 
 @_jit
-def _evaluate(
-    q,
-    trig,
-    weights,
-    tip,
-    columns,
-    u,
-    ee,
-    targets,
-    steps,
-    failed,
-    command,
-    qvel,
-    kappas,
-    scalars,
-    ints,
-    obs,
-    state,
-    reward,
-    system,
-    done_flags,
-    terminated_flags,
-    truncated_flags,
-    failure_flags,
-    agent_done,
-    agent_terminated,
-    agent_truncated,
-):
-    """Forward kinematics, rewards, success, flags, state and observation of joints ``q [B, N, J]``
-    (already stepped) with ``trig [L, N, 2, B]`` the sines and cosines of every link's angle;
-    ``ee``/``targets [N, 3, B]``, ``weights [L - 1, N, R, 4]``, ``tip [N, R]``,
-    ``columns [L, N]``, ``u [R, B]`` scratch; ``scalars = (pos_tol, ang_tol, kappa / (N - 1),
-    dt)``, ``ints = (horizon, reward code, random target, servo)``; the servo state columns
-    ``(command - q, qvel * dt)`` from ``command``, ``qvel [B, N, J]`` (zeros without ``servo``);
-    a ``failed`` env gets no success and is truncated; outputs as :class:`StepOutputs`."""
-    b_size, n, j_size = q.shape
-    pos_tol, ang_tol, posture_weight, dt = scalars[0], scalars[1], scalars[2], scalars[3]
-    horizon, rs, random_target, servo = ints[0], ints[1], ints[2], ints[3]
-    state_dim = state.shape[1]
-    _forward_kinematics(q, trig, weights, tip, columns, u, ee)
-    dist = np.empty(n)
-    for b in range(b_size):
-        for k in range(n):
-            # ||p^k - p^k_target||_1, coordinates added in order (rewards.l1_distance).
-            d = abs(ee[k, 0, b] - targets[k, 0, b]) + abs(ee[k, 1, b] - targets[k, 1, b])
-            dist[k] = d + abs(ee[k, 2, b] - targets[k, 2, b])
-        # Posture angle of two points: p^2 - p^1 against its target (object_rotation_angle).
-        a0, a1, a2 = ee[1, 0, b] - ee[0, 0, b], ee[1, 1, b] - ee[0, 1, b], ee[1, 2, b] - ee[0, 2, b]
-        t0 = targets[1, 0, b] - targets[0, 0, b]
-        t1 = targets[1, 1, b] - targets[0, 1, b]
-        t2 = targets[1, 2, b] - targets[0, 2, b]
-        c0, c1, c2 = a1 * t2 - a2 * t1, a2 * t0 - a0 * t2, a0 * t1 - a1 * t0
-        cross = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-        posture = math.atan2(cross, a0 * t0 + a1 * t1 + a2 * t2)
-        # Rewards (rewards_from_terms) and their float32 sum.
-        total = np.float32(0.0)
-        for k in range(n):
-            if rs == 0:
-                r = -(dist[k] + kappas[k] * posture)
-            elif k == 0:
-                r = 0.0
-                for i in range(n):
-                    r -= dist[i]
-            else:
-                r = -posture_weight * posture
-            reward[b, k, 0] = np.float32(r)
-            total += np.float32(r)
-        system[b, 0] = total
-        # Flags: success terminates, the horizon truncates, and so does a physics failure.
-        success = posture <= ang_tol and not failed[b]
-        for k in range(n):
-            success = success and dist[k] <= pos_tol
-        steps[b] += 1
-        truncated = steps[b] >= horizon or failed[b]
-        done = success or truncated
-        done_flags[b, 0], terminated_flags[b, 0] = done, success
-        truncated_flags[b, 0], failure_flags[b, 0] = truncated, failed[b]
-        for k in range(n):
-            agent_done[b, k, 0] = done
-            agent_terminated[b, k, 0] = success
-            agent_truncated[b, k, 0] = truncated
-        # State (q, p[, targets][, servo]) and per-agent observations.
-        col = 0
-        for k in range(n):
-            for j in range(j_size):
-                state[b, col] = np.float32(q[b, k, j])
-                col += 1
+def _evaluate(episode, kinematics, constants, out):
+    """Forward kinematics, rewards, success, flags, state and observation of the joints
+    ``episode.q [B, N, J]`` (already stepped), with ``kinematics.trig`` holding the sines and
+    cosines of every link's angle (:class:`_EpisodeArrays`, :class:`_KinematicsArrays`,
+    :class:`_TaskConstants`); a failed env gets no success and is truncated. Writes ``episode.ee``,
+    ``episode.steps`` and ``out`` (a :class:`StepOutputs` of arrays)."""
+    k = kinematics
+    _forward_kinematics(episode.q, k.trig, k.weights, k.tip, k.columns, k.u, episode.ee)
+    dist = np.empty(episode.q.shape[1])
+    for b in range(episode.q.shape[0]):
+        posture = _distances_and_posture(episode.ee, episode.targets, b, dist)
+        _write_rewards(b, dist, posture, constants, out.reward, out.system)
+        _write_flags(b, dist, posture, episode, constants, out)
+        _write_state(b, episode, constants, out.state)
+        _write_observations(b, out.state, out.obs)
+
+
+@_jit_inline
+def _distances_and_posture(ee, targets, b, dist):
+    """Env ``b``: ``dist [N]`` <- each arm's ``||p^k - p^k_target||_1``, coordinates added in order
+    (rewards.l1_distance); returns the posture angle of two points, ``p^2 - p^1`` against its
+    target (object_rotation_angle)."""
+    for k in range(dist.shape[0]):
+        d = abs(ee[k, 0, b] - targets[k, 0, b]) + abs(ee[k, 1, b] - targets[k, 1, b])
+        dist[k] = d + abs(ee[k, 2, b] - targets[k, 2, b])
+    a0, a1, a2 = ee[1, 0, b] - ee[0, 0, b], ee[1, 1, b] - ee[0, 1, b], ee[1, 2, b] - ee[0, 2, b]
+    t0 = targets[1, 0, b] - targets[0, 0, b]
+    t1 = targets[1, 1, b] - targets[0, 1, b]
+    t2 = targets[1, 2, b] - targets[0, 2, b]
+    c0, c1, c2 = a1 * t2 - a2 * t1, a2 * t0 - a0 * t2, a0 * t1 - a1 * t0
+    cross = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    return math.atan2(cross, a0 * t0 + a1 * t1 + a2 * t2)
+
+
+@_jit_inline
+def _write_rewards(b, dist, posture, constants, reward, system):
+    """Env ``b``: ``reward [B, N, 1]`` <- each arm's reward (rewards_from_terms: RS-1 when
+    ``reward_code`` is 0, else RS-2), ``system [B, 1]`` <- their float32 sum."""
+    n = dist.shape[0]
+    total = np.float32(0.0)
+    for k in range(n):
+        if constants.reward_code == 0:
+            r = -(dist[k] + constants.kappas[k] * posture)
+        elif k == 0:
+            r = 0.0
+            for i in range(n):
+                r -= dist[i]
+        else:
+            r = -constants.posture_weight * posture
+        reward[b, k, 0] = np.float32(r)
+        total += np.float32(r)
+    system[b, 0] = total
+
+
+@_jit_inline
+def _write_flags(b, dist, posture, episode, constants, out):
+    """Env ``b``: success terminates, the horizon truncates, and so does a physics failure; the
+    step counter advances. Writes the root and per-agent flags of ``out``."""
+    failed = episode.failed[b]
+    success = posture <= constants.ang_tol and not failed
+    for k in range(dist.shape[0]):
+        success = success and dist[k] <= constants.pos_tol
+    episode.steps[b] += 1
+    truncated = episode.steps[b] >= constants.horizon or failed
+    done = success or truncated
+    out.done[b, 0], out.terminated[b, 0] = done, success
+    out.truncated[b, 0], out.failure[b, 0] = truncated, failed
+    for k in range(dist.shape[0]):
+        out.agent_done[b, k, 0] = done
+        out.agent_terminated[b, k, 0] = success
+        out.agent_truncated[b, k, 0] = truncated
+
+
+@_jit_inline
+def _write_state(b, episode, constants, state):
+    """Env ``b``: ``state [B, S]`` <- ``(q, p[, targets][, servo])`` as float32, zero-padded; the
+    servo columns are ``(command - q, qvel * dt)``."""
+    q, ee, targets = episode.q, episode.ee, episode.targets
+    n, j_size = q.shape[1], q.shape[2]
+    col = 0
+    for k in range(n):
+        for j in range(j_size):
+            state[b, col] = np.float32(q[b, k, j])
+            col += 1
+    for k in range(n):
+        for x in range(3):
+            state[b, col] = np.float32(ee[k, x, b])
+            col += 1
+    if constants.random_target:
         for k in range(n):
             for x in range(3):
-                state[b, col] = np.float32(ee[k, x, b])
+                state[b, col] = np.float32(targets[k, x, b])
                 col += 1
-        if random_target:
-            for k in range(n):
-                for x in range(3):
-                    state[b, col] = np.float32(targets[k, x, b])
-                    col += 1
-        if servo:
-            for k in range(n):
-                for j in range(j_size):
-                    state[b, col] = np.float32(command[b, k, j] - q[b, k, j])
-                    col += 1
-            for k in range(n):
-                for j in range(j_size):
-                    state[b, col] = np.float32(qvel[b, k, j] * dt)
-                    col += 1
-        for x in range(col, state_dim):
-            state[b, x] = 0.0
+    if constants.servo:
         for k in range(n):
-            for x in range(state_dim):
-                obs[b, k, x] = state[b, x]
-            for i in range(n):
-                obs[b, k, state_dim + i] = 1.0 if i == k else 0.0
+            for j in range(j_size):
+                state[b, col] = np.float32(episode.command[b, k, j] - q[b, k, j])
+                col += 1
+        for k in range(n):
+            for j in range(j_size):
+                state[b, col] = np.float32(episode.qvel[b, k, j] * constants.dt)
+                col += 1
+    for x in range(col, state.shape[1]):
+        state[b, x] = 0.0
+
+
+@_jit_inline
+def _write_observations(b, state, obs):
+    """Env ``b``: each agent's observation ``obs [B, N, S + N]`` <- the state and its one-hot
+    agent index."""
+    n, state_dim = obs.shape[1], state.shape[1]
+    for k in range(n):
+        for x in range(state_dim):
+            obs[b, k, x] = state[b, x]
+        for i in range(n):
+            obs[b, k, state_dim + i] = 1.0 if i == k else 0.0

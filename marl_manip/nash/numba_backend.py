@@ -214,16 +214,14 @@ def solve_lemke_howson_numba(
         threads,
         payoff1,
         payoff2,
-        label,
-        max_pivots,
-        pivot_tol,
-        ratio_tol,
+        kernels.PathOptions(
+            int(label), int(max_pivots), float(pivot_tol), float(ratio_tol), bool(round32)
+        ),
         pi1,
         pi2,
         stats,
         num_pivots,
         num_chunks(g, threads),
-        round32,
     )
     st = torch.from_numpy(stats)
     return {

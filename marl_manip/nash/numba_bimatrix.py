@@ -9,7 +9,8 @@ games; :func:`~marl_manip.nash.numba_runtime.compile_serial_and_parallel`):
 - :data:`pure_batch`: the pure-equilibrium stage; per game the columns :data:`PURE_RANGE1` ..
   :data:`PURE_PAYOFF_SUM` of its ``stats`` row.
 - :data:`solve_batch`: normalise, one Lemke–Howson path, verify; per game the columns
-  :data:`LH_REGRET1` .. :data:`LH_VALUE2` of its ``stats`` row.
+  :data:`LH_REGRET1` .. :data:`LH_VALUE2` of its ``stats`` row. It takes its options as one
+  :class:`PathOptions` and gives each chunk of games one :class:`SolveWorkspace`.
 
 Tableau names follow :mod:`marl_manip.nash.lemke_howson`: ``tableau0 [A2, A1 + A2 + 1]`` (player
 1's polytope, its basis gives ``pi1``) and ``tableau1 [A1, A1 + A2 + 1]`` (player 2's, gives
@@ -18,6 +19,8 @@ allocate the arrays and launch the kernels are in :mod:`marl_manip.nash.numba_ba
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -114,21 +117,24 @@ def _axpy(dst, src, f, c):
         dst[j] -= f * src[j]
 
 
-@njit(cache=True)
-def _one_game(payoff1, payoff2, label, max_pivots, pivot_tol, ratio_tol, pi1, pi2):
-    """One Lemke–Howson path of the positive game ``(payoff1, payoff2) [m, n]``; writes ``pi1``,
-    ``pi2``."""
-    m, n = payoff1.shape
+class PathWorkspace(NamedTuple):
+    """The workspaces of one Lemke–Howson path of a game ``[m, n]`` (overwritten):
+    ``tableau0 [n, m+n+1]``, ``tableau1 [m, m+n+1]``, ``basis0 int64[n]``, ``basis1 int64[m]``,
+    ``tied_rows int64[max(m, n)]`` and ``ratios float64[max(m, n)]``."""
+
+    tableau0: np.ndarray
+    tableau1: np.ndarray
+    basis0: np.ndarray
+    basis1: np.ndarray
+    tied_rows: np.ndarray
+    ratios: np.ndarray
+
+
+@njit(cache=True, inline="always")
+def _path_workspace(m, n):
+    """A fresh :class:`PathWorkspace` for games ``[m, n]``."""
     c = m + n + 1
-    return _one_game_ws(
-        payoff1,
-        payoff2,
-        label,
-        max_pivots,
-        pivot_tol,
-        ratio_tol,
-        pi1,
-        pi2,
+    return PathWorkspace(
         np.empty((n, c)),
         np.empty((m, c)),
         np.empty(n, np.int64),
@@ -139,28 +145,29 @@ def _one_game(payoff1, payoff2, label, max_pivots, pivot_tol, ratio_tol, pi1, pi
 
 
 @njit(cache=True)
-def _one_game_ws(
-    payoff1,
-    payoff2,
-    label,
-    max_pivots,
-    pivot_tol,
-    ratio_tol,
-    pi1,
-    pi2,
-    tableau0,
-    tableau1,
-    basis0,
-    basis1,
-    tied_rows,
-    ratios,
-):
-    """:func:`_one_game` with preallocated workspaces (overwritten): ``tableau0 [n, m+n+1]``,
-    ``tableau1 [m, m+n+1]``, ``basis0 int64[n]``, ``basis1 int64[m]``,
-    ``tied_rows int64[max(m, n)]``, ``ratios float64[max(m, n)]``.
+def _one_game(payoff1, payoff2, label, max_pivots, pivot_tol, ratio_tol, pi1, pi2):
+    """One Lemke–Howson path of the positive game ``(payoff1, payoff2) [m, n]``; writes ``pi1``,
+    ``pi2``."""
+    m, n = payoff1.shape
+    workspace = _path_workspace(m, n)
+    return _one_game_ws(
+        payoff1, payoff2, label, max_pivots, pivot_tol, ratio_tol, pi1, pi2, workspace
+    )
+
+
+@njit(cache=True)
+def _one_game_ws(payoff1, payoff2, label, max_pivots, pivot_tol, ratio_tol, pi1, pi2, workspace):
+    """:func:`_one_game` with a preallocated :class:`PathWorkspace` (overwritten).
 
     Returns ``(path_ok, num_pivots)``.
     """
+    tableau0, tableau1, basis0, basis1 = (
+        workspace.tableau0,
+        workspace.tableau1,
+        workspace.basis0,
+        workspace.basis1,
+    )
+    tied_rows, ratios = workspace.tied_rows, workspace.ratios
     m, n = payoff1.shape
     c = m + n + 1
     tableau0[:] = 0.0
@@ -427,152 +434,135 @@ def _pure_batch_impl(
 pure_batch, pure_batch_parallel = compile_serial_and_parallel(_pure_batch_impl)
 
 
-def _solve_batch_impl(
-    payoff1,
-    payoff2,
-    label,
-    max_pivots,
-    pivot_tol,
-    ratio_tol,
-    pi1,
-    pi2,
-    stats,
-    num_pivots,
-    n_chunks,
-    round32,
-):
+class PathOptions(NamedTuple):
+    """How :data:`solve_batch` runs each game's path: the initial ``label`` (int), the
+    ``max_pivots`` cap (int), the ``pivot_tol`` and ``ratio_tol`` tolerances (float) and
+    ``round32`` (bool: round the strategies to float32 before they are verified, so that the
+    verification holds for the float32 pair the caller returns)."""
+
+    label: int
+    max_pivots: int
+    pivot_tol: float
+    ratio_tol: float
+    round32: bool
+
+
+class SolveWorkspace(NamedTuple):
+    """One chunk's workspaces for games ``[m, n]`` (overwritten per game): ``positive1``,
+    ``positive2 [m, n]`` (the payoffs mapped to ``[1, 2]``) and the ``path``'s
+    :class:`PathWorkspace`."""
+
+    positive1: np.ndarray
+    positive2: np.ndarray
+    path: PathWorkspace
+
+
+def _solve_batch_impl(payoff1, payoff2, options, pi1, pi2, stats, num_pivots, n_chunks):
     """Fused normalise -> Lemke–Howson -> verify of games ``payoff1, payoff2 [G, A1, A2]``
-    (float64); ``prange`` over ``n_chunks`` chunks of games that share their workspaces.
+    (float64) under ``options`` (a :class:`PathOptions`); ``prange`` over ``n_chunks`` chunks of
+    games that share one :class:`SolveWorkspace`.
 
     Writes ``pi1 [G, A1]``, ``pi2 [G, A2]``, ``num_pivots int64[G]`` and
     ``stats [G, LH_STATS]`` (relative regrets, gap in payoff units, values).
     """
     g_count, m, n = payoff1.shape
-    c = m + n + 1
     for k in prange(n_chunks):
-        positive1 = np.empty((m, n))
-        positive2 = np.empty((m, n))
-        tableau0 = np.empty((n, c))
-        tableau1 = np.empty((m, c))
-        basis0 = np.empty(n, np.int64)
-        basis1 = np.empty(m, np.int64)
-        tied_rows = np.empty(max(m, n), np.int64)
-        ratios = np.empty(max(m, n))
+        workspace = _solve_workspace(m, n)
         for g in range(k * g_count // n_chunks, (k + 1) * g_count // n_chunks):
             num_pivots[g] = _solve_one(
-                payoff1[g],
-                payoff2[g],
-                label,
-                max_pivots,
-                pivot_tol,
-                ratio_tol,
-                pi1[g],
-                pi2[g],
-                stats[g],
-                positive1,
-                positive2,
-                tableau0,
-                tableau1,
-                basis0,
-                basis1,
-                tied_rows,
-                ratios,
-                round32,
+                payoff1[g], payoff2[g], options, pi1[g], pi2[g], stats[g], workspace
             )
 
 
+@njit(cache=True, inline="always")
+def _solve_workspace(m, n):
+    """A fresh :class:`SolveWorkspace` for games ``[m, n]``."""
+    return SolveWorkspace(np.empty((m, n)), np.empty((m, n)), _path_workspace(m, n))
+
+
 @njit(cache=True)
-def _solve_one(
-    payoff1,
-    payoff2,
-    label,
-    max_pivots,
-    pivot_tol,
-    ratio_tol,
-    pi1,
-    pi2,
-    stats,
-    positive1,
-    positive2,
-    tableau0,
-    tableau1,
-    basis0,
-    basis1,
-    tied_rows,
-    ratios,
-    round32,
-):
+def _solve_one(payoff1, payoff2, options, pi1, pi2, stats, workspace):
     """Normalise, solve and verify one game ``[m, n]`` (see :func:`_solve_batch_impl`).
 
-    Writes ``pi1 [m]``, ``pi2 [n]``, ``stats [LH_STATS]`` and uses the other arrays as
-    workspaces (``positive1``, ``positive2``: the payoffs mapped to ``[1, 2]``); returns the
-    number of pivots. With ``round32`` the strategies are rounded to float32 *before* they are
-    verified, so the verification holds for the float32 pair that is returned.
+    Writes ``pi1 [m]``, ``pi2 [n]``, ``stats [LH_STATS]`` and overwrites ``workspace``; returns
+    the number of pivots.
     """
-    m, n = payoff1.shape
-    lo1 = payoff1.min()
-    lo2 = payoff2.min()
-    r1 = payoff1.max() - lo1
-    r2 = payoff2.max() - lo2
-    d1 = r1 if r1 > 0 else 1.0
-    d2 = r2 if r2 > 0 else 1.0
-    for i in range(m):
-        for j in range(n):
-            positive1[i, j] = (payoff1[i, j] - lo1) / d1 + 1.0  # positive payoffs in [1, 2]
-            positive2[i, j] = (payoff2[i, j] - lo2) / d2 + 1.0
+    ws = workspace
+    range1 = _normalise(payoff1, ws.positive1)
+    range2 = _normalise(payoff2, ws.positive2)
     _, steps = _one_game_ws(
-        positive1,
-        positive2,
-        label,
-        max_pivots,
-        pivot_tol,
-        ratio_tol,
+        ws.positive1,
+        ws.positive2,
+        options.label,
+        options.max_pivots,
+        options.pivot_tol,
+        options.ratio_tol,
         pi1,
         pi2,
-        tableau0,
-        tableau1,
-        basis0,
-        basis1,
-        tied_rows,
-        ratios,
+        ws.path,
     )
-    if round32:
-        for i in range(m):
-            pi1[i] = np.float64(np.float32(pi1[i]))
-        for j in range(n):
-            pi2[j] = np.float64(np.float32(pi2[j]))
+    if options.round32:
+        _round_to_float32(pi1)
+        _round_to_float32(pi2)
     # Verification on the normalised game (range 1): relative regrets.
-    best1 = -np.inf
-    val1 = 0.0
+    regret1 = _relative_regret(ws.positive1, pi1, pi2)
+    regret2 = _relative_regret(ws.positive2.T, pi2, pi1)
+    stats[LH_REGRET1] = regret1
+    stats[LH_REGRET2] = regret2
+    stats[LH_GAP] = max(regret1 * range1, regret2 * range2)
+    _expected_values(payoff1, payoff2, pi1, pi2, stats)
+    return steps
+
+
+@njit(cache=True, inline="always")
+def _normalise(payoff, positive):
+    """``positive [m, n]`` <- ``payoff`` mapped to ``[1, 2]`` (``(payoff - min) / range + 1``,
+    range 1 for a constant game); returns the payoff range ``max - min``."""
+    low = payoff.min()
+    payoff_range = payoff.max() - low
+    divisor = payoff_range if payoff_range > 0 else 1.0
+    m, n = payoff.shape
     for i in range(m):
-        s = 0.0
         for j in range(n):
-            s += (positive1[i, j] - 1.0) * pi2[j]
-        best1 = max(best1, s)
-        val1 += pi1[i] * s
-    best2 = -np.inf
-    val2 = 0.0
-    for j in range(n):
+            positive[i, j] = (payoff[i, j] - low) / divisor + 1.0
+    return payoff_range
+
+
+@njit(cache=True, inline="always")
+def _round_to_float32(strategy):
+    """``strategy`` <- its entries rounded to float32 (kept as float64), in place."""
+    for i in range(strategy.shape[0]):
+        strategy[i] = np.float64(np.float32(strategy[i]))
+
+
+@njit(cache=True, inline="always")
+def _relative_regret(positive, own, other):
+    """The regret ``>= 0`` of the player whose actions are the rows of ``positive [m, n]`` (the
+    payoffs in ``[1, 2]``, so the regret is relative to the payoff range) playing ``own [m]``
+    against ``other [n]``: its best response's payoff minus its payoff."""
+    best = -np.inf
+    value = 0.0
+    for i in range(positive.shape[0]):
         s = 0.0
-        for i in range(m):
-            s += (positive2[i, j] - 1.0) * pi1[i]
-        best2 = max(best2, s)
-        val2 += pi2[j] * s
-    q1 = max(best1 - val1, 0.0)
-    q2 = max(best2 - val2, 0.0)
-    stats[LH_REGRET1] = q1
-    stats[LH_REGRET2] = q2
-    stats[LH_GAP] = max(q1 * r1, q2 * r2)
+        for j in range(positive.shape[1]):
+            s += (positive[i, j] - 1.0) * other[j]
+        best = max(best, s)
+        value += own[i] * s
+    return max(best - value, 0.0)
+
+
+@njit(cache=True, inline="always")
+def _expected_values(payoff1, payoff2, pi1, pi2, stats):
+    """``stats[LH_VALUE1]``, ``stats[LH_VALUE2]`` <- each player's payoff ``pi1ᵀ M pi2``."""
     v1 = 0.0
     v2 = 0.0
-    for i in range(m):
-        for j in range(n):
+    for i in range(payoff1.shape[0]):
+        for j in range(payoff1.shape[1]):
             w = pi1[i] * pi2[j]
             v1 += w * payoff1[i, j]
             v2 += w * payoff2[i, j]
     stats[LH_VALUE1] = v1
     stats[LH_VALUE2] = v2
-    return steps
 
 
 solve_batch, solve_batch_parallel = compile_serial_and_parallel(_solve_batch_impl)
