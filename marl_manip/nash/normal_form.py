@@ -98,89 +98,133 @@ def solve_normal_form(
     check_finite(payoffs, "payoffs", n + 1)
     batch = payoffs.shape[: payoffs.dim() - n - 1]
     actions = tuple(payoffs.shape[payoffs.dim() - n :])
-    a_max = max(actions)
-    out_dtype = payoffs.dtype
-
     if n == 2:
-        sol = solve_bimatrix(
-            payoffs[..., 0, :, :],
-            payoffs[..., 1, :, :],
-            selection=selection,
-            tol=tol,
-            tie_tol=tie_tol,
-        )
-        strategies = payoffs.new_zeros(*batch, 2, a_max)
-        strategies[..., 0, : actions[0]] = sol.pi1
-        strategies[..., 1, : actions[1]] = sol.pi2
-        return NormalFormSolution(
-            strategies,
-            sol.values,
-            sol.nash_gap,
-            sol.converged,
-            sol.pure,
-            sol.num_iter,
-            actions,
-            tol,
-            tie_tol,
-        )
+        return _solve_two_player(payoffs, batch, actions, selection, tol, tie_tol)
 
-    raw = payoffs.detach().reshape(-1, n, *actions).double()
-    g = raw.shape[0]
-    norm = torch.stack([normalize_payoffs(raw[:, i], n)[0] for i in range(n)], 1)
-
-    # Pure equilibria: regret of every joint action for every player.
-    regret = torch.stack(
-        [norm[:, i].amax(dim=1 + i, keepdim=True) - norm[:, i] for i in range(n)], 1
-    ).amax(1)  # [G, A1, ..., AN]
-    joint = math.prod(actions)  # explicit size: the batch may be empty
-    valid = regret.reshape(g, joint) <= tie_tol
-    scores = selection_score(raw.reshape(g, n, joint).transpose(1, 2), selection)
-    index, found = select_candidates(scores, valid)
-    coords = torch.unravel_index(index, actions)
-    sigmas = [torch.nn.functional.one_hot(coords[i], actions[i]).double() for i in range(n)]
-    iters = torch.zeros(g, dtype=torch.long, device=raw.device)
-
-    todo = torch.nonzero(~found).squeeze(1)
-    if todo.numel():
-        u = norm[todo]
-        k = todo.numel()
-        cur = [raw.new_full((k, a), 1.0 / a) for a in actions]
-        best = [c.clone() for c in cur]
-        best_gap = raw.new_full((k,), float("inf"))
-        spent = torch.zeros(k, dtype=torch.long, device=raw.device)
-        for t in range(1, max_iter + 1):
-            vec = [payoff_vector(u[:, i], cur, i) for i in range(n)]
-            gap = torch.stack(
-                [v.amax(-1) - (v * s).sum(-1) for v, s in zip(vec, cur, strict=True)], -1
-            ).amax(-1)
-            better = gap < best_gap
-            best = [torch.where(better[:, None], c, b) for c, b in zip(cur, best, strict=True)]
-            best_gap = torch.where(better, gap, best_gap)
-            spent = torch.where(better, torch.full_like(spent, t), spent)
-            if bool((best_gap <= tol).all()):
-                break
-            # Fictitious play: move each empirical mixture towards its best response.
-            cur = [
-                c + (torch.nn.functional.one_hot(v.argmax(-1), a).double() - c) / (t + 1)
-                for c, v, a in zip(cur, vec, actions, strict=True)
-            ]
+    games = payoffs.detach().reshape(-1, n, *actions).double()  # [G, N, A1, ..., AN]
+    # Each player's payoffs mapped to [0, 1]: tolerances are relative to its payoff range.
+    normalised = torch.stack([normalize_payoffs(games[:, i], n)[0] for i in range(n)], 1)
+    strategies, found = _pure_equilibria(games, normalised, selection, tie_tol)
+    iterations = torch.zeros(games.shape[0], dtype=torch.long, device=games.device)
+    unsolved = torch.nonzero(~found).squeeze(1)
+    if unsolved.numel():
+        mixtures, best_iteration = _fictitious_play(normalised[unsolved], tol, max_iter)
         for i in range(n):
-            sigmas[i][todo] = best[i]
-        iters[todo] = spent
+            strategies[i][unsolved] = mixtures[i]
+        iterations[unsolved] = best_iteration
+    return _verified_solution(games, strategies, iterations, batch, payoffs.dtype, tol, tie_tol)
 
-    # Final verification of the returned profile: distributions, and regrets within tol.
-    values, gap, converged = profile_gap(raw, sigmas, tol)
-    strategies = raw.new_zeros(g, n, a_max)
-    for i in range(n):
-        strategies[:, i, : actions[i]] = sigmas[i]
-    pure = torch.stack([(s == 1).any(-1) for s in sigmas], -1).all(-1)
+
+def _solve_two_player(payoffs, batch, actions, selection, tol, tie_tol) -> NormalFormSolution:
+    """Two-player games ``[*B, 2, A1, A2]`` through :func:`solve_bimatrix`, as a
+    :class:`NormalFormSolution` (strategies zero-padded to ``max(A1, A2)``)."""
+    solution = solve_bimatrix(
+        payoffs[..., 0, :, :],
+        payoffs[..., 1, :, :],
+        selection=selection,
+        tol=tol,
+        tie_tol=tie_tol,
+    )
+    strategies = payoffs.new_zeros(*batch, 2, max(actions))
+    strategies[..., 0, : actions[0]] = solution.pi1
+    strategies[..., 1, : actions[1]] = solution.pi2
     return NormalFormSolution(
-        strategies=strategies.to(out_dtype).reshape(*batch, n, a_max),
+        strategies,
+        solution.values,
+        solution.nash_gap,
+        solution.converged,
+        solution.pure,
+        solution.num_iter,
+        actions,
+        tol,
+        tie_tol,
+    )
+
+
+def _pure_equilibria(
+    games: torch.Tensor, normalised: torch.Tensor, selection: str, tie_tol: float
+) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """The selected pure equilibrium of each game ``[G, N, A1, ..., AN]``.
+
+    A joint action is an equilibrium when no player's regret (its best response's normalised
+    payoff minus its own) exceeds ``tie_tol``. Returns the one-hot strategies (``N`` tensors
+    ``[G, A_i]``, float64; the first joint action where a game has no pure equilibrium) and
+    ``found bool[G]``.
+    """
+    g, n = games.shape[:2]
+    actions = tuple(games.shape[2:])
+    regret = torch.stack(
+        [normalised[:, i].amax(dim=1 + i, keepdim=True) - normalised[:, i] for i in range(n)], 1
+    ).amax(1)  # [G, A1, ..., AN]: the largest regret of each joint action
+    joint = math.prod(actions)  # explicit size: the batch may be empty
+    is_equilibrium = regret.reshape(g, joint) <= tie_tol
+    scores = selection_score(games.reshape(g, n, joint).transpose(1, 2), selection)
+    index, found = select_candidates(scores, is_equilibrium)
+    coords = torch.unravel_index(index, actions)
+    one_hot = [torch.nn.functional.one_hot(coords[i], actions[i]).double() for i in range(n)]
+    return one_hot, found
+
+
+def _fictitious_play(
+    normalised: torch.Tensor, tol: float, max_iter: int
+) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """Batched fictitious play on games ``normalised [K, N, A1, ..., AN]`` (payoffs in ``[0, 1]``).
+
+    Starts from the uniform mixtures; each iteration ``t`` moves every player's empirical mixture
+    towards its best response to the others' by ``1 / (t + 1)``. Stops after ``max_iter``
+    iterations or once every game's best iterate has a gap ``<= tol``. Returns each game's
+    iterate of smallest Nash gap (``N`` tensors ``[K, A_i]``) and the iteration it was reached
+    at, ``int64[K]``.
+    """
+    k, n = normalised.shape[:2]
+    actions = tuple(normalised.shape[2:])
+    mixtures = [normalised.new_full((k, a), 1.0 / a) for a in actions]
+    best_mixtures = [m.clone() for m in mixtures]
+    best_gap = normalised.new_full((k,), float("inf"))
+    best_iteration = torch.zeros(k, dtype=torch.long, device=normalised.device)
+    for t in range(1, max_iter + 1):
+        # [K, A_i]: player i's payoff of each of its actions against the others' mixtures
+        payoff_vectors = [payoff_vector(normalised[:, i], mixtures, i) for i in range(n)]
+        gap = torch.stack(
+            [v.amax(-1) - (v * m).sum(-1) for v, m in zip(payoff_vectors, mixtures, strict=True)],
+            -1,
+        ).amax(-1)  # [K]: the largest regret over the players
+        better = gap < best_gap
+        best_mixtures = [
+            torch.where(better[:, None], m, b) for m, b in zip(mixtures, best_mixtures, strict=True)
+        ]
+        best_gap = torch.where(better, gap, best_gap)
+        best_iteration = torch.where(better, torch.full_like(best_iteration, t), best_iteration)
+        if bool((best_gap <= tol).all()):
+            break
+        mixtures = [
+            m + (torch.nn.functional.one_hot(v.argmax(-1), a).double() - m) / (t + 1)
+            for m, v, a in zip(mixtures, payoff_vectors, actions, strict=True)
+        ]
+    return best_mixtures, best_iteration
+
+
+def _verified_solution(
+    games, strategies, iterations, batch, out_dtype, tol, tie_tol
+) -> NormalFormSolution:
+    """The :class:`NormalFormSolution` of ``strategies`` (``N`` tensors ``[G, A_i]``) in
+    ``games [G, N, A1, ..., AN]``, verified again: distributions, and regrets within ``tol``;
+    reshaped to the batch ``batch`` and cast to ``out_dtype``."""
+    n = games.shape[1]
+    actions = tuple(games.shape[2:])
+    a_max = max(actions)
+    values, gap, converged = profile_gap(games, strategies, tol)
+    padded = games.new_zeros(games.shape[0], n, a_max)
+    for i in range(n):
+        padded[:, i, : actions[i]] = strategies[i]
+    pure = torch.stack([(s == 1).any(-1) for s in strategies], -1).all(-1)
+    return NormalFormSolution(
+        strategies=padded.to(out_dtype).reshape(*batch, n, a_max),
         values=values.to(out_dtype).reshape(*batch, n),
         nash_gap=gap.to(out_dtype).reshape(batch),
         converged=converged.reshape(batch),
         pure=pure.reshape(batch),
-        num_iter=iters.reshape(batch),
+        num_iter=iterations.reshape(batch),
         num_actions=actions,
         tol=tol,
         tie_tol=tie_tol,
