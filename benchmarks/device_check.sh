@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU device check (issue 15), one short script for a lent machine (one NVIDIA GPU, 16 cores, no
+# GPU device check, one short script for a lent machine (one NVIDIA GPU, 16 cores, no
 # network, its own CUDA torch and numba; no mujoco, dm_control, torchrl or tensordict).
 #
 #   benchmarks/device_check.sh fetch   # here, once (PyPI): the missing wheels into .whl/ (ignored)

@@ -35,12 +35,13 @@ from results_io import read_results, write_results  # noqa: E402
 
 THRESHOLD = 0.9
 EVAL_EPISODES = 64
-# algo.share_params=true: DA-RL's default (one network for both robots) when these runs were made.
+# algo.share_params=true: one network for both robots (the training default is one per robot), so
+# that every run of the results file is the same learner and a resumed run keeps its network.
 COMMON = ["logger=csv", "logger.video=false", "progress=false", "resume=true"]
 COMMON += ["algo.share_params=true"]
-#: Fine-tuning runs with the training defaults (epsilon from 1.0 over 40k frames): measured once
-#: at dt 0.04 (seed 0), a start at epsilon 0.2 annealed over 10k frames with learning after one
-#: batch took the kinematic policy from 0.66 to 0.00 in 64 episodes and 0.16 at 300.
+#: Fine-tuning runs with the training defaults (epsilon from 1.0 over 40k frames): a start at a low
+#: epsilon with learning after one batch unlearns the kinematic policy (BENCHMARKS.md, section
+#: "Learning in physics").
 FINETUNE: list[str] = []
 OBSERVATIONS = ("paper", "servo")
 #: The kinematic checkpoint evaluated in the physics of ``env=sawyer2_dynamic`` (its defaults).

@@ -213,7 +213,7 @@ def markdown(rows: list) -> str:
         bare = f"{r['bare_steps_per_s']:,.0f}" if r["bare_steps_per_s"] else "-"
         ratio = f"{r['ratio']:.2f}" if r["ratio"] else "-"
         threads = r["physics_threads"] or "-"
-        ceiling = r.get("rollout_steps_per_s")  # dynamic rows from 2026-12-15 08:00 on
+        ceiling = r.get("rollout_steps_per_s")  # dynamic rows only
         ceiling = f"{ceiling / r['bare_steps_per_s']:.2f}" if ceiling else "-"
         lines.append(
             f"| {r['dynamics']} | {r['num_envs']:,} | {threads} | {r['env_steps_per_s']:,.0f} "

@@ -86,7 +86,7 @@ ALGOS = (
 )
 # algo:VARIANT -> the overrides it stands for: GT-RL's representations (pairwise: with the
 # default algo.pairwise_rank; pairwise_dense: free A x A pair tables), DA-RL / GT-RL pairwise
-# with one network shared by the robots (their default before it became one network per robot),
+# with one network shared by the robots (their default is one network per robot),
 # and VDN / QMIX with one network per robot (their default is one shared network).
 VARIANTS = {
     "full": ("algo.joint_q=full",),

@@ -42,9 +42,9 @@ __all__ = [
 #: A call with at least this many games spreads them over threads (``numba.prange``) when torch
 #: may use more than one (``torch.get_num_threads() > 1``; numba then uses as many, up to
 #: ``NUMBA_NUM_THREADS``). ``None`` keeps every call on one thread. Smaller calls stay serial
-#: because a parallel launch costs tens of microseconds and, on a machine whose other core is
-#: busy, waits for it (measured on the project's 2-core VM: a batch-1 call took ~8 ms instead of
-#: ~0.1 ms). Results do not depend on the number of threads.
+#: because a parallel launch costs tens of microseconds and, on a machine whose other cores are
+#: busy, waits for them: a small call would spend far longer waiting than solving. Results do not
+#: depend on the number of threads.
 PARALLEL_MIN_GAMES: int | None = 2048
 
 

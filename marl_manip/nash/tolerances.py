@@ -30,13 +30,11 @@ Values:
   best-response dynamics.
 - ``POLYMATRIX_RANDOM_STARTS = 8``: random starts of those best-response dynamics (beside two
   deterministic ones).
-- ``POLYMATRIX_BR_ROUNDS = 10``: best-response rounds per start. With (8, 10) instead of the
-  earlier (4, 20), ``benchmarks/polymatrix_solver.py`` on the learner's first stage games
-  (``benchmarks/results/polymatrix_solver.json``) verifies more games: 6 arms 53.5% instead of
-  46.9%, 4 arms 98.8% instead of 98.0% (a start that settles does so within a few rounds; more
-  rounds mostly iterate cycling starts, more starts find more equilibria), for 1.17x (6 arms) and
-  1.43x (4 arms) the solve's CPU time in that file (a run before it, on the loaded machine: 0.93x
-  and 0.92x).
+- ``POLYMATRIX_BR_ROUNDS = 10``: best-response rounds per start. Starts are worth more than
+  rounds: a start that settles does so within a few rounds, further rounds mostly iterate
+  cycling starts, and more starts find more equilibria. The verified fraction and the solve's
+  cost of (starts, rounds) pairs on the learner's stage games are in BENCHMARKS.md, section
+  "GT-RL pairwise" (``benchmarks/polymatrix_solver.py``).
 """
 
 from __future__ import annotations

@@ -168,11 +168,9 @@ def _da_rl(cfg, env):
 
 
 # The trainer's full joint-action table is offered while |A|^N is at most this (algo.joint_q=auto
-# takes it there, else the pairwise one): 2 Sawyers (15^2 = 225) get it; 3 (3,375) do not: at N = 3
-# one update costs 18x DA-RL's (benchmarks/results/learner_cost_full_n3.json), 7-10 s where the
-# stage games lack pure equilibria (a 5,000-episode run with one network per robot made 16 episodes
-# in 11.5 minutes), each table entry sees ~150 transitions in 5,000 episodes, and a 1,500-episode
-# run with the shared network ended at 0.00 greedy success (BENCHMARKS.md, "Scaling").
+# takes it there, else the pairwise one): 2 Sawyers (15^2 = 225) get it; 3 (3,375) do not: the
+# table's update cost grows with |A|^N and its N-player stage games often lack pure equilibria,
+# while each table entry sees few transitions (BENCHMARKS.md, section "Scaling").
 FULL_MAX_JOINT_ACTIONS: int = 1024
 
 
@@ -189,9 +187,8 @@ def gt_rl_representation(joint_q: str, num_actions: int, n_agents: int) -> str:
         raise ConfigError(
             f"config value algo.joint_q='full' is refused for env.n_agents={n_agents} with "
             f"{num_actions} actions each: {joint:,} joint actions per agent, more than "
-            f"FULL_MAX_JOINT_ACTIONS={FULL_MAX_JOINT_ACTIONS:,} (at 3 arms its update costs 18x "
-            "DA-RL's or more and it reached no success in 1,500 episodes, BENCHMARKS.md "
-            "'Scaling'); expected algo.joint_q=pairwise or auto"
+            f"FULL_MAX_JOINT_ACTIONS={FULL_MAX_JOINT_ACTIONS:,} (its update cost and stage games "
+            "grow as |A|^N, BENCHMARKS.md 'Scaling'); expected algo.joint_q=pairwise or auto"
         )
     return joint_q
 

@@ -158,10 +158,8 @@ class AlgoConfig:
     lr_anneal_frames: int | None = None
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     # One network per robot (false) or one shared by all, the agent index in its input (true).
-    # Measured, not assumed (BENCHMARKS.md, "Scaling"): with one network shared by 6 Sawyers greedy
-    # success was 0.00 at 2,000 episodes (seed 0); with one network per robot it reached 0.9 by
-    # ~2,000 episodes on every seed. At 2 Sawyers it is not worse on RS-1 and helps RS-2, whose two
-    # robots have unrelated rewards (BENCHMARKS.md).
+    # One per robot learns where a shared one does not (6 Sawyers), is not worse on RS-1 at 2, and
+    # helps RS-2, whose robots have unrelated rewards: see BENCHMARKS.md, section "Scaling".
     share_params: bool = False
     batch_size: int = 256
     utd: int = 8
@@ -192,7 +190,8 @@ class AlgoConfig:
     # sum_r l_r(a_k) m_r(a_j), DCG's low-rank payoffs; PairwiseQNet(rank=R))
     pairwise_rank: int | None = None
     # The pairwise stage game's search (solve_polymatrix's random_starts and max_iter): cheaper
-    # than the solver's defaults (8, 2000), measured in BENCHMARKS.md ("GT-RL pairwise").
+    # than the solver's defaults (8, 2000); its cost and accuracy on the learner's stage games are
+    # in BENCHMARKS.md, section "GT-RL pairwise".
     polymatrix_random_starts: int = 2  # best-response starts beside the two deterministic ones
     polymatrix_max_iter: int = 50  # fictitious-play iterations where no pure equilibrium is found
     # QMIX
@@ -283,11 +282,10 @@ ALGO_OPTIONS: dict[str, dict] = {
     "da_rl": {},
     # GT-RL: Nash-Q on a joint-action Q (algo.joint_q: full table for 2 robots, pairwise/polymatrix
     # stage game from 3), one network per robot (each its own trunk, utility and pair heads), as
-    # DA-RL (BENCHMARKS.md, "Scaling with the number of arms"). pairwise_rank 1: each pair table
-    # f^kj(a_k, a_j) = l(a_k) m(a_j) (DCG's low-rank payoffs), a 165-wide head per robot at 6 arms
-    # instead of 1,140: every 2-6 arm run ends at 1.00 as with free tables, for a 6-arm update of
-    # 1.8-1.9x DA-RL's instead of 2.7-3.2x; it reaches 0.9 later at 3-4 arms (BENCHMARKS.md,
-    # "GT-RL pairwise" and "Scaling"); null gives free 15 x 15 pair tables.
+    # DA-RL. pairwise_rank 1: each pair table f^kj(a_k, a_j) = l(a_k) m(a_j) (DCG's low-rank
+    # payoffs), a 165-wide head per robot at 6 arms instead of 1,140, which learns as free tables
+    # do at a smaller update cost (BENCHMARKS.md, sections "GT-RL pairwise" and "Scaling"); null
+    # gives free 15 x 15 pair tables.
     "gt_rl": {"pairwise_rank": 1},
     # The baselines: one network shared by the robots (VDN's and QMIX's per-agent Q).
     "central_dqn": {"share_params": True},

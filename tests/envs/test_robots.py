@@ -362,7 +362,7 @@ FACING_HALF_DISTANCE = {"sawyer": 0.85, "planar3": 0.65}
 
 @pytest.mark.parametrize("kind", BUILT_IN_KINDS)
 def test_two_arms_in_one_arena(kind):
-    arena = composer.Arena()  # the lead's usage: arena.attach(arm, attachment_site)
+    arena = composer.Arena()  # as the env builds its scene: arena.attach(arm, attachment_site)
     arms = [make_arm(kind, "left"), make_arm(kind, "right")]
     half = FACING_HALF_DISTANCE[kind]
     for arm, x, yaw in zip(arms, (-half, half), (0.0, np.pi), strict=True):

@@ -122,12 +122,12 @@ def test_example_runs_as_a_script_from_any_directory(tmp_path):
 
 
 def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apart():
-    """Agent identity (issue 12): VMAS navigation with every goal in every observation.
+    """Agent identity: VMAS navigation with every goal in every observation.
 
     The script builds ``JointQNet``, ``NashPolicy`` and ``NashQLoss`` at their defaults
     (width 64 aside). At seed 0 and 4,800 frames (one evaluation, at the end) the greedy return
-    beats the random policy's by 5.98; with the code before agent identity (a shared network
-    without the index) by 4.50.
+    must beat the random policy's by more than a shared network without the agent index reaches
+    (which cannot tell the agents apart in this observation).
     """
     script = _load("vmas_navigation")
     args = ["--algo=gt_rl", "--frames=4800", "--eval_every=100", "--no-plot"]

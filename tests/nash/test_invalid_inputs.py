@@ -110,8 +110,8 @@ def test_huge_finite_payoffs_are_solved_not_rejected(backend):
 
 @pytest.mark.parametrize("backend", ["numba", "torch"])
 def test_equilibria_whose_welfare_overflows_to_minus_inf_are_still_selected(backend):
-    # The only pure equilibrium, (1, 1), has welfare -1.8e308, which is -inf in float64. An
-    # argmax over scores with the non-equilibria masked to -inf used to return (0, 0).
+    # The only pure equilibrium, (1, 1), has welfare -1.8e308, which is -inf in float64: an
+    # argmax over scores with the non-equilibria masked to -inf would return (0, 0).
     m1 = torch.tensor([[-1.7e308, -1.7e308], [-0.9e308, -0.9e308]], dtype=torch.float64)
     m2 = torch.tensor([[-1.7e308, -0.9e308], [-1.7e308, -0.9e308]], dtype=torch.float64)
     sol = solve_bimatrix(m1, m2, backend=backend)

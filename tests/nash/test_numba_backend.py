@@ -75,7 +75,7 @@ def test_parallel_launch_restores_thread_counts(monkeypatch, two_torch_threads):
 
 def test_parallel_kernels_have_their_own_disk_cache_entries():
     # numba keys its disk cache by function name and line: a parallel compilation sharing the
-    # serial one's entry would silently load the serial code (it did, before parallel_twin).
+    # serial one's entry would silently load the serial code (parallel_twin renames it).
     from marl_manip.nash import numba_bimatrix as nb
 
     for serial, parallel in [

@@ -4,22 +4,17 @@
 defaults, 600 episodes, a greedy evaluation of 100 fresh episodes every 50 (the cell ``planar2`` of
 ``benchmarks/stability.py``). Asserted: the untrained policy fails most episodes; an evaluation
 reaches 0.9; from that one on, the median evaluation is >= 0.9 and the last or the one before it is
->= 0.9; the final return is above the untrained one. Measured at seeds 0-9 on a 2-core AMD EPYC
-(``benchmarks/results/stability.json``): untrained 0.32 at seed 0, 0.00 elsewhere; first 0.9 at
-episode 151-272 (median 220); median from then on 0.97-1.00; the better of the last two 0.98-1.00.
-What the learner does not do is *hold* in the strict sense: the lowest evaluation after the
-first 0.9 is 0.00-1.00 (0.73, 0.54, 0.00, 0.93, 1.00, 0.63, 0.99, 0.91, 0.14, 0.91), so the test
-asserts the median and the end, which every seed passes with a margin, not every evaluation. A
-learner that does not learn (``algo.lr=1e-12``: 0.27-0.37 at every evaluation, seed 0) fails it.
+>= 0.9; the final return is above the untrained one. The learner does not *hold* in the strict
+sense (single evaluations after the first 0.9 can drop far below it), so the test asserts the
+median and the end, not every evaluation; the per-seed results are in
+``benchmarks/results/stability.json`` (BENCHMARKS.md, section "Reach and hold"). A learner that
+does not learn (``algo.lr=1e-12``) fails it.
 
 **The others (slow).** Two planar arms, mostly with tightened tolerances (3 cm L1, 0.05 rad); the
 untrained greedy policy succeeds in none of the 32 evaluation episodes (asserted); the *final*
-evaluation is held against a required ratio. Measured at seed 0 (final evaluation's success ratio;
-untrained 0.00 for all): VDN 1.00 at 400 episodes, GT-RL 1.00 at 400, central DQN (one Q over the
-49 joint actions) 0.97 at 1000, QMIX 0.66 at 600 with the default tolerances (untrained still 0.00
-there). With the tight tolerances QMIX's greedy success swings between 0 and 0.97 from one
-evaluation to the next (0.00 at 1000), so its test uses the default ones; the required ratios
-leave room below the measured ones.
+evaluation is held against a required ratio, below what each algorithm reaches at seed 0 in its
+episode budget. QMIX's greedy success swings from one evaluation to the next under the tight
+tolerances, so its test uses the default ones.
 """
 
 from __future__ import annotations

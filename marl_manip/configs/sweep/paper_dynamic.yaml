@@ -7,8 +7,8 @@
 #       # -> benchmarks/results/paper_dynamic.json, docs/paper_dynamic_figure*.png
 # env.physics_threads=1: one core per run; with more cores, run more runs at once (parallel=).
 # eval_every_episodes=100: the RS-1 runs also show the 1,500-episode criterion (BENCHMARKS.md).
-# algo.share_params=true: the setting these runs started with (DA-RL's default became one network
-# per robot during them; a resumed run must keep its network's shape).
+# algo.share_params=true: one network shared by the two robots, for both algorithms (the training
+# default is one network per robot); a resumed run must keep its network's shape.
 algos: [da_rl, gt_rl]
 rewards: [rs1, rs2]
 seeds: [0, 1, 2, 3, 4]
