@@ -10,7 +10,7 @@ many seeds reach a greedy success ratio of 0.9, the median first episode at whic
 final success ratio and the wall clock per seed, plus every run's numbers. Writes
 ``benchmarks/results/dynamic_learning.json`` (``--out-dir``) through ``results_io.write_results``
 and prints the table BENCHMARKS.md shows, rendered from that file. The file keeps the runs of
-variants not rerun this time, so variants can be measured one invocation at a time.
+the variants an invocation does not run, so variants can be measured one invocation at a time.
 """
 
 from __future__ import annotations
@@ -26,19 +26,19 @@ from ablation import THRESHOLD, run  # noqa: E402
 from ablation import render as render_summary  # noqa: E402
 from results_io import RESULTS_DIR, read_results, write_results  # noqa: E402
 
-# algo.share_params=true: one network for both robots, DA-RL's default when these runs were made
-# (issue 10 has since made DA-RL's and GT-RL's default one network per robot; the variants that
-# want today's default say algo.share_params=false).
+# algo.share_params=true: one network for both robots, so that each row changes one setting
+# against the same learner (the training default is one network per robot: the rows that measure
+# it say algo.share_params=false).
 DYNAMIC = ["env=sawyer2_dynamic", "env.physics_threads=1", "algo.share_params=true"]
-# The settings before this study, spelled out so that the rows stay what they say when the
+# The paper's observation and step, spelled out so that the rows stay what they say when the
 # defaults of configs/env/sawyer2_dynamic.yaml move.
-BEFORE = ["env.observation=paper", "env.dt=0.04", "env.delta=1.0", "env.substeps=20"]
+PAPER_SETTINGS = ["env.observation=paper", "env.dt=0.04", "env.delta=1.0", "env.substeps=20"]
 # The control period of the variants before it doubled (the same move per action).
 DT04 = ["env.dt=0.04", "env.delta=1.0", "env.substeps=20"]
 VARIANTS = {
-    "the paper's state (q, p), the former default (DA-RL)": [*DYNAMIC, *BEFORE],
+    "the paper's state (q, p) (DA-RL)": [*DYNAMIC, *PAPER_SETTINGS],
     "servo state: + (q_ref - q, qvel dt) (DA-RL)": [*DYNAMIC, "env.observation=servo", *DT04],
-    "servo state, lr 5e-4 (was 1e-3) (DA-RL)": [
+    "servo state, lr 5e-4 instead of 1e-3 (DA-RL)": [
         *DYNAMIC,
         "env.observation=servo",
         "algo.lr=0.0005",
@@ -51,12 +51,12 @@ VARIANTS = {
         "env.substeps=40",
     ],
     # ablation.run puts its shared-network pin first; the later share_params=false wins.
-    "servo state, dt 0.08 s, one network per robot (today's DA-RL default) (DA-RL)": [
+    "servo state, dt 0.08 s, one network per robot, the training default (DA-RL)": [
         "env=sawyer2_dynamic",
         "env.physics_threads=1",
         "algo.share_params=false",
     ],
-    "the paper's state (q, p), the former default (GT-RL)": [*DYNAMIC, "algo=gt_rl", *BEFORE],
+    "the paper's state (q, p) (GT-RL)": [*DYNAMIC, "algo=gt_rl", *PAPER_SETTINGS],
     "servo state: + (q_ref - q, qvel dt) (GT-RL)": [
         *DYNAMIC,
         "algo=gt_rl",
@@ -71,7 +71,7 @@ VARIANTS = {
         "env.delta=0.5",
         "env.substeps=40",
     ],
-    "servo state, dt 0.08 s, one network per robot (today's GT-RL default) (GT-RL)": [
+    "servo state, dt 0.08 s, one network per robot, the training default (GT-RL)": [
         "env=sawyer2_dynamic",
         "env.physics_threads=1",
         "algo=gt_rl",
@@ -114,7 +114,7 @@ def main() -> None:
         results = list(
             pool.map(lambda j: run(*j, args.episodes, Path(args.runs), eval_every), jobs)
         )
-    # Keep the earlier runs of the variants and seeds not run this time.
+    # Keep the file's runs of the variants and seeds not in this invocation.
     old = Path(args.out_dir or RESULTS_DIR) / "dynamic_learning.json"
     if old.is_file() and not args.quick:
         previous = json.loads(old.read_text())
