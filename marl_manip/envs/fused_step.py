@@ -244,7 +244,9 @@ class FusedKinematicStep:
             np.empty((b, n, 1), flag),
         )
         self._trig_tensor.sin_()  # torch's vectorised sine, as the torch step's
-        _evaluate(self._episode, self._kinematics, self._task_constants, StepOutputs._make(out))
+        # Plain tuples at the call: numba's dispatcher types a plain tuple in C, a named one in
+        # Python (~10 us per call, the kernel's own time at 64 envs); the kernel names them.
+        _evaluate(tuple(self._episode), tuple(self._kinematics), tuple(self._task_constants), out)
         return StepOutputs._make(map(torch.from_numpy, out))
 
 
@@ -406,13 +408,17 @@ def _forward_kinematics(q, trig, weights, tip, columns, u, ee):
 
 
 @_jit
-def _evaluate(episode, kinematics, constants, out):
+def _evaluate(episode_fields, kinematics_fields, constants_fields, out_fields):
     """Forward kinematics, rewards, success, flags, state and observation of the joints
     ``episode.q [B, N, J]`` (already stepped), with ``kinematics.trig`` holding the sines and
-    cosines of every link's angle (:class:`_EpisodeArrays`, :class:`_KinematicsArrays`,
-    :class:`_TaskConstants`); a failed env gets no success and is truncated. Writes ``episode.ee``,
-    ``episode.steps`` and ``out`` (a :class:`StepOutputs` of arrays)."""
-    k = kinematics
+    cosines of every link's angle; a failed env gets no success and is truncated. The arguments
+    are the fields of an :class:`_EpisodeArrays`, a :class:`_KinematicsArrays`, a
+    :class:`_TaskConstants` and a :class:`StepOutputs` of arrays, as plain tuples. Writes
+    ``episode.ee``, ``episode.steps`` and the outputs."""
+    episode = _EpisodeArrays(*episode_fields)
+    k = _KinematicsArrays(*kinematics_fields)
+    constants = _TaskConstants(*constants_fields)
+    out = StepOutputs(*out_fields)
     _forward_kinematics(episode.q, k.trig, k.weights, k.tip, k.columns, k.u, episode.ee)
     dist = np.empty(episode.q.shape[1])
     for b in range(episode.q.shape[0]):

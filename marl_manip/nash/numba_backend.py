@@ -214,8 +214,10 @@ def solve_lemke_howson_numba(
         threads,
         payoff1,
         payoff2,
-        kernels.PathOptions(
-            int(label), int(max_pivots), float(pivot_tol), float(ratio_tol), bool(round32)
+        tuple(
+            kernels.PathOptions(
+                int(label), int(max_pivots), float(pivot_tol), float(ratio_tol), bool(round32)
+            )
         ),
         pi1,
         pi2,

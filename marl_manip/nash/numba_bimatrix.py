@@ -457,14 +457,16 @@ class SolveWorkspace(NamedTuple):
     path: PathWorkspace
 
 
-def _solve_batch_impl(payoff1, payoff2, options, pi1, pi2, stats, num_pivots, n_chunks):
+def _solve_batch_impl(payoff1, payoff2, option_fields, pi1, pi2, stats, num_pivots, n_chunks):
     """Fused normalise -> Lemke–Howson -> verify of games ``payoff1, payoff2 [G, A1, A2]``
-    (float64) under ``options`` (a :class:`PathOptions`); ``prange`` over ``n_chunks`` chunks of
-    games that share one :class:`SolveWorkspace`.
+    (float64) under the fields of a :class:`PathOptions` as a plain tuple (numba's dispatcher
+    types a plain tuple in C, a named one in Python: ~10 us per call); ``prange`` over
+    ``n_chunks`` chunks of games that share one :class:`SolveWorkspace`.
 
     Writes ``pi1 [G, A1]``, ``pi2 [G, A2]``, ``num_pivots int64[G]`` and
     ``stats [G, LH_STATS]`` (relative regrets, gap in payoff units, values).
     """
+    options = PathOptions(*option_fields)
     g_count, m, n = payoff1.shape
     for k in prange(n_chunks):
         workspace = _solve_workspace(m, n)
