@@ -11,7 +11,7 @@
   vectorised pass over the payoffs per game; the full best-response scan runs only otherwise.
 
 This module holds the torch adapters and the thread policy (:data:`PARALLEL_MIN_GAMES`,
-:func:`launch_threads`); the kernels are in :mod:`marl_manip.nash.numba_kernels`, the launch lock,
+:func:`launch_threads`); the kernels are in :mod:`marl_manip.nash.numba_bimatrix`, the launch lock,
 compilation and intrinsics in :mod:`marl_manip.nash.numba_runtime`. Each game runs its own path
 (no game waits for the slowest one of the batch); large calls spread the games over numba's
 threads with ``numba.prange``. Kernels are compiled on first use and cached on disk. numba is
@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from . import numba_kernels as kernels
+from . import numba_bimatrix as kernels
 from ._validation import check_choice
 from .numba_runtime import AVAILABLE, launch, num_chunks, numba, require_numba
 
@@ -42,9 +42,9 @@ __all__ = [
 #: A call with at least this many games spreads them over threads (``numba.prange``) when torch
 #: may use more than one (``torch.get_num_threads() > 1``; numba then uses as many, up to
 #: ``NUMBA_NUM_THREADS``). ``None`` keeps every call on one thread. Smaller calls stay serial
-#: because a parallel launch costs tens of microseconds and, on a machine whose other core is
-#: busy, waits for it (measured on the project's 2-core VM: a batch-1 call took ~8 ms instead of
-#: ~0.1 ms). Results do not depend on the number of threads.
+#: because a parallel launch costs tens of microseconds and, on a machine whose other cores are
+#: busy, waits for them: a small call would spend far longer waiting than solving. Results do not
+#: depend on the number of threads.
 PARALLEL_MIN_GAMES: int | None = 2048
 
 
@@ -214,16 +214,16 @@ def solve_lemke_howson_numba(
         threads,
         payoff1,
         payoff2,
-        label,
-        max_pivots,
-        pivot_tol,
-        ratio_tol,
+        tuple(
+            kernels.PathOptions(
+                int(label), int(max_pivots), float(pivot_tol), float(ratio_tol), bool(round32)
+            )
+        ),
         pi1,
         pi2,
         stats,
         num_pivots,
         num_chunks(g, threads),
-        round32,
     )
     st = torch.from_numpy(stats)
     return {

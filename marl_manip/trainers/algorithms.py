@@ -47,26 +47,43 @@ from torchrl.objectives import (
 )
 
 from marl_manip.envs import CooperativeCarryEnv
+from marl_manip.envs.carry_env import KEYS
 from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
 from marl_manip.modules import (
     AgentMLP,
-    EquilibriumPolicy,
-    JointActionQNet,
+    JointQNet,
+    NashPolicy,
+    PairwiseNashPolicy,
     PairwiseQNet,
-    PolymatrixPolicy,
 )
 from marl_manip.nash import NashValueOperator, solve_polymatrix
 from marl_manip.trainers.config import ConfigError, TrainConfig
 
 __all__ = ["Algorithm", "build_algorithm", "learning_rate", "make_optimizer", "JointActionDecoder"]
 
-OBS = ("agents", "observation")
-ACTION = ("agents", "action")
-ACTION_VALUE = ("agents", "action_value")
-CHOSEN_VALUE = ("agents", "chosen_action_value")
-JOINT_Q = ("agents", "joint_action_value")
-UTILITY = ("agents", "utility")
-PAIRWISE = ("agents", "pairwise")
+# The keys the networks and losses share: the env's (KEYS) and the modules' declared defaults.
+OBS = KEYS.observation
+ACTION = KEYS.action
+ACTION_VALUE = IndependentQLoss.default_keys.action_value
+CHOSEN_VALUE = IndependentQLoss.default_keys.value
+JOINT_Q = NashQLoss.default_keys.joint_action_value
+UTILITY = PairwiseNashQLoss.default_keys.utility
+PAIRWISE = PairwiseNashQLoss.default_keys.pairwise
+
+
+@dataclasses.dataclass(frozen=True)
+class _SystemKeys:
+    """The root keys of the baselines that learn one Q of the system reward (``central_dqn``,
+    ``vdn``, ``qmix``): the joint action ``[*B]`` as one index, its Q ``[*B, A^N]`` and chosen
+    value ``[*B, 1]``, and the mixed value ``[*B, 1]``."""
+
+    joint_action: str = "joint_action"
+    joint_action_value: str = "joint_action_value"
+    joint_chosen_value: str = "joint_chosen_action_value"
+    mixed_value: str = "chosen_action_value"
+
+
+SYSTEM_KEYS = _SystemKeys()
 _ESTIMATORS = {
     "td0": ValueEstimators.TD0,
     "td1": ValueEstimators.TD1,
@@ -165,11 +182,9 @@ def _da_rl(cfg, env):
 
 
 # The trainer's full joint-action table is offered while |A|^N is at most this (algo.joint_q=auto
-# takes it there, else the pairwise one): 2 Sawyers (15^2 = 225) get it; 3 (3,375) do not: at N = 3
-# one update costs 18x DA-RL's (benchmarks/results/learner_cost_full_n3.json), 7-10 s where the
-# stage games lack pure equilibria (a 5,000-episode run with one network per robot made 16 episodes
-# in 11.5 minutes), each table entry sees ~150 transitions in 5,000 episodes, and a 1,500-episode
-# run with the shared network ended at 0.00 greedy success (BENCHMARKS.md, "Scaling").
+# takes it there, else the pairwise one): 2 Sawyers (15^2 = 225) get it; 3 (3,375) do not: the
+# table's update cost grows with |A|^N and its N-player stage games often lack pure equilibria,
+# while each table entry sees few transitions (BENCHMARKS.md, section "Scaling").
 FULL_MAX_JOINT_ACTIONS: int = 1024
 
 
@@ -186,9 +201,8 @@ def gt_rl_representation(joint_q: str, num_actions: int, n_agents: int) -> str:
         raise ConfigError(
             f"config value algo.joint_q='full' is refused for env.n_agents={n_agents} with "
             f"{num_actions} actions each: {joint:,} joint actions per agent, more than "
-            f"FULL_MAX_JOINT_ACTIONS={FULL_MAX_JOINT_ACTIONS:,} (at 3 arms its update costs 18x "
-            "DA-RL's or more and it reached no success in 1,500 episodes, BENCHMARKS.md "
-            "'Scaling'); expected algo.joint_q=pairwise or auto"
+            f"FULL_MAX_JOINT_ACTIONS={FULL_MAX_JOINT_ACTIONS:,} (its update cost and stage games "
+            "grow as |A|^N, BENCHMARKS.md 'Scaling'); expected algo.joint_q=pairwise or auto"
         )
     return joint_q
 
@@ -204,20 +218,20 @@ def _gt_rl(cfg, env):
 
 
 def _gt_rl_full(cfg, env):
-    """Joint-action Q net, :class:`NashQLoss` and :class:`EquilibriumPolicy`."""
+    """Joint-action Q net, :class:`NashQLoss` and :class:`NashPolicy`."""
     a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
-    net = JointActionQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
+    net = JointQNet(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
     qnet = TensorDictModule(net, in_keys=[OBS], out_keys=[JOINT_Q])
     operator = NashValueOperator(
         n_agents=env.n_agents, method=a.nash_method, selection=a.nash_selection
     )
     loss = NashQLoss(qnet, operator=operator, **_nash_loss_options(cfg))
-    return qnet, loss, EquilibriumPolicy(operator, mode=_acting_mode(cfg))
+    return qnet, loss, NashPolicy(operator, mode=_acting_mode(cfg))
 
 
 def _gt_rl_pairwise(cfg, env):
-    """Pairwise Q net, :class:`PairwiseNashQLoss` and :class:`PolymatrixPolicy`."""
+    """Pairwise Q net, :class:`PairwiseNashQLoss` and :class:`PairwiseNashPolicy`."""
     a = cfg.algo
     obs_dim = env.observation_spec[OBS].shape[-1]
     net = PairwiseQNet(
@@ -231,7 +245,7 @@ def _gt_rl_pairwise(cfg, env):
         max_iter=a.polymatrix_max_iter,
     )
     loss = PairwiseNashQLoss(qnet, solver=solver, **_nash_loss_options(cfg))
-    return qnet, loss, PolymatrixPolicy(solver, mode=_acting_mode(cfg))
+    return qnet, loss, PairwiseNashPolicy(solver, mode=_acting_mode(cfg))
 
 
 def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
@@ -276,16 +290,20 @@ def _central_dqn(cfg, env):
     joint = env.num_actions**env.n_agents
     spec = Categorical(joint)
     mlp = MLP(in_features=env.task.state_dim, out_features=joint, num_cells=list(cfg.algo.hidden))
-    qnet = TensorDictModule(mlp, in_keys=["state"], out_keys=["joint_action_value"])
+    qnet = TensorDictModule(mlp, in_keys=[KEYS.state], out_keys=[SYSTEM_KEYS.joint_action_value])
     greedy = QValueModule(
         spec=spec,
-        action_value_key="joint_action_value",
-        out_keys=["joint_action", "joint_action_value", "joint_chosen_action_value"],
+        action_value_key=SYSTEM_KEYS.joint_action_value,
+        out_keys=[
+            SYSTEM_KEYS.joint_action,
+            SYSTEM_KEYS.joint_action_value,
+            SYSTEM_KEYS.joint_chosen_value,
+        ],
     )
-    explore = _egreedy(cfg, spec, "joint_action")
+    explore = _egreedy(cfg, spec, SYSTEM_KEYS.joint_action)
     decode = TensorDictModule(
         JointActionDecoder(env.num_actions, env.n_agents),
-        in_keys=["joint_action"],
+        in_keys=[SYSTEM_KEYS.joint_action],
         out_keys=[ACTION],
     )
     actor = TensorDictSequential(qnet, greedy)
@@ -297,12 +315,12 @@ def _central_dqn(cfg, env):
         double_dqn=cfg.algo.double_dqn,
     )
     loss.set_keys(
-        action_value="joint_action_value",
-        action="joint_action",
-        value="joint_chosen_action_value",
-        reward="system_reward",
-        done="done",
-        terminated="terminated",
+        action_value=SYSTEM_KEYS.joint_action_value,
+        action=SYSTEM_KEYS.joint_action,
+        value=SYSTEM_KEYS.joint_chosen_value,
+        reward=KEYS.system_reward,
+        done=KEYS.done,
+        terminated=KEYS.terminated,
     )
     return TensorDictSequential(actor, explore, decode), explore, loss
 
@@ -314,7 +332,7 @@ def _mixer(cfg, env):
         mixer = TensorDictModule(
             VDNMixer(n_agents=env.n_agents, device="cpu"),
             in_keys=[CHOSEN_VALUE],
-            out_keys=["chosen_action_value"],
+            out_keys=[SYSTEM_KEYS.mixed_value],
         )
     else:
         mixer = TensorDictModule(
@@ -324,8 +342,8 @@ def _mixer(cfg, env):
                 n_agents=env.n_agents,
                 device="cpu",
             ),
-            in_keys=[CHOSEN_VALUE, "state"],
-            out_keys=["chosen_action_value"],
+            in_keys=[CHOSEN_VALUE, KEYS.state],
+            out_keys=[SYSTEM_KEYS.mixed_value],
         )
     loss = QMixerLoss(
         greedy,
@@ -337,11 +355,11 @@ def _mixer(cfg, env):
     loss.set_keys(
         action_value=ACTION_VALUE,
         local_value=CHOSEN_VALUE,
-        global_value="chosen_action_value",
+        global_value=SYSTEM_KEYS.mixed_value,
         action=ACTION,
-        reward="system_reward",
-        done="done",
-        terminated="terminated",
+        reward=KEYS.system_reward,
+        done=KEYS.done,
+        terminated=KEYS.terminated,
     )
     explore = _egreedy(cfg, env.full_action_spec_unbatched, ACTION)
     return TensorDictSequential(greedy, explore), explore, loss
