@@ -32,6 +32,7 @@ Partial resets follow TorchRL's ``"_reset"`` masks (root or group level).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 
@@ -53,6 +54,7 @@ from marl_manip.envs.fused_step import (
     supports,
 )
 from marl_manip.envs.kinematics import ForwardKinematics
+from marl_manip.envs.torch_threads import torch_threads
 
 __all__ = ["CooperativeCarryEnv", "CarryKeys"]
 
@@ -90,7 +92,10 @@ class CooperativeCarryEnv(EnvBase):
         config: a :class:`~marl_manip.envs.carry_task.CarryConfig`; or pass its fields as keyword
             arguments (``robot="planar3", n_agents=3, dynamics="dynamic", reward="rs2", ...``);
             ``physics_threads=k`` sets the threads stepping dynamic mode's MuJoCo instances
-            (default: the cores available; the numbers do not depend on it).
+            (default: the cores available; the numbers do not depend on it). Those cores are the
+            physics pool's: a dynamic env's reset and step run their own torch ops with torch at
+            one intra-op thread (:func:`~marl_manip.envs.torch_threads.torch_threads`) and give
+            the caller's thread count back on return.
         device: where the episode state lives and the outputs go (default: CPU). A kinematic step
             runs there entirely (torch forward kinematics, no NumPy); dynamic mode steps MuJoCo on
             the CPU and moves its joints there.
@@ -266,6 +271,16 @@ class CooperativeCarryEnv(EnvBase):
 
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        with self._own_torch_threads():
+            return self._reset_instances(tensordict)
+
+    def _own_torch_threads(self):
+        """Where the env's torch ops run: dynamic mode's (a few small elementwise ops a step, which
+        torch's whole thread team would wake for and then spin on the physics pool's cores) on
+        the calling thread, a kinematic env's at the caller's torch thread count."""
+        return torch_threads(1) if self.physics is not None else contextlib.nullcontext()
+
+    def _reset_instances(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         mask = self._reset_mask(tensordict)
         ids = torch.nonzero(mask).squeeze(-1)
         if len(ids):
@@ -311,6 +326,10 @@ class CooperativeCarryEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with self._own_torch_threads():
+            return self._transition(tensordict)
+
+    def _transition(self, tensordict: TensorDictBase) -> TensorDictBase:
         # The episode state is updated in place: EnvBase.__setattr__ is costly per step.
         actions = self._check_actions(tensordict.get(KEYS.action, None))
         if self._fused is not None:
