@@ -224,11 +224,13 @@ def _gt_rl_pairwise(cfg, env):
 def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
     """The learner's optimizer: Adam at ``algo.lr`` over the loss's parameters.
 
-    ``foreach=True`` (multi-tensor steps): the same parameter updates, bit for bit, as the
-    one-tensor-at-a-time default that torch uses on CPU, in about half its time on the large
-    per-robot heads (``tests/trainers/test_optimizer.py``; BENCHMARKS.md, "GT-RL pairwise").
+    ``fused=True``: torch's one-kernel Adam, a tenth of the multi-tensor (``foreach``) step's time
+    on the default job's networks (``benchmarks/learner_update.py``). Its updates are Adam's up
+    to float rounding (it fuses the arithmetic in another order: the parameters differ from
+    the default Adam's in the last bits), and the same on every run on one machine
+    (``tests/trainers/test_optimizer.py``).
     """
-    return torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr, foreach=True)
+    return torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr, fused=True)
 
 
 def learning_rate(cfg: TrainConfig, frames: int) -> float:
