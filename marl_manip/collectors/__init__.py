@@ -28,6 +28,7 @@ from marl_manip.collectors.fault_tolerant import (
 from marl_manip.collectors.replay import (
     REPLAY_SAMPLERS,
     REPLAY_STORAGES,
+    UniformReplayBuffer,
     load_replay_state,
     make_replay_buffer,
     prioritized_replay_available,
@@ -45,6 +46,7 @@ __all__ = [
     "REPLAY_SAMPLERS",
     "REPLAY_STORAGES",
     "SeededEnvFactory",
+    "UniformReplayBuffer",
     "load_replay_state",
     "lost_worker",
     "make_collector",

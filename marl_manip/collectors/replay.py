@@ -11,6 +11,11 @@ same sampled indices, independent of the global torch RNG. ``"prioritized"``
 where it does not load (a torchrl wheel built for another torch), :func:`make_replay_buffer`
 raises a ``RuntimeError`` that says so; :func:`prioritized_replay_available` tells in advance.
 
+Sampling: a uniform buffer without prefetch is a :class:`UniformReplayBuffer`, whose ``sample()``
+draws the indices from its sampler and gathers them from its storage directly: the batch, its
+``"index"`` and the generator's draws of TorchRL's ``sample()``, without the machinery around
+them (locks, the info dict, collation, transforms) that costs as much as the gather.
+
 Checkpoints: ``buffer.state_dict()`` holds the contents (plain tensors, also for the memmap
 storage), the write cursor, the sampler's state and the generator's state;
 ``load_state_dict`` into a buffer built with the same arguments restores all four, so sampling
@@ -39,6 +44,7 @@ from torchrl.data import (
 from marl_manip.checks import check_int
 
 __all__ = [
+    "UniformReplayBuffer",
     "REPLAY_SAMPLERS",
     "REPLAY_STORAGES",
     "make_replay_buffer",
@@ -187,7 +193,8 @@ def make_replay_buffer(
     if seed is not None:
         generator = torch.Generator()
         generator.manual_seed(seed)
-    return TensorDictReplayBuffer(
+    plain = sampler == "uniform" and prefetch is None
+    return (UniformReplayBuffer if plain else TensorDictReplayBuffer)(
         storage=store,
         sampler=sample_from,
         batch_size=batch_size,
@@ -195,6 +202,32 @@ def make_replay_buffer(
         generator=generator,
         priority_key=priority_key,
     )
+
+
+class UniformReplayBuffer(TensorDictReplayBuffer):
+    """A ``TensorDictReplayBuffer`` on a ``RandomSampler``, without prefetch or transforms, that
+    samples and is written from one thread (as the trainer's loop does).
+
+    ``sample()`` with no arguments returns what TorchRL's ``sample()`` returns, the same rows and
+    ``"index"`` from the same generator draws, by the sampler's ``sample(storage, batch_size)``
+    and the storage's ``get``; a call with arguments goes TorchRL's way.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> rb = make_replay_buffer(100, 4, seed=0)
+        >>> _ = rb.extend(TensorDict({"obs": torch.arange(10.0)}, batch_size=[10]))
+        >>> batch = rb.sample()
+        >>> bool((batch["obs"] == batch["index"]).all()), batch.batch_size
+        (True, torch.Size([4]))
+    """
+
+    def sample(self, *args, **kwargs):
+        if args or kwargs or len(self.transform) or self.batch_size is None:
+            return super().sample(*args, **kwargs)
+        index, _ = self.sampler.sample(self.storage, self.batch_size)
+        data = self.storage.get(index)
+        data.set("index", index)
+        return data
 
 
 def _prioritized_sampler(capacity: int, alpha: float, beta: float) -> PrioritizedSampler:

@@ -8,10 +8,12 @@ import shutil
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.data import TensorDictReplayBuffer
 
 from marl_manip.collectors import (
     REPLAY_SAMPLERS,
     REPLAY_STORAGES,
+    UniformReplayBuffer,
     load_replay_state,
     make_replay_buffer,
     prioritized_replay_available,
@@ -45,6 +47,23 @@ def test_uniform_sampling_is_seeded(storage, tmp_path):
 
     assert draws(0, "a") == draws(0, "b"), "same seed gave different sampled indices"
     assert draws(0, "c") != draws(1, "d"), "seeds 0 and 1 gave the same sampled indices"
+
+
+@pytest.mark.parametrize("storage", REPLAY_STORAGES)
+def test_uniform_sample_is_torchrls_sample_bit_for_bit(storage, tmp_path):
+    """The uniform buffer's own ``sample()`` gives TorchRL's batch: same rows, keys, index."""
+    buffers = []
+    for sub in ("ours", "torchrl"):
+        rb = make_replay_buffer(64, 8, storage=storage, seed=0, scratch_dir=str(tmp_path / sub))
+        rb.extend(_data(40))
+        buffers.append(rb)
+    ours, torchrl = buffers
+    assert isinstance(ours, UniformReplayBuffer), "a uniform buffer is not the UniformReplayBuffer"
+    for draw in range(5):
+        a, b = ours.sample(), TensorDictReplayBuffer.sample(torchrl)
+        assert set(a.keys(True, True)) == set(b.keys(True, True)), f"draw {draw}: other keys"
+        assert a.batch_size == b.batch_size and (a == b).all(), f"draw {draw}: other rows"
+        assert (a["obs"][:, 0] == a["index"]).all(), f"draw {draw}: rows not at their index"
 
 
 @pytest.mark.parametrize("storage", REPLAY_STORAGES)
