@@ -1,30 +1,37 @@
 #!/usr/bin/env bash
-# GPU device check (issue 15), one short script for a lent machine (one NVIDIA GPU, 16 cores, no
-# network, its own CUDA torch and numba; no mujoco, dm_control, torchrl or tensordict).
+# GPU device check, one short script for a lent machine (one NVIDIA GPU, 16 cores, no network,
+# its own CUDA torch and numba; no mujoco, dm_control, torchrl, tensordict, hydra or imageio).
 #
 #   benchmarks/device_check.sh fetch   # here, once (PyPI): the missing wheels into .whl/ (ignored)
-#   benchmarks/device_check.sh run     # there: device `run`, carry [".whl"], timeout_s 420
+#   benchmarks/device_check.sh run     # there: device `run`, carry [".whl"], timeout_s 540
 #
 # `run` installs the carried wheels into /tmp/site, then writes into $OUT (else benchmarks/results):
 #   env_throughput.json  kinematic 4,096 and 16,384 envs on cuda (bare mj_kinematics loop up to
 #                        4,096), dynamic 64 envs with 1 and 16 physics threads (bare mj_step loop)
 #   learner_step.json    learner updates on cuda
+#   learner_update.json  one learner update of the trainer's algorithms, new against previous
+#                        path (CPU, torch at 1 thread as the trainer; no device flag)
+#   physics_threads.json the dynamic env at 64 envs with torch at its default threads (16) against
+#                        its own physics replayed on one thread
 #   nash_throughput.*    the Nash operator benchmark (torch, numba, quantecon; no device flag yet)
 # Each step runs under its own time limit and a failed step does not stop the others; the whole
-# check is sized to end within about 5 minutes. Copy the results files into benchmarks/results/
+# check is sized to end within about 6 minutes. Copy the results files into benchmarks/results/
 # and the tables into BENCHMARKS.md with the command that made them.
 set -u
 cd "$(dirname "$0")/.."
 mode="${1:-run}"
 
-# Wheels for the device's Python 3.12, the versions this repo's venv holds; about 35 MB with the
+# Wheels for the device's Python 3.12, the versions this repo's venv holds; about 37 MB with the
 # trimmed dm_control below, under the device tool's 64 MiB for a call's working tree.
 WHEELS=(
   mujoco==4.0.1 mujoco-core==4.0.1 mujoco-studio==4.0.1 dm-control==1.0.52 dm-env==2.0
   dm-tree==0.1.10 labmaze==1.0.6 pyopengl==4.0.0 glfw==2.11.1
   torchrl==0.15.0 tensordict==0.15.7 pyvers==0.2.3
   gymnasium==1.4.0 farama-notifications==0.0.6 quantecon==0.11.4
+  hydra-core==1.3.8 omegaconf==2.3.1 pyyaml==6.0.5 imageio==2.38.2
 )
+# Published as a source archive only: built into a wheel here.
+SOURCE_ONLY=(antlr4-python3-runtime==4.9.3)
 
 if [ "$mode" = fetch ]; then
   exclude="$(git rev-parse --git-path info/exclude)"
@@ -35,6 +42,9 @@ if [ "$mode" = fetch ]; then
       --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
       --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform any \
       -d .whl "$spec" || echo "fetch: no wheel for $spec"
+  done
+  for spec in "${SOURCE_ONLY[@]}"; do
+    python3 -m pip wheel -q --no-deps -w .whl "$spec" || echo "fetch: no wheel built for $spec"
   done
   # dm_control's wheel (56 MB) is mostly walker, soccer and dog assets this package never loads:
   # carry it unpacked without them.
@@ -78,6 +88,9 @@ step() {  # step SECONDS NAME COMMAND...: run one benchmark under a limit, keep 
 step 150 env_throughput python3 benchmarks/env_throughput.py --device cuda --out-dir "$out" \
   --kinematic-sizes 4096,16384 --dynamic-sizes 64 --physics-threads 1,16
 step 60 learner_step python3 benchmarks/learner_step.py --quick --device cuda --out-dir "$out"
+step 60 learner_update python3 benchmarks/learner_update.py --quick --out-dir "$out"
+# torch's threads left at their default (the cores), as in a user's script.
+step 90 physics_threads python3 benchmarks/physics_threads.py --rounds 1 --out-dir "$out"
 # The Nash benchmark has no device flag yet: its torch path runs on the CPU there (16 cores).
 step 90 nash_throughput python3 benchmarks/nash_throughput.py --quick --torch-threads 16 \
   --out-dir "$out"

@@ -21,12 +21,14 @@ draw the same batches:
 
 - ``new``: the package as it is (``AgentMLP``'s layers as batched products; the losses run the
   online network and a target copy bound to the target parameters, nothing swapped per call;
-  the Nash-Q prediction computes only the taken joint action's output);
+  the Nash-Q prediction computes only the taken joint action's output; the fused Adam; the
+  uniform buffer's own ``sample()``);
 - ``previous`` (the baseline, kept only here): ``AgentMLP`` over TorchRL's ``MultiAgentMLP``
   (``vmap`` and the parameters swapped in per call) and the loss path that swapped the online
   or target parameters into the network for every forward, let the value estimator swap the
   target parameters in for the next-state value, and computed the whole joint table for the
-  Nash-Q prediction.
+  Nash-Q prediction; the multi-tensor (``foreach``) Adam and TorchRL's ``sample()`` of the
+  replay buffer (``TensorDictReplayBuffer.sample``).
 
 The two paths alternate update by update after ``--warmup`` updates each, so load from other
 processes hits both alike; beside the wall time, the thread's CPU time (``time.thread_time``) of
@@ -42,6 +44,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
+import os
 import statistics
 import sys
 import time
@@ -51,6 +55,7 @@ import torch
 from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.modules import MultiAgentMLP
 
 from marl_manip.collectors.replay import make_replay_buffer
@@ -203,7 +208,12 @@ class Learner:
         torch.manual_seed(seed)
         with previous_path() if previous else contextlib.nullcontext():
             self.alg = build_algorithm(cfg, env)
-        self.optimizer = make_optimizer(self.alg.loss, cfg)
+        if previous:
+            self.optimizer = torch.optim.Adam(
+                self.alg.loss.parameters(), lr=cfg.algo.lr, foreach=True
+            )
+        else:
+            self.optimizer = make_optimizer(self.alg.loss, cfg)
         data = env.rollout(ROLLOUT_STEPS, self.alg.policy, break_when_any_done=False)
         acting_only = [  # as the trainer stores transitions
             k
@@ -212,6 +222,8 @@ class Learner:
         ]
         self.buffer = make_replay_buffer(len(data.reshape(-1)), cfg.algo.batch_size, seed=seed)
         self.buffer.extend(data.exclude(*acting_only).reshape(-1))
+        plain = functools.partial(TensorDictReplayBuffer.sample, self.buffer)
+        self.sample = plain if previous else self.buffer.sample
         self.n_agents, self.batch = env.n_agents, cfg.algo.batch_size
         self.hidden = max(cfg.algo.hidden)
         env.close()
@@ -220,7 +232,7 @@ class Learner:
         """One update, as the trainer's loop runs it; returns the loss output. ``phases``: the
         thread CPU seconds of each phase (:data:`PHASES`) are appended to its lists."""
         marks = [time.thread_time()]
-        sample = self.buffer.sample()
+        sample = self.sample()
         marks.append(time.thread_time())
         out = self.alg.loss(sample)
         marks.append(time.thread_time())
@@ -342,12 +354,24 @@ def main() -> None:
     args = parser.parse_args()
     updates = args.updates or (6 if args.quick else 60)
     torch.set_num_threads(args.threads)
+    load_before = os.getloadavg()
     rows = [measure(cell, updates, args.warmup) for cell in args.cells]
     settings = {"updates": updates, "warmup": args.warmup, "torch_threads": args.threads}
     results = {"rows": rows, "target_ratio": TARGET_RATIO}
-    path = write_results(args.name, results, out_dir=args.out_dir, settings=settings)
+    load_avg = {"before": load_before, "after": os.getloadavg()}
+    path = write_results(
+        args.name, results, out_dir=args.out_dir, settings=settings, load_avg=load_avg
+    )
     print(render(read_results(path)))
     print(f"wrote {path}")
+
+
+def _load(payload: dict) -> str:
+    """The 1-minute load average before and after the run, where the file records it."""
+    load = payload.get("load_avg")
+    if load is None:
+        return ""
+    return f"; load average {load['before'][0]:.1f} before, {load['after'][0]:.1f} after"
 
 
 def render(payload: dict) -> str:
@@ -355,7 +379,7 @@ def render(payload: dict) -> str:
     res, st = payload["results"], payload["settings"]
     lines = [
         f"learner_update: {st['updates']} timed updates per path after {st['warmup']} warm-up, "
-        f"torch threads {st['torch_threads']}; {payload['machine']['cpu']}",
+        f"torch threads {st['torch_threads']}; {payload['machine']['cpu']}" + _load(payload),
         "",
         "| cell | arms | batch | previous ms | new ms | new / previous | solver ms | GFLOP "
         "| matmul GFLOP/s | limit ms | new / limit |",
