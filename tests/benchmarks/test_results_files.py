@@ -103,6 +103,30 @@ def test_learner_update_quick(tmp_path):
     assert importlib.import_module("learner_update").render(payload) in proc.stdout
 
 
+@pytest.mark.slow
+def test_physics_threads_quick(tmp_path):
+    proc = _run("physics_threads.py", "--quick", "--out-dir", str(tmp_path))
+    payload = read_results(tmp_path / "physics_threads.json")
+    _check_header(payload, "physics_threads", "physics_threads.py")
+    rows = {r["row"]: r for r in payload["results"]["rows"]}
+    assert set(rows) == {"default", "default_caller_threads", "one"}
+    assert rows["one"]["torch_threads"] == 1, "the torch-at-1-thread row ran at another count"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    default = subprocess.run(
+        [sys.executable, "-c", "import torch; print(torch.get_num_threads())"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert rows["default"]["torch_threads"] == int(default.stdout), (
+        "the default row did not run at torch's default thread count"
+    )
+    for name, r in rows.items():
+        assert r["ratio"] > 0 and r["cpu_ratio"] > 0 and r["replay_steps_per_s"] > 0, name
+    assert importlib.import_module("physics_threads").render(payload) in proc.stdout
+
+
 @pytest.mark.parametrize(
     "sweep, name", [("paper", "paper_reproduction"), ("paper_dynamic", "paper_dynamic")]
 )
