@@ -3,7 +3,8 @@
 - :func:`make_collector`: ``"sync"`` (:class:`~torchrl.collectors.Collector`), ``"multiprocess"``
   (:class:`~torchrl.collectors.MultiSyncCollector`) or ``"ray"``
   (:class:`~torchrl.collectors.distributed.RayCollector`), policy weights kept in sync through
-  ``collector.update_policy_weights_()``.
+  ``collector.update_policy_weights_()``; Ray actors that do not start within
+  ``ray_start_timeout_s`` (no live node has room) raise :class:`RayActorStartError`.
 - :class:`FaultTolerantCollector`: wraps one of them; a lost worker process or Ray actor is
   replaced by a rebuilt collector (current weights) and iteration goes on.
 - :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap
@@ -15,6 +16,8 @@ from marl_manip.collectors.factory import (
     COLLECTOR_KINDS,
     DEFAULT_RAY_INIT_KWARGS,
     DEFAULT_RAY_REMOTE_CONFIG,
+    DEFAULT_RAY_START_TIMEOUT_S,
+    RayActorStartError,
     SeededEnvFactory,
     make_collector,
     worker_seeds,
@@ -42,8 +45,10 @@ __all__ = [
     "FaultTolerantCollector",
     "DEFAULT_RAY_INIT_KWARGS",
     "DEFAULT_RAY_REMOTE_CONFIG",
+    "DEFAULT_RAY_START_TIMEOUT_S",
     "REPLAY_SAMPLERS",
     "REPLAY_STORAGES",
+    "RayActorStartError",
     "SeededEnvFactory",
     "load_replay_state",
     "lost_worker",

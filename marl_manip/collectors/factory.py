@@ -44,6 +44,7 @@ the driver's global RNG is never touched. What repeats under the same ``seed``:
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import sys
 from collections.abc import Callable
@@ -61,7 +62,8 @@ __all__ = [
     "COLLECTOR_KINDS",
     "DEFAULT_RAY_INIT_KWARGS",
     "DEFAULT_RAY_REMOTE_CONFIG",
-    "RAY_CAPACITY_WAIT_S",
+    "DEFAULT_RAY_START_TIMEOUT_S",
+    "RayActorStartError",
     "SeededEnvFactory",
     "make_collector",
     "worker_seeds",
@@ -75,12 +77,17 @@ COLLECTOR_KINDS = ("sync", "multiprocess", "ray")
 DEFAULT_RAY_INIT_KWARGS = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False}
 #: ``ray.remote`` options of each collector actor when ``ray_remote_config`` is ``None``.
 DEFAULT_RAY_REMOTE_CONFIG = {"num_cpus": 1}
-#: How long :func:`make_collector` waits for room for its actors on a Ray cluster it has already
-#: joined (a collector rebuilt after a lost actor) before it refuses them.
-RAY_CAPACITY_WAIT_S = 60.0
+#: How long a Ray collector's actors have, by default, to start (be placed on a live node and
+#: constructed) before :func:`make_collector` gives up on them (``ray_start_timeout_s``).
+DEFAULT_RAY_START_TIMEOUT_S = 300.0
 # RayCollector loops ``while collected_frames < total_frames``: TorchRL's "-1 = endless" would
 # yield nothing there, so endless Ray collection asks for this many frames instead.
 _RAY_ENDLESS_FRAMES = sys.maxsize
+
+
+class RayActorStartError(RuntimeError):
+    """A Ray collector's actors had not all started within ``ray_start_timeout_s``: no live node
+    of the cluster had room for them. The actors were killed; the message is one line."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,6 +152,7 @@ def make_collector(
     seed: int | None = None,
     ray_init_kwargs: dict | None = None,
     ray_remote_config: dict | None = None,
+    ray_start_timeout_s: float = DEFAULT_RAY_START_TIMEOUT_S,
 ) -> BaseCollector:
     """Build a TorchRL collector of ``kind`` (see the module docstring for layouts and weight sync).
 
@@ -171,6 +179,10 @@ def make_collector(
             ``collector.shutdown()`` stops it.
         ray_remote_config: ``ray.remote`` options per actor; defaults to
             :data:`DEFAULT_RAY_REMOTE_CONFIG` (``num_cpus=1``).
+        ray_start_timeout_s: seconds the Ray actors have to start (placed on a live node and
+            constructed; ``> 0``), at the first build and at each rebuild; defaults to
+            :data:`DEFAULT_RAY_START_TIMEOUT_S`. An actor no live node has room for would otherwise
+            wait for one forever, and so would the collector's constructor.
 
     Returns:
         A :class:`~torchrl.collectors.BaseCollector`: iterate it for batches; it has
@@ -180,8 +192,8 @@ def make_collector(
         ValueError: unknown ``kind``; ``frames_per_batch <= 0`` or not divisible by ``W * B``;
             ``total_frames`` neither ``-1`` nor a positive multiple of ``frames_per_batch``;
             ``num_workers < 1``; ``init_random_frames < 0``; more Ray actors' CPUs than
-            ``ray.init``'s, or (Ray already running) actors its cluster's live nodes find no room
-            for within :data:`RAY_CAPACITY_WAIT_S`.
+            ``ray.init``'s; ``ray_start_timeout_s`` not a finite number ``> 0``.
+        RayActorStartError: some Ray actor had not started after ``ray_start_timeout_s``.
         TypeError: a non-callable ``create_env_fn``, a policy that is not a
             :class:`~tensordict.nn.TensorDictModuleBase`, a non-integer count or seed.
 
@@ -226,6 +238,11 @@ def make_collector(
         )
     if seed is not None:
         check_int("seed", seed, minimum=0)
+    if not _is_positive_seconds(ray_start_timeout_s):
+        raise ValueError(
+            f"ray_start_timeout_s must be a finite number of seconds > 0, got "
+            f"{ray_start_timeout_s!r}"
+        )
 
     workers = 1 if kind == "sync" else num_workers
     seeds = worker_seeds(seed, workers) if seed is not None else [None] * workers
@@ -261,6 +278,7 @@ def make_collector(
         )
 
     common["collector_kwargs"] = no_auto_transforms  # for each actor's Collector
+    common["start_timeout_s"] = ray_start_timeout_s
     return _make_ray_collector(
         env_fns, policy, total_frames, ray_init_kwargs, ray_remote_config, common
     )
@@ -268,23 +286,20 @@ def make_collector(
 
 def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_config, common):
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # before Ray starts: no network calls
-    from ray import is_initialized as ray_is_running
-    from torchrl.collectors.distributed import RayCollector
+    from marl_manip.collectors.ray_start import StartBoundedRayCollector
 
     init_kwargs = dict(DEFAULT_RAY_INIT_KWARGS if ray_init_kwargs is None else ray_init_kwargs)
     remote_config = dict(DEFAULT_RAY_REMOTE_CONFIG if remote_config is None else remote_config)
     cluster_cpus, actor_cpus = init_kwargs.get("num_cpus"), remote_config.get("num_cpus", 1)
     if init_kwargs.get("address") is None and cluster_cpus is not None:
-        # Actors that do not fit wait for resources forever: refuse instead of hanging.
+        # Actors that cannot fit: refuse them now, not after ray_start_timeout_s.
         if len(env_fns) * actor_cpus > cluster_cpus:
             raise ValueError(
                 f"num_workers={len(env_fns)} Ray actors of num_cpus={actor_cpus} need "
                 f"{len(env_fns) * actor_cpus} CPUs, "
                 f"but ray_init_kwargs gives num_cpus={cluster_cpus}"
             )
-    if ray_is_running():  # joined already (a rebuild, or the caller's ray.init): its nodes now
-        _wait_for_ray_capacity(len(env_fns), remote_config)
-    collector = RayCollector(
+    collector = StartBoundedRayCollector(
         env_fns,
         policy,
         total_frames=_RAY_ENDLESS_FRAMES if total_frames == -1 else total_frames,
@@ -297,32 +312,13 @@ def _make_ray_collector(env_fns, policy, total_frames, ray_init_kwargs, remote_c
     return collector
 
 
-def _wait_for_ray_capacity(actors: int, remote_config: dict) -> None:
-    """Wait until the running Ray cluster can place ``actors`` actors of ``remote_config``'s CPUs
-    and GPUs (a placement group of one bundle per actor, reserved, then released), or refuse them
-    after :data:`RAY_CAPACITY_WAIT_S`: actors that fit nowhere would wait forever, and a node that
-    just died may still be counted in the cluster's resources."""
-    import ray
-    from ray.util.placement_group import placement_group, remove_placement_group
-
-    bundle = {
-        name: remote_config.get(option, default)
-        for name, option, default in (("CPU", "num_cpus", 1), ("GPU", "num_gpus", 0))
-        if remote_config.get(option, default)
-    }
-    if not bundle:
-        return
-    group = placement_group([bundle] * actors)
-    try:
-        placed = group.wait(timeout_seconds=RAY_CAPACITY_WAIT_S)
-    finally:
-        remove_placement_group(group)
-    if not placed:
-        have = {k: v for k, v in ray.available_resources().items() if k in bundle}
-        raise ValueError(
-            f"num_workers={actors} Ray actors of {bundle} found no room on the Ray cluster's live "
-            f"nodes within {RAY_CAPACITY_WAIT_S:g} s (available now: {have})"
-        )
+def _is_positive_seconds(value: object) -> bool:
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value > 0
+    )
 
 
 def _env_batch_numel(env: EnvBase) -> int:

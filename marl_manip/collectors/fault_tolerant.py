@@ -21,7 +21,8 @@ then does the old one let it go.
 
 What is not a lost worker is a failure: an exception raised by the env (in this process, in a worker
 process, which then exits with a status > 0, or in a Ray actor), a replacement that cannot be built
-(a cluster with too few CPUs left), or a loss after ``max_restarts`` rebuilds. These raise
+(a cluster whose live nodes have no room for its actors within ``make_collector``'s
+``ray_start_timeout_s``), or a loss after ``max_restarts`` rebuilds. These raise
 :class:`CollectorFailure` with a one-line message and the original error as ``__cause__``.
 
 A worker lost while the driver waits for it to acknowledge a weight update (a window of

@@ -27,6 +27,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf, open_dict
 
 from marl_manip.checks import is_int
+from marl_manip.collectors.factory import DEFAULT_RAY_START_TIMEOUT_S
 from marl_manip.envs import CarryConfig
 
 __all__ = [
@@ -324,6 +325,8 @@ class CollectorConfig:
     ``kind=ray`` runs ``num_workers`` collector actors, each reserving ``ray_num_cpus`` CPUs and
     ``ray_num_gpus`` GPUs; the learner stays in the launching process. ``ray_address=None`` starts
     a local 2-CPU Ray; ``"auto"`` or ``"host:port"`` joins an existing cluster (``ray start``).
+    The actors have ``ray_start_timeout_s`` seconds to start, at the start and after each restart;
+    past it (no live node has room for them, e.g. the only worker node was lost) the run stops.
     """
 
     kind: str = "sync"
@@ -334,6 +337,7 @@ class CollectorConfig:
     ray_address: str | None = None
     ray_num_cpus: float = 1.0
     ray_num_gpus: float = 0.0
+    ray_start_timeout_s: float = DEFAULT_RAY_START_TIMEOUT_S
 
     def __post_init__(self) -> None:
         _counts(
@@ -357,6 +361,12 @@ class CollectorConfig:
                 "a finite number >= 0",
             )
         _check(
+            math.isfinite(self.ray_start_timeout_s) and self.ray_start_timeout_s > 0,
+            "collector.ray_start_timeout_s",
+            self.ray_start_timeout_s,
+            "a finite number of seconds > 0 (how long the Ray collector actors have to start)",
+        )
+        _check(
             self.ray_address is None or self.ray_address.strip() != "",
             "collector.ray_address",
             self.ray_address,
@@ -364,12 +374,17 @@ class CollectorConfig:
         )
 
     def ray_kwargs(self) -> dict:
-        """The ``ray_init_kwargs`` and ``ray_remote_config`` arguments of ``make_collector``."""
+        """The ``ray_init_kwargs``, ``ray_remote_config`` and ``ray_start_timeout_s`` arguments of
+        ``make_collector``."""
         init = None  # make_collector's local default
         if self.ray_address is not None:
             init = {"address": self.ray_address, "log_to_driver": False}
         remote = {"num_cpus": self.ray_num_cpus, "num_gpus": self.ray_num_gpus}
-        return {"ray_init_kwargs": init, "ray_remote_config": remote}
+        return {
+            "ray_init_kwargs": init,
+            "ray_remote_config": remote,
+            "ray_start_timeout_s": self.ray_start_timeout_s,
+        }
 
 
 @dataclass

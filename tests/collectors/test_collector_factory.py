@@ -177,6 +177,8 @@ def test_worker_seeds_chain_is_distinct_and_starts_at_seed():
         ({"total_frames": 0}, ValueError, "total_frames must be -1"),
         ({"init_random_frames": -1}, ValueError, "init_random_frames must be >= 0"),
         ({"seed": -3}, ValueError, "seed must be >= 0"),
+        ({"ray_start_timeout_s": 0}, ValueError, "ray_start_timeout_s must be a finite number"),
+        ({"ray_start_timeout_s": float("nan")}, ValueError, "ray_start_timeout_s must be a fin"),
         ({"create_env_fn": "carry"}, TypeError, "create_env_fn must be callable"),
         ({"policy": torch.nn.Linear(2, 2)}, TypeError, "TensorDictModuleBase"),
     ],

@@ -1,11 +1,15 @@
-"""make_collector("ray"): one end-to-end run on a local 2-CPU Ray cluster (started and stopped
-here)."""
+"""make_collector("ray") on a local 2-CPU Ray cluster (started and stopped here): one end-to-end
+run, and actors that no node has room for."""
 
 from __future__ import annotations
 
+import contextlib
+import signal
+
+import pytest
 import ray
 
-from marl_manip.collectors import make_collector
+from marl_manip.collectors import RayActorStartError, make_collector
 
 from .collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
@@ -40,3 +44,47 @@ def test_ray_collector_batches_weights_and_shutdown():
     assert seen[2] == {4}, f"after update_policy_weights_ the actors should act 4, got {seen[2]}"
     first = batches[0][KEYS.observation][:, :, 0]  # [W, B, N, obs] at t=0
     assert not (first[0] == first[1]).all(), "both Ray workers started from the same seed"
+
+
+@contextlib.contextmanager
+def _fails_after(seconds: float):
+    """Raise ``TimeoutError`` in this (main) thread if the block is still running after
+    ``seconds``: a collector that waits forever fails the test instead of hanging it."""
+
+    def expire(signum, frame):
+        raise TimeoutError(f"still waiting after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.slow
+def test_ray_actors_no_node_has_room_for_are_refused_after_the_start_timeout():
+    """Actors asking for a resource no live node has (as after the loss of the only node that had
+    it) would wait forever, and so would the collector: make_collector gives up on them after
+    ``ray_start_timeout_s`` with one line, and leaves no actor or Ray runtime behind."""
+    assert not ray.is_initialized(), "another test left Ray running"
+    env = make_env()
+    pol = ParamPolicy(env)
+    env.close()
+    with _fails_after(120), pytest.raises(RayActorStartError) as refused:
+        make_collector(
+            "ray",
+            make_env,
+            pol.policy,
+            frames_per_batch=16,
+            num_workers=2,
+            ray_remote_config={"num_cpus": 1, "resources": {"lost_node": 1}},
+            ray_start_timeout_s=3,
+        )
+    message = str(refused.value)
+    assert "\n" not in message, message
+    assert message.startswith("2 of 2 Ray collector actors"), message
+    assert "had not started after ray_start_timeout_s=3 s" in message, message
+    assert "'CPU': 2.0" in message, f"the message should say what the cluster has: {message}"
+    assert not ray.is_initialized(), "the refused collector should stop the Ray it started"

@@ -4,6 +4,8 @@ The cluster is two separate ``ray start --block`` processes (a head with no CPUs
 collector actor must land on the worker node, and one worker node), each with this test's own temp
 dir and ports; the test stops both by their own process ids (``ray start --block`` stops the
 processes it started on SIGTERM). Nothing here calls ``ray.init`` to start a runtime in-process.
+Stopping the worker node mid-run leaves the head without CPUs for the collector actors: the run
+stops with its checkpoint and one line.
 """
 
 from __future__ import annotations
@@ -16,18 +18,25 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import pytest
 import ray
 
+from marl_manip.trainers.checkpoint import load_checkpoint
 from marl_manip.trainers.config import load_config
+from marl_manip.trainers.fatal import TrainingFailed
+from marl_manip.trainers.run_logger import read_csv
 from marl_manip.trainers.train import train
 
 RAY = str(Path(sys.executable).with_name("ray"))
 REPO = Path(__file__).resolve().parents[2]
 WORKER_CPUS = 2
+START_TIMEOUT_S = 60  # collector.ray_start_timeout_s of the node-stop run
+# (max_restarts + 1) bounded waits for actors, and the run before the stop, fit well inside this.
+RUN_TIMEOUT_S = 900
 OBJECT_STORE_BYTES = 100 * 1024**2
 
 
@@ -52,7 +61,8 @@ def _ray_start(*args: str, temp_dir: str, log: Path) -> subprocess.Popen:
         "RAY_USAGE_STATS_ENABLED": "0",
     }
     return subprocess.Popen(
-        [RAY, "start", "--block", f"--temp-dir={temp_dir}", *ports, *args],
+        [RAY, "start", "--block", "--node-ip-address=127.0.0.1", f"--temp-dir={temp_dir}"]
+        + [*ports, *args],
         env=env,
         stdout=log.open("w"),
         stderr=subprocess.STDOUT,
@@ -86,8 +96,9 @@ def _wait_for_nodes(address: str, n: int, procs, logs, timeout: float = 90) -> N
 
 
 @pytest.fixture
-def ray_cluster(tmp_path):
-    """A head (0 CPUs) and one worker node (2 CPUs), as separate processes; yields the address."""
+def ray_cluster_nodes(tmp_path):
+    """A head (0 CPUs) and one worker node (2 CPUs), as separate processes; yields the address and
+    the worker node's ``ray start --block`` process."""
     assert not ray.is_initialized(), "another test left Ray running"
     temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths are long
     port = _free_port()
@@ -119,12 +130,18 @@ def ray_cluster(tmp_path):
             )
         )
         _wait_for_nodes(address, 2, procs, logs)
-        yield address
+        yield address, procs[1]
     finally:
         for proc in reversed(procs):
             with contextlib.suppress(ProcessLookupError):
                 _stop(proc)
         shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+@pytest.fixture
+def ray_cluster(ray_cluster_nodes):
+    """The address of a running head (0 CPUs) + worker node (2 CPUs) cluster."""
+    return ray_cluster_nodes[0]
 
 
 @pytest.mark.slow
@@ -163,11 +180,13 @@ def test_ray_settings_reach_ray_init_and_each_collector_actor():
             "collector.num_workers=8",
             "collector.ray_num_cpus=0.5",
             "collector.ray_num_gpus=0.25",
+            "collector.ray_start_timeout_s=20",
         ]
     )
     assert cfg.collector.ray_kwargs() == {
         "ray_init_kwargs": {"address": "auto", "log_to_driver": False},
         "ray_remote_config": {"num_cpus": 0.5, "num_gpus": 0.25},
+        "ray_start_timeout_s": 20.0,
     }
     local = load_config(["collector=ray"]).collector.ray_kwargs()
     assert local["ray_init_kwargs"] is None, "no address: make_collector starts its local Ray"
@@ -179,8 +198,65 @@ def test_ray_settings_reach_ray_init_and_each_collector_actor():
         ("collector.ray_num_cpus=-1", "collector.ray_num_cpus"),
         ("collector.ray_num_gpus=nan", "collector.ray_num_gpus"),
         ("collector.ray_address=' '", "collector.ray_address"),
+        ("collector.ray_start_timeout_s=0", "collector.ray_start_timeout_s"),
     ],
 )
 def test_bad_ray_settings_fail_naming_the_key(override, needle):
     with pytest.raises(ValueError, match=needle):
         load_config(["collector=ray", override])
+
+
+@pytest.mark.slow
+def test_a_stopped_worker_node_stops_the_run_cleanly_with_a_checkpoint(
+    ray_cluster_nodes, tiny_overrides
+):
+    """The worker node (all the cluster's CPUs) is stopped mid-run, with its collector actors: the
+    head has no CPUs for their replacements, which stay pending, so the run cannot go on. It stops
+    within ``collector.ray_start_timeout_s`` per restart, with its checkpoint and one line (the
+    replacements were refused, or, placed on the node while it drained and lost with it, used up
+    ``collector.max_restarts``); a run that hangs instead is stopped by SIGTERM and fails."""
+    address, worker_node = ray_cluster_nodes
+    cfg = load_config(
+        tiny_overrides(
+            "collector=ray",
+            f"collector.ray_address={address}",
+            "collector.num_workers=2",
+            "collector.ray_num_cpus=1",
+            f"collector.ray_start_timeout_s={START_TIMEOUT_S}",
+            "episodes=100000",
+            "checkpoint_every_episodes=100000",
+        )
+    )
+    log = Path(cfg.run_dir) / "episodes.csv"
+
+    def stop_the_worker_node() -> None:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and not (log.is_file() and len(read_csv(log)) >= 8):
+            time.sleep(0.1)
+        _stop(worker_node)
+
+    stopper = threading.Thread(target=stop_the_worker_node, daemon=True)
+    stopper.start()
+    # The run's own clean stop, should it wait past every restart's bound: the test then fails.
+    hang = threading.Timer(RUN_TIMEOUT_S, os.kill, (os.getpid(), signal.SIGTERM))
+    hang.start()
+    try:
+        with pytest.raises(TrainingFailed) as stopped:
+            train(cfg)
+    finally:
+        hang.cancel()
+    stopper.join(timeout=60)
+    message = str(stopped.value)
+    assert "\n" not in message and message.endswith(
+        f"checkpoint saved at {cfg.run_dir}/checkpoint.pt; resume with resume=true"
+    ), message
+    assert "Ray collector actor" in message, message
+    assert (
+        "no replacement could be built: RayActorStartError:" in message
+        or f"collector.max_restarts={cfg.collector.max_restarts} allows no more" in message
+    ), message
+    assert not ray.is_initialized(), "the driver should leave the cluster when it stops"
+    state = load_checkpoint(stopped.value.checkpoint)
+    assert state["counters"]["episodes"] == len(read_csv(log)) >= 8, (
+        "a checkpoint of the last batch"
+    )
