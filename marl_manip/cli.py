@@ -224,7 +224,6 @@ def _train(pairs: list[str]) -> int:
     from marl_manip.trainers.resume import load_train_config
 
     cfg = load_train_config(pairs)  # before the heavy imports: a config mistake is reported at once
-    from marl_manip.trainers.plotting import plot_runs
     from marl_manip.trainers.train import train
 
     run_dir = Path(cfg.run_dir)
@@ -237,6 +236,8 @@ def _train(pairs: list[str]) -> int:
             f"cannot write the run directory run_dir={cfg.run_dir!r} ({exc.strerror}: "
             f"{str(exc.filename)!r}); expected a folder that can be created and written"
         ) from exc
+    from marl_manip.trainers.plotting import plot_runs  # matplotlib: after the run, not before it
+
     plots = plot_runs(run_dir)
     if summary["init_from"]:
         print(f"init_from:  {summary['init_from']} (network + target weights; the rest fresh)")

@@ -43,6 +43,7 @@ disagree.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import random
@@ -51,11 +52,17 @@ import warnings
 from collections import OrderedDict
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import HardUpdate
+
+from marl_manip.collectors import load_replay_state, replay_state
+
+if TYPE_CHECKING:
+    from marl_manip.trainers.train import TrainingJob
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -73,9 +80,12 @@ __all__ = [
     "load_checkpoint",
     "load_resume_checkpoint",
     "previous_path",
+    "remove_partial_writes",
     "restore_collection",
+    "restore_learner",
     "rng_state",
     "save_checkpoint",
+    "save_run",
     "set_rng_state",
 ]
 
@@ -169,6 +179,13 @@ def save_checkpoint(state: dict[str, Any], path: str | Path, *, keep_previous: b
     finally:
         os.close(dir_fd)
     return path
+
+
+def remove_partial_writes(run_dir: str | Path) -> None:
+    """Delete the temporary files of :func:`save_checkpoint` writes that were killed before their
+    rename (the checkpoint they would have replaced stands)."""
+    for partial in Path(run_dir).glob(f".{CHECKPOINT_NAME}.*.tmp"):
+        partial.unlink()
 
 
 def load_checkpoint(path: str | Path, parts: Iterable[str] = CHECKPOINT_PARTS) -> dict[str, Any]:
@@ -440,3 +457,48 @@ def restore_collection(collector, tracker, state: dict[str, Any]) -> None:
     collector._carrier = _tensordict_from_plain(state["carrier"])
     collector._traj_pool.load_state_dict(state["collector"]["traj_pool"])
     tracker.load_state_dict(state["tracker"])
+
+
+def save_run(job: TrainingJob, with_collection: bool = True) -> None:
+    """Checkpoint a training job (a :class:`~marl_manip.trainers.train.TrainingJob`) at its
+    ``checkpoint_path``, with the parts of the module doc: the episodes in progress when its
+    collector is the sync one and ``with_collection`` (not after a collector failed mid-batch), the
+    replay buffer when ``replay.in_checkpoint``, the updates since the last hard target copy, the
+    best evaluation so far. Sets ``job.saved_at`` to the batch saved."""
+    cfg, alg = job.cfg, job.alg
+    state = {
+        "config": dataclasses.asdict(cfg),
+        "counters": dict(job.counters),
+        "rng": rng_state(),
+        "loss": alg.loss.state_dict(),
+        "policy": alg.policy.state_dict(),
+        "optimizer": job.optimizer.state_dict(),
+        "eval_env": job.eval_env.get_episode_state(),
+        "wall_clock_s": job.wall_clock(),
+        "wandb_run_id": job.logger.wandb_run_id,
+    }
+    if job.best is not None:
+        state["best_eval"] = dict(job.best)
+    if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
+        state["target_updater"] = {"counter": alg.target_updater.counter}
+    if job.exact_resume and with_collection:
+        state["collection"] = collection_state(job.collector, job.tracker)
+    if cfg.replay.in_checkpoint:
+        state["replay"] = replay_state(job.buffer)
+    save_checkpoint(state, job.checkpoint_path)
+    job.saved_at = job.counters["batches"]
+
+
+def restore_learner(state: dict[str, Any], alg, optimizer, buffer, eval_env) -> None:
+    """Load a :func:`save_run` checkpoint's learner into objects built from its config: the loss's
+    networks, the policy (and its exploration state), the optimiser, the updates since the last
+    hard target copy, the replay buffer (when saved) and the evaluation env's episodes."""
+    alg.loss.load_state_dict(state["loss"])
+    alg.policy.load_state_dict(state["policy"])
+    optimizer.load_state_dict(state["optimizer"])
+    if "replay" in state:
+        load_replay_state(buffer, state["replay"])
+    if "target_updater" in state:
+        alg.target_updater.counter = state["target_updater"]["counter"]
+    if "eval_env" in state:
+        eval_env.set_episode_state(state["eval_env"])

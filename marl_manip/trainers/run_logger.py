@@ -33,9 +33,10 @@ import os
 import secrets
 import string
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from marl_manip.trainers.config import TrainConfig
+if TYPE_CHECKING:  # read with the logs alone (plots, benchmarks), without the env stack
+    from marl_manip.trainers.config import TrainConfig
 
 __all__ = [
     "RunLogger",

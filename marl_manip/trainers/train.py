@@ -9,45 +9,50 @@ everything is logged against frames and episodes.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
-import math
 import random
 import resource
 import signal
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
+from torchrl.collectors import BaseCollector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import HardUpdate, LossModule
+from torchrl.objectives import LossModule
 from tqdm import tqdm
 
 from marl_manip.collectors import (
     CollectorFailure,
     FaultTolerantCollector,
-    load_replay_state,
     make_collector,
     make_replay_buffer,
-    replay_state,
 )
 from marl_manip.envs import CooperativeCarryEnv, episode_outcomes, record_rollout
-from marl_manip.trainers.algorithms import build_algorithm, learning_rate, make_optimizer
+from marl_manip.trainers.algorithms import (
+    Algorithm,
+    build_algorithm,
+    learning_rate,
+    make_optimizer,
+)
 from marl_manip.trainers.checkpoint import (
     CHECKPOINT_NAME,
-    collection_state,
     load_checkpoint,
     load_resume_checkpoint,
+    remove_partial_writes,
     restore_collection,
-    rng_state,
+    restore_learner,
     save_checkpoint,
+    save_run,
     set_rng_state,
 )
 from marl_manip.trainers.config import TrainConfig
@@ -55,9 +60,12 @@ from marl_manip.trainers.evaluate import BEST_NAME, policy_state
 from marl_manip.trainers.fatal import NonFiniteLossError, checkpoint_before_stop
 from marl_manip.trainers.resume import CONFIG_NAME, check_resume
 from marl_manip.trainers.run_logger import RunLogger, read_csv
+from marl_manip.trainers.timing import PhaseTimer
 from marl_manip.trainers.weights import init_weights
 
-__all__ = ["train", "BatchInfo", "EpisodeTracker"]
+__all__ = ["train", "BatchInfo", "EpisodeTracker", "TrainingJob"]
+
+_COUNTERS = ("frames", "episodes", "updates", "batches")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,45 +197,182 @@ def _progress(recent_success: deque[int], last_eval: dict | None, fps: float | N
     return postfix
 
 
+@dataclasses.dataclass
+class TrainingJob:
+    """What :func:`train` builds before its first batch, and the loop reads and advances.
+
+    ``counters`` are frames, episodes, updates and batches so far; ``collector`` is the first
+    collector (the one a checkpoint's episodes in progress are read from and restored into),
+    ``batches`` the fault-tolerant stream of its batches; ``best`` is the best evaluation so far
+    (whose policy is ``best.pt``); ``saved_at`` is the batch of the latest checkpoint.
+    """
+
+    cfg: TrainConfig
+    run_dir: Path
+    counters: dict[str, int]
+    alg: Algorithm
+    optimizer: torch.optim.Optimizer
+    parameters: list[torch.nn.Parameter]  # walked once, not at every gradient clip
+    buffer: TensorDictReplayBuffer
+    acting_only: list  # what the policy writes only for acting, kept out of the replay buffer
+    eval_env: CooperativeCarryEnv
+    logger: RunLogger
+    collector: BaseCollector
+    batches: FaultTolerantCollector
+    tracker: EpisodeTracker
+    dropped: list[int]  # episodes in flight on a lost collector, per restart
+    best: dict | None
+    saved_at: int
+    prior_wall: float  # the wall-clock seconds of the run before it was resumed
+    start: float = 0.0  # the loop's first perf_counter
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / CHECKPOINT_NAME
+
+    @property
+    def exact_resume(self) -> bool:
+        """Whether checkpoints hold the episodes in progress (the sync collector's)."""
+        return self.cfg.collector.kind == "sync"
+
+    def wall_clock(self) -> float:
+        return self.prior_wall + time.perf_counter() - self.start
+
+
 def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None) -> dict:
-    """Run one training job; returns a summary (episodes, frames, final success ratio, paths).
+    """Run one training job; returns a summary (episodes, frames, final success ratio, paths, and
+    the wall-clock seconds per phase of this process under ``timing``).
 
     ``on_batch``, if given, is called with a :class:`BatchInfo` after each collected batch's
     updates, its epsilon and learning-rate steps, before the batch is logged and any evaluation or
     checkpoint. It is meant to observe (a diagnosis, a probe): the run goes on from the learner
-    as the callback leaves it.
+    as the callback leaves it. Its time is in no phase.
     """
-    # ----------------------------------------------------------- set-up: seeds, run dir, threads
-    torch.set_num_threads(cfg.torch_threads)
-    run_dir = Path(cfg.run_dir)
-    ckpt_path = run_dir / CHECKPOINT_NAME
-    # The latest checkpoint, or the previous one if the latest is corrupt (with a one-line warning).
-    ckpt = load_resume_checkpoint(ckpt_path) if cfg.resume else None
-    resume = ckpt is not None
-    if resume:  # the saved run, checked before anything in the run directory is written
-        check_resume(cfg, ckpt["config"])
-    counters = (
-        ckpt["counters"] if ckpt else {"frames": 0, "episodes": 0, "updates": 0, "batches": 0}
+    timer = PhaseTimer()
+    with timer("start_up"):
+        torch.set_num_threads(cfg.torch_threads)
+        # The latest checkpoint, or the previous one if the latest is corrupt (a one-line warning),
+        # checked against cfg before anything in the run directory is written.
+        ckpt = load_resume_checkpoint(Path(cfg.run_dir) / CHECKPOINT_NAME) if cfg.resume else None
+        if ckpt is not None:
+            check_resume(cfg, ckpt["config"])
+        job = _set_up(cfg, ckpt)
+        counters = job.counters
+    with timer("evaluation"):
+        last_eval = _last_evaluation(job.run_dir) if ckpt else _evaluate(job)
+    next_eval = _next_multiple(counters["episodes"], cfg.eval_every_episodes)
+    next_ckpt = _next_multiple(counters["episodes"], cfg.checkpoint_every_episodes)
+    recent_success: deque[int] = deque(maxlen=100)
+    bar = tqdm(
+        total=cfg.episodes,
+        initial=min(counters["episodes"], cfg.episodes),
+        unit="ep",
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+        postfix=_progress(recent_success, last_eval),
     )
+    job.start, start_frames = time.perf_counter(), counters["frames"]
+    if ckpt:  # last, so that nothing set up above draws from the restored streams
+        set_rng_state(ckpt["rng"])
+    torn = True  # until the loop ends between batches; a second Ctrl-C mid-batch leaves it torn
+    # Ctrl-C / SIGTERM ask the loop to stop at the end of the current batch (never mid-checkpoint);
+    # a second Ctrl-C interrupts at once.
+    with _stop_requests() as stop, bar:
+        try:
+            stream = iter(job.batches)
+            while counters["episodes"] < cfg.episodes:  # a finished run resumes as is
+                with timer("collection"):
+                    batch = next(stream, None)
+                    if batch is None:  # a collector with a frame budget of its own ran out
+                        break
+                    rows = _count_episodes(job, batch)
+                with timer("logging"):
+                    job.logger.log_episodes(rows)
+                    recent_success.extend(r["success"] for r in rows)
+                with timer("learner"):
+                    outputs, lr = _learn(job, batch)
+                if on_batch is not None:
+                    eps = float(job.alg.exploration.eps)
+                    info = BatchInfo(
+                        dict(counters), job.alg.loss, job.alg.policy, job.buffer, eps, lr
+                    )
+                    on_batch(info)
+                with timer("logging"):
+                    fps = (counters["frames"] - start_frames) / (time.perf_counter() - job.start)
+                    _log_batch(job, rows, outputs, lr, fps)
+                if counters["episodes"] >= next_eval:  # every K episodes (Figure 3's data)
+                    with timer("evaluation"):
+                        last_eval = _evaluate(job)
+                    next_eval = _next_multiple(counters["episodes"], cfg.eval_every_episodes)
+                if counters["episodes"] >= next_ckpt:
+                    with timer("checkpoint"):
+                        save_run(job)
+                    next_ckpt = _next_multiple(counters["episodes"], cfg.checkpoint_every_episodes)
+                with timer("logging"):
+                    bar.update(min(counters["episodes"], cfg.episodes) - bar.n)
+                    bar.set_postfix(_progress(recent_success, last_eval, fps))
+                if stop.requested:
+                    break
+            torn = False
+        except KeyboardInterrupt:
+            pass
+        except Exception as err:  # fatal: the learner state is saved first, then one line says why
+            try:  # after a collector failure mid-batch, without the episodes in progress
+                save = functools.partial(save_run, job, not isinstance(err, CollectorFailure))
+                failure = checkpoint_before_stop(err, save, job.checkpoint_path)
+            finally:
+                job.batches.shutdown()
+                job.logger.close()
+                job.eval_env.close()
+            raise failure from err
+        except BaseException:
+            job.batches.shutdown()
+            raise
+    interrupted = stop.requested
+
+    # ---------------------------------------------------------------- wrap-up
+    try:
+        if not torn:  # else the last checkpoint stands
+            changed = counters["batches"] != job.saved_at
+            if not interrupted and (last_eval or {}).get("episode") != counters["episodes"]:
+                with timer("evaluation"):
+                    last_eval = _evaluate(job)
+                changed = True
+            if changed:  # an unchanged state is not written again over the previous checkpoint
+                with timer("checkpoint"):  # before the collector shuts down: its episodes go too
+                    save_run(job)
+    finally:
+        with timer("shut_down"):
+            job.batches.shutdown()
+            torch.set_num_threads(cfg.torch_threads)  # collectors may change it on shutdown
+    with timer("logging"):
+        video = _record_video(job) if cfg.logger.video and not interrupted else None
+    with timer("shut_down"):
+        job.logger.close()
+        job.eval_env.close()
+    summary = _summary(job, ckpt, last_eval, video, interrupted)
+    summary["timing"] = timer.seconds()
+    if not interrupted:
+        (job.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _set_up(cfg: TrainConfig, ckpt: dict | None) -> TrainingJob:
+    """Seed, prepare the run directory, and build the envs, algorithm, optimiser, replay buffer,
+    logger and collector, restored from ``ckpt`` when it is not ``None``."""
+    counters = dict(ckpt["counters"]) if ckpt else dict.fromkeys(_COUNTERS, 0)
     _seed_everything(cfg.seed)
+    run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in run_dir.glob(f".{CHECKPOINT_NAME}.*.tmp"):  # a write killed before its rename
-        stale.unlink()
+    remove_partial_writes(run_dir)
     (run_dir / CONFIG_NAME).write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
 
-    # ---------------------------------------------------------------- envs, algorithm, optimiser
     env_kwargs = cfg.carry_kwargs()
-    # The sync collector's episodes in progress are checkpointed (env, collector carrier, returns
-    # so far), so a resumed run repeats the uninterrupted one bit for bit. Collectors in other
-    # processes keep theirs out of reach: a resumed run continues with fresh episodes, seeded past
-    # those played.
-    exact_resume = cfg.collector.kind == "sync"
-    restore_episodes = exact_resume and ckpt is not None and "collection" in ckpt
+    make_env = functools.partial(CooperativeCarryEnv, num_envs=cfg.env.num_envs, **env_kwargs)
 
     def env_seed() -> int:  # seeds the training envs past the batches played so far
         return cfg.seed + 1_000_003 * counters["batches"]
 
-    make_env = functools.partial(CooperativeCarryEnv, num_envs=cfg.env.num_envs, **env_kwargs)
     proto_env = make_env(seed=env_seed())
     eval_env = CooperativeCarryEnv(num_envs=cfg.eval_episodes, seed=cfg.seed + 99_991, **env_kwargs)
     alg = build_algorithm(cfg, proto_env)
@@ -239,7 +384,6 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
         if k not in alg.loss.in_keys and k not in proto_env.action_keys
     ]
     optimizer = make_optimizer(alg.loss, cfg)
-    parameters = list(alg.loss.parameters())  # walked once, not at every gradient clip
     buffer = make_replay_buffer(
         cfg.replay.capacity,
         cfg.algo.batch_size,
@@ -251,15 +395,7 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
         seed=cfg.seed,
     )
     if ckpt:
-        alg.loss.load_state_dict(ckpt["loss"])
-        alg.policy.load_state_dict(ckpt["policy"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        if "replay" in ckpt:
-            load_replay_state(buffer, ckpt["replay"])
-        if "target_updater" in ckpt:
-            alg.target_updater.counter = ckpt["target_updater"]["counter"]
-        if "eval_env" in ckpt:
-            eval_env.set_episode_state(ckpt["eval_env"])
+        restore_learner(ckpt, alg, optimizer, buffer, eval_env)
     elif cfg.init_from:  # network + target weights only; optimiser, replay, counters start fresh
         init_weights(alg.loss, load_checkpoint(cfg.init_from), cfg, origin=cfg.init_from)
         alg.sync_acting_network()
@@ -267,11 +403,11 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
         cfg,
         run_dir,
         proto_env.n_agents,
-        resume_episode=counters["episodes"] if resume else None,
+        resume_episode=counters["episodes"] if ckpt else None,
         wandb_run_id=ckpt.get("wandb_run_id") if ckpt else None,  # the same wandb run continues
     )
 
-    def build_collector(init_random_frames: int):
+    def build_collector(init_random_frames: int) -> BaseCollector:
         """A collector acting with ``alg.policy``'s current weights, its envs seeded past the
         batches played so far (a rebuilt one plays fresh episodes)."""
         seed = env_seed()
@@ -286,12 +422,16 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
             **cfg.collector.ray_kwargs(),
         )
 
+    # The sync collector's episodes in progress are checkpointed (env, collector carrier, returns
+    # so far), so a resumed run repeats the uninterrupted one bit for bit. Collectors in other
+    # processes keep theirs out of reach: a resumed run continues with fresh episodes, seeded past
+    # those played.
+    restore_episodes = ckpt is not None and "collection" in ckpt and cfg.collector.kind == "sync"
     collector = build_collector(
         0 if ckpt and not restore_episodes else cfg.collector.init_random_frames
     )
     proto_env.close()
-    tracker = EpisodeTracker()
-    dropped = []  # episodes in flight on a lost collector, per restart
+    tracker, dropped = EpisodeTracker(), []
     # A lost worker (multiprocess, Ray) is replaced by a rebuilt collector. The sync collector,
     # which exact resume reads, runs in this process: no worker to lose, never rebuilt.
     batches = FaultTolerantCollector(
@@ -302,233 +442,180 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
     )
     if restore_episodes:
         restore_collection(collector, tracker, ckpt["collection"])
-
-    saved_at = {"batches": counters["batches"] if resume else -1}  # the latest checkpoint's batch
-    # The best evaluation so far, whose policy is best.pt (as SB3's EvalCallback keeps it).
-    best = dict(ckpt["best_eval"]) if ckpt and "best_eval" in ckpt else None
-
-    def checkpoint(with_collection: bool = True) -> None:
-        state = {
-            "config": dataclasses.asdict(cfg),
-            "counters": dict(counters),
-            "rng": rng_state(),
-            "loss": alg.loss.state_dict(),
-            "policy": alg.policy.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "eval_env": eval_env.get_episode_state(),
-            "wall_clock_s": prior_wall + time.perf_counter() - start,
-            "wandb_run_id": logger.wandb_run_id,
-        }
-        if best is not None:
-            state["best_eval"] = dict(best)
-        if isinstance(alg.target_updater, HardUpdate):  # updates since the last hard copy
-            state["target_updater"] = {"counter": alg.target_updater.counter}
-        if exact_resume and with_collection:  # not after the collector failed mid-batch
-            state["collection"] = collection_state(collector, tracker)
-        if cfg.replay.in_checkpoint:
-            state["replay"] = replay_state(buffer)
-        save_checkpoint(state, ckpt_path)
-        saved_at["batches"] = counters["batches"]
-
-    def evaluate() -> dict:
-        nonlocal best
-        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-            out = episode_outcomes(eval_env, alg.policy)
-        row = {
-            "episode": counters["episodes"],
-            "frames": counters["frames"],
-            "success_ratio": float(out["success"].float().mean()),
-            "system_return": float(out["system_return"].mean()),
-        }
-        logger.log_eval(row)
-        if best is None or row["success_ratio"] > best["success_ratio"]:
-            best = dict(row)
-            weights = {
-                "config": dataclasses.asdict(cfg),
-                "counters": dict(counters),
-                "loss": alg.loss.state_dict(),
-                "policy": alg.policy.state_dict(),
-            }
-            save_checkpoint(
-                {**policy_state(weights), "eval": best}, run_dir / BEST_NAME, keep_previous=False
-            )
-        return row
-
-    # ---------------------------------------------------------------- the loop
-    recent_success: deque[int] = deque(maxlen=100)
-    if resume:  # the last evaluation up to the checkpoint (eval.csv is cut back to it), if any
-        previous = read_csv(run_dir / "eval.csv")
-        last_eval = previous[-1] if previous else None
-    else:
-        last_eval = evaluate()
-    next_eval = (counters["episodes"] // cfg.eval_every_episodes + 1) * cfg.eval_every_episodes
-    next_ckpt = (
-        counters["episodes"] // cfg.checkpoint_every_episodes + 1
-    ) * cfg.checkpoint_every_episodes
-    bar = tqdm(
-        total=cfg.episodes,
-        initial=min(counters["episodes"], cfg.episodes),
-        unit="ep",
-        disable=not cfg.progress,
-        dynamic_ncols=True,
-        postfix=_progress(recent_success, last_eval),
+    return TrainingJob(
+        cfg=cfg,
+        run_dir=run_dir,
+        counters=counters,
+        alg=alg,
+        optimizer=optimizer,
+        parameters=list(alg.loss.parameters()),
+        buffer=buffer,
+        acting_only=acting_only,
+        eval_env=eval_env,
+        logger=logger,
+        collector=collector,
+        batches=batches,
+        tracker=tracker,
+        dropped=dropped,
+        # The best evaluation so far, whose policy is best.pt (as SB3's EvalCallback keeps it).
+        best=dict(ckpt["best_eval"]) if ckpt and "best_eval" in ckpt else None,
+        saved_at=counters["batches"] if ckpt else -1,
+        prior_wall=ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0,
     )
-    # Ctrl-C / SIGTERM ask the loop to stop at the end of the current batch (never mid-checkpoint);
-    # a second Ctrl-C interrupts at once.
+
+
+def _count_episodes(job: TrainingJob, batch: TensorDictBase) -> list[dict]:
+    """Advance the counters by ``batch`` and return the rows of the episodes that ended in it
+    (Figure 2's data)."""
+    counters = job.counters
+    rows = job.tracker.update(batch, counters["episodes"], counters["frames"])
+    counters["frames"] += batch.numel()
+    counters["batches"] += 1
+    counters["episodes"] += len(rows)
+    return rows
+
+
+def _learn(job: TrainingJob, batch: TensorDictBase) -> tuple[list[TensorDictBase], float]:
+    """Store ``batch``, then take ``utd`` gradient steps once the buffer can fill a minibatch;
+    anneal epsilon and the learning rate, and hand the new weights to the collector. Returns the
+    updates' loss outputs and the learning rate of the next batch."""
+    cfg, alg, buffer, counters = job.cfg, job.alg, job.buffer, job.counters
+    buffer.extend(batch.exclude(*job.acting_only).reshape(-1))
+    outputs = []
+    if len(buffer) >= max(cfg.algo.batch_size, cfg.collector.init_random_frames):
+        for _ in range(cfg.algo.utd):
+            sample = buffer.sample()
+            loss_td = alg.loss(sample)
+            if not torch.isfinite(loss_td["loss"]).all():  # before it reaches the weights
+                raise NonFiniteLossError(
+                    f"the loss is {float(loss_td['loss'].detach().sum())} at update "
+                    f"{counters['updates'] + 1} (episode {counters['episodes']}); expected "
+                    f"a finite loss: lower algo.lr, or check the rewards"
+                )
+            job.optimizer.zero_grad(set_to_none=True)
+            loss_td["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(job.parameters, cfg.algo.max_grad_norm)
+            job.optimizer.step()
+            alg.target_updater.step()  # hard copy every N updates, or Polyak averaging
+            if cfg.replay.sampler == "prioritized":
+                buffer.update_tensordict_priority(sample)
+            outputs.append(loss_td.detach())
+            counters["updates"] += 1
+    alg.exploration.step(batch.numel())  # anneal epsilon by frames
+    lr = learning_rate(cfg, counters["frames"])  # and the learning rate (constant by default)
+    for group in job.optimizer.param_groups:
+        group["lr"] = lr
+    alg.sync_acting_network()  # algo.acting_network=target: the policy acts on the target
+    job.batches.update_policy_weights_()
+    return outputs, lr
+
+
+def _log_batch(
+    job: TrainingJob, rows: list[dict], outputs: list[TensorDictBase], lr: float, fps: float
+) -> None:
+    """Log the batch's ``charts/`` (epsilon, learning rate, speed, its episodes' means) and its
+    updates' ``losses/`` and ``nash/`` scalars, every ``logger.log_every_batches`` batches."""
+    counters = job.counters
+    metrics = {
+        "charts/epsilon": float(job.alg.exploration.eps),
+        "charts/learning_rate": lr,
+        "charts/fps": fps,
+        "charts/episodes": counters["episodes"],
+        "charts/updates": counters["updates"],
+        "charts/collector_restarts": job.batches.restarts,
+    }
+    if rows:
+        metrics.update(
+            {
+                "charts/episode_return": np.mean([r["system_return"] for r in rows]),
+                "charts/episode_mean_system_reward": np.mean(
+                    [r["mean_system_reward"] for r in rows]
+                ),
+                "charts/episode_success": np.mean([r["success"] for r in rows]),
+                "charts/episode_length": np.mean([r["length"] for r in rows]),
+            }
+        )
+        for key in rows[0]:
+            if key.startswith("return_agent"):
+                metrics[f"charts/episode_{key}"] = np.mean([r[key] for r in rows])
+    if outputs:
+        metrics.update(_loss_metrics(outputs))
+    if counters["batches"] % job.cfg.logger.log_every_batches == 0:
+        job.logger.log_scalars(metrics, step=counters["frames"])
+
+
+def _evaluate(job: TrainingJob) -> dict:
+    """Evaluate the greedy policy on the evaluation env, log it, and keep its policy as ``best.pt``
+    when it is the best so far."""
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        out = episode_outcomes(job.eval_env, job.alg.policy)
+    row = {
+        "episode": job.counters["episodes"],
+        "frames": job.counters["frames"],
+        "success_ratio": float(out["success"].float().mean()),
+        "system_return": float(out["system_return"].mean()),
+    }
+    job.logger.log_eval(row)
+    if job.best is None or row["success_ratio"] > job.best["success_ratio"]:
+        job.best = dict(row)
+        weights = {
+            "config": dataclasses.asdict(job.cfg),
+            "counters": dict(job.counters),
+            "loss": job.alg.loss.state_dict(),
+            "policy": job.alg.policy.state_dict(),
+        }
+        best = {**policy_state(weights), "eval": job.best}
+        save_checkpoint(best, job.run_dir / BEST_NAME, keep_previous=False)
+    return row
+
+
+def _last_evaluation(run_dir: Path) -> dict | None:
+    """The last evaluation up to a resumed run's checkpoint (eval.csv is cut back to it), if any."""
+    previous = read_csv(run_dir / "eval.csv")
+    return previous[-1] if previous else None
+
+
+def _next_multiple(episodes: int, every: int) -> int:
+    """The first multiple of ``every`` after ``episodes``: when the next evaluation or checkpoint
+    is due."""
+    return (episodes // every + 1) * every
+
+
+@contextlib.contextmanager
+def _stop_requests() -> Iterator[_StopRequest]:
+    """SIGINT and SIGTERM handled by a :class:`_StopRequest` within the block."""
     stop = _StopRequest()
     previous = {sig: signal.signal(sig, stop.handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    interrupted = False
-    start, start_frames = time.perf_counter(), counters["frames"]
-    prior_wall = ckpt.get("wall_clock_s", 0.0) if ckpt else 0.0
-    if ckpt:  # last, so that nothing set up above draws from the restored streams
-        set_rng_state(ckpt["rng"])
-    torn = True  # until the loop ends between batches; a second Ctrl-C mid-batch leaves it torn
     try:
-        for batch in (
-            batches if counters["episodes"] < cfg.episodes else ()
-        ):  # a finished run resumes as is
-            # -- bookkeeping: episodes that ended in this batch (Figure 2's data)
-            rows = tracker.update(batch, counters["episodes"], counters["frames"])
-            counters["frames"] += batch.numel()
-            counters["batches"] += 1
-            counters["episodes"] += len(rows)
-            logger.log_episodes(rows)
-            recent_success.extend(r["success"] for r in rows)
-
-            # -- store, then learn: `utd` gradient steps per batch once the buffer can fill
-            # a minibatch
-            buffer.extend(batch.exclude(*acting_only).reshape(-1))
-            outputs = []
-            if len(buffer) >= max(cfg.algo.batch_size, cfg.collector.init_random_frames):
-                for _ in range(cfg.algo.utd):
-                    sample = buffer.sample()
-                    loss_td = alg.loss(sample)
-                    if not torch.isfinite(loss_td["loss"]).all():  # before it reaches the weights
-                        raise NonFiniteLossError(
-                            f"the loss is {float(loss_td['loss'].detach().sum())} at update "
-                            f"{counters['updates'] + 1} (episode {counters['episodes']}); expected "
-                            f"a finite loss: lower algo.lr, or check the rewards"
-                        )
-                    optimizer.zero_grad(set_to_none=True)
-                    loss_td["loss"].backward()
-                    torch.nn.utils.clip_grad_norm_(parameters, cfg.algo.max_grad_norm)
-                    optimizer.step()
-                    alg.target_updater.step()  # hard copy every N updates, or Polyak averaging
-                    if cfg.replay.sampler == "prioritized":
-                        buffer.update_tensordict_priority(sample)
-                    outputs.append(loss_td.detach())
-                    counters["updates"] += 1
-            alg.exploration.step(batch.numel())  # anneal epsilon by frames
-            # and the learning rate (constant by default)
-            lr = learning_rate(cfg, counters["frames"])
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            alg.sync_acting_network()  # algo.acting_network=target: the policy acts on the target
-            batches.update_policy_weights_()
-            if on_batch is not None:
-                on_batch(
-                    BatchInfo(
-                        dict(counters), alg.loss, alg.policy, buffer, float(alg.exploration.eps), lr
-                    )
-                )
-
-            # -- logging
-            fps = (counters["frames"] - start_frames) / (time.perf_counter() - start)
-            metrics = {
-                "charts/epsilon": float(alg.exploration.eps),
-                "charts/learning_rate": lr,
-                "charts/fps": fps,
-                "charts/episodes": counters["episodes"],
-                "charts/updates": counters["updates"],
-                "charts/collector_restarts": batches.restarts,
-            }
-            if rows:
-                metrics.update(
-                    {
-                        "charts/episode_return": np.mean([r["system_return"] for r in rows]),
-                        "charts/episode_mean_system_reward": np.mean(
-                            [r["mean_system_reward"] for r in rows]
-                        ),
-                        "charts/episode_success": np.mean([r["success"] for r in rows]),
-                        "charts/episode_length": np.mean([r["length"] for r in rows]),
-                    }
-                )
-                for key in rows[0]:
-                    if key.startswith("return_agent"):
-                        metrics[f"charts/episode_{key}"] = np.mean([r[key] for r in rows])
-            if outputs:
-                metrics.update(_loss_metrics(outputs))
-            if counters["batches"] % cfg.logger.log_every_batches == 0:
-                logger.log_scalars(metrics, step=counters["frames"])
-
-            # -- evaluation and checkpoints, every K episodes (Figure 3's data)
-            if counters["episodes"] >= next_eval:
-                last_eval = evaluate()
-                next_eval += cfg.eval_every_episodes * math.ceil(
-                    (counters["episodes"] - next_eval + 1) / cfg.eval_every_episodes
-                )
-            if counters["episodes"] >= next_ckpt:
-                checkpoint()
-                next_ckpt += cfg.checkpoint_every_episodes * math.ceil(
-                    (counters["episodes"] - next_ckpt + 1) / cfg.checkpoint_every_episodes
-                )
-            bar.update(min(counters["episodes"], cfg.episodes) - bar.n)
-            bar.set_postfix(_progress(recent_success, last_eval, fps))
-            if counters["episodes"] >= cfg.episodes or stop.requested:
-                break
-        torn = False
-    except KeyboardInterrupt:
-        pass
-    except Exception as err:  # fatal: the learner state is saved first, then one line says why
-        try:
-            failure = checkpoint_before_stop(
-                err,
-                functools.partial(checkpoint, not isinstance(err, CollectorFailure)),
-                ckpt_path,
-            )
-        finally:
-            batches.shutdown()
-            logger.close()
-            eval_env.close()
-        raise failure from err
-    except BaseException:
-        batches.shutdown()
-        raise
+        yield stop
     finally:
-        interrupted = stop.requested
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        bar.close()
 
-    # ---------------------------------------------------------------- wrap-up
-    try:
-        if not torn:  # else the last checkpoint stands
-            changed = counters["batches"] != saved_at["batches"]
-            if not interrupted and (last_eval or {}).get("episode") != counters["episodes"]:
-                last_eval = evaluate()
-                changed = True
-            if changed:  # an unchanged state is not written again over the previous checkpoint
-                checkpoint()  # before the collector shuts down: the episodes in progress go with it
-    finally:
-        batches.shutdown()
-        torch.set_num_threads(cfg.torch_threads)  # collectors may change it on shutdown
-    video = None
-    if cfg.logger.video and not interrupted:
-        video_env = CooperativeCarryEnv(num_envs=1, seed=cfg.seed + 7, **env_kwargs)
-        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-            video = record_rollout(video_env, run_dir / "eval.mp4", alg.policy)
-        video_env.close()
-        logger.log_video(video, step=counters["frames"])
-    logger.close()
-    eval_env.close()
-    summary = {
+
+def _record_video(job: TrainingJob) -> Path:
+    """Record one greedy episode to ``eval.mp4`` and log it."""
+    cfg = job.cfg
+    video_env = CooperativeCarryEnv(num_envs=1, seed=cfg.seed + 7, **cfg.carry_kwargs())
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        video = record_rollout(video_env, job.run_dir / "eval.mp4", job.alg.policy)
+    video_env.close()
+    job.logger.log_video(video, step=job.counters["frames"])
+    return video
+
+
+def _summary(
+    job: TrainingJob, ckpt: dict | None, last_eval: dict | None, video, interrupted: bool
+) -> dict:
+    cfg, best, run_dir = job.cfg, job.best, job.run_dir
+    return {
         "run_dir": str(run_dir),
-        "checkpoint": str(ckpt_path),
-        "episodes": counters["episodes"],
-        "frames": counters["frames"],
-        "updates": counters["updates"],
-        "collector_restarts": batches.restarts,
-        "episodes_dropped": sum(dropped),  # in flight on a lost collector, never logged
+        "checkpoint": str(job.checkpoint_path),
+        "episodes": job.counters["episodes"],
+        "frames": job.counters["frames"],
+        "updates": job.counters["updates"],
+        "collector_restarts": job.batches.restarts,
+        "episodes_dropped": sum(job.dropped),  # in flight on a lost collector, never logged
         "final_success": last_eval["success_ratio"] if last_eval else None,  # None: not evaluated
         "best_success": best["success_ratio"] if best else None,
         "best_episode": best["episode"] if best else None,
@@ -536,9 +623,6 @@ def train(cfg: TrainConfig, on_batch: Callable[[BatchInfo], None] | None = None)
         "interrupted": interrupted,
         "init_from": None if ckpt else cfg.init_from,  # whose network weights this run started from
         "video": str(video) if video else None,
-        "wall_clock_s": prior_wall + time.perf_counter() - start,
+        "wall_clock_s": job.wall_clock(),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # Linux: KiB
     }
-    if not interrupted:
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary

@@ -1,0 +1,248 @@
+"""Training speed: where a ``marl-manip train`` run's wall-clock goes, and how long to first 0.9.
+
+    python benchmarks/train_speed.py                       # the three jobs, then reach on default
+    python benchmarks/train_speed.py --jobs default --reach-jobs default gt_rl_sawyer6
+    python benchmarks/train_speed.py --summary             # the tables, from the results file alone
+    python benchmarks/train_speed.py --quick --out-dir /tmp/train_speed   # smoke run (tiny)
+
+**Speed runs.** Each job (:data:`JOBS`: the default job, DA-RL with RS-1 on two kinematic Sawyers;
+GT-RL on six; DA-RL on ``sawyer2_dynamic``) trains for a fixed budget of episodes (the config's
+unit; the frames it took are recorded) as ``marl-manip train ...`` in its own process, with the
+config's evaluation and checkpoint cadence. Per run: the process's wall-clock, the time from launch
+to the first finished episode (the first row of ``episodes.csv``), the seconds per phase that
+``train()`` writes into ``summary.json`` (``timing``: start-up, collection, learner, evaluation,
+checkpoint, logging, shut-down) and what the process spent outside ``train()`` (interpreter,
+imports, config; ``outside_train``), as shares of the process's wall-clock; frames per second of
+the training loop (the phases between start-up and shut-down) and learner updates per second of
+the learner phase.
+
+**Import time.** The median over ``--import-repeats`` processes of
+``python -c "import marl_manip.trainers.train"``: what every ``marl-manip train`` pays first.
+
+**Reach.** For each ``--reach-jobs`` job and seed, a run with a greedy evaluation of 100 fresh
+episodes every 100 training episodes, watched from here: the wall-clock from launch to the first
+evaluation at 0.9 success (``eval.csv``), after which the run is stopped (SIGTERM, a clean stop). A
+run that has not reached it at the job's reach budget counts as not reached (``None``); the median
+over seeds is reported when at least half of them reached.
+
+Writes ``benchmarks/results/train_speed.json`` (``--out-dir``) through ``results_io.write_results``
+with the load average before and after, and prints the tables, rendered from that file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_io import RESULTS_DIR, read_results, write_results  # noqa: E402
+from stability import QUICK  # noqa: E402  (the tiny planar job's overrides)
+
+REACH = 0.9
+PHASES = ("start_up", "collection", "learner", "evaluation", "checkpoint", "logging", "shut_down")
+LOOP_PHASES = PHASES[1:-1]  # the training loop's phases (frames per second are over these)
+COMMON = ("logger=csv", "logger.video=false", "progress=false")
+
+
+@dataclass(frozen=True)
+class Job:
+    overrides: tuple[str, ...]
+    episodes: int  # the speed run's budget
+    reach_episodes: int  # the reach runs' budget
+
+
+JOBS = {
+    "default": Job((), 600, 3000),
+    "gt_rl_sawyer6": Job(("env=sawyer6_kinematic", "algo=gt_rl"), 200, 5000),
+    "sawyer2_dynamic": Job(("env=sawyer2_dynamic",), 100, 1500),
+}
+QUICK_JOB = Job(("env=planar2", *QUICK, "eval_every_episodes=4", "eval_episodes=4"), 8, 8)
+
+
+def train_command(overrides: tuple[str, ...], run_dir: Path) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "marl_manip.cli",
+        "train",
+        *overrides,
+        *COMMON,
+        f"run_dir={run_dir}",
+    ]
+
+
+def _data_rows(path: Path) -> list[list[str]]:
+    """The data rows of a CSV log written so far (header skipped; a row being written is left)."""
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        return []
+    return [line.split(",") for line in lines[1:] if line]
+
+
+def watch(cmd: list[str], run_dir: Path, stop_at_reach: bool, poll_s: float = 0.1) -> dict:
+    """Run ``cmd``; the seconds from launch to its first finished episode, to its first evaluation
+    at :data:`REACH` (then stop it with SIGTERM when ``stop_at_reach``), and to its exit."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    first_episode = reach = reach_episode = None
+    while proc.poll() is None:
+        now = time.perf_counter() - start
+        if first_episode is None and _data_rows(run_dir / "episodes.csv"):
+            first_episode = now
+        if reach is None:
+            for episode, _, success, *_ in _data_rows(run_dir / "eval.csv"):
+                if float(success) >= REACH:
+                    reach, reach_episode = now, int(episode)
+                    if stop_at_reach:
+                        proc.send_signal(signal.SIGTERM)
+                    break
+        time.sleep(poll_s)
+    stderr = proc.stderr.read()
+    if proc.returncode != 0:
+        tail = stderr.strip().splitlines()[-1:] or [f"exit status {proc.returncode}"]
+        raise RuntimeError(f"{' '.join(cmd)} failed: {tail[0]}")
+    return {
+        "process_s": time.perf_counter() - start,
+        "first_episode_s": first_episode,
+        "reach_s": reach,
+        "reach_episode": reach_episode,
+    }
+
+
+def speed_record(summary: dict, watched: dict) -> dict:
+    """One speed run's record from its ``summary.json`` and what :func:`watch` saw: seconds per
+    phase, their shares of the process's wall-clock, frames/s of the loop, updates/s of the
+    learner."""
+    timing = summary["timing"]
+    process_s = watched["process_s"]
+    seconds = {**timing, "outside_train": max(process_s - sum(timing.values()), 0.0)}
+    loop_s = sum(timing.get(p, 0.0) for p in LOOP_PHASES)
+    return {
+        "episodes": summary["episodes"],
+        "frames": summary["frames"],
+        "updates": summary["updates"],
+        "process_s": round(process_s, 2),
+        "first_episode_s": round(watched["first_episode_s"], 2),
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
+        "shares": {k: round(v / process_s, 4) for k, v in seconds.items()},
+        "frames_per_s": round(summary["frames"] / loop_s, 1),
+        "updates_per_s": round(summary["updates"] / timing["learner"], 1),
+    }
+
+
+def median_reach(times: list[float | None]) -> float | None:
+    """The median over seeds of the seconds to first reach, a run that never reached counting as
+    longer than any; ``None`` when fewer than half reached."""
+    ordered = sorted(times, key=lambda t: float("inf") if t is None else t)
+    middle = ordered[(len(ordered) - 1) // 2 : len(ordered) // 2 + 1]
+    return None if None in middle else statistics.mean(middle)
+
+
+def import_seconds(repeats: int) -> dict:
+    """Median wall-clock of ``python -c "import marl_manip.trainers.train"`` over ``repeats``."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import marl_manip.trainers.train"], check=True)
+        times.append(time.perf_counter() - start)
+    return {"median_s": round(statistics.median(times), 2), "runs_s": [round(t, 2) for t in times]}
+
+
+def render(payload: dict) -> str:
+    results = payload["results"]
+    head = ["job", "episodes", "frames", "wall s", "1st episode s", "frames/s", "updates/s"]
+    head += ["outside train", *PHASES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, r in results["speed"].items():
+        shares = [f"{100 * r['shares'].get(p, 0.0):.0f}%" for p in ("outside_train", *PHASES)]
+        cells = [name, r["episodes"], r["frames"], f"{r['process_s']:.1f}"]
+        cells += [f"{r['first_episode_s']:.1f}", f"{r['frames_per_s']:.0f}"]
+        cells += [f"{r['updates_per_s']:.0f}", *shares]
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
+    imports = results["import"]
+    lines += ["", f"`import marl_manip.trainers.train`: {imports['median_s']:.2f} s (median)"]
+    if results.get("reach"):
+        lines += ["", "| job | seeds | s to first 0.9 (per seed) | episode | median s |"]
+        lines.append("|---|---|---|---|---|")
+        for name, r in results["reach"].items():
+            per_seed = ", ".join("-" if t is None else f"{t:.0f}" for t in r["reach_s"])
+            episodes = ", ".join("-" if e is None else str(e) for e in r["reach_episode"])
+            median = "not reached" if r["median_s"] is None else f"{r['median_s']:.0f}"
+            lines.append(f"| {name} | {len(r['seeds'])} | {per_seed} | {episodes} | {median} |")
+    lines += ["", f"load average: {payload['load_average']}"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", nargs="*", choices=sorted(JOBS), default=list(JOBS))
+    parser.add_argument("--reach-jobs", nargs="*", choices=sorted(JOBS), default=["default"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="reach seeds")
+    parser.add_argument("--import-repeats", type=int, default=3)
+    parser.add_argument("--runs", default=None, help="run directories (default: a temporary one)")
+    parser.add_argument("--out-dir", default=None, help="results folder (benchmarks/results)")
+    parser.add_argument("--notes", default="", help="a note kept in the results file")
+    parser.add_argument("--summary", action="store_true", help="print the results file's tables")
+    parser.add_argument("--quick", action="store_true", help="smoke run: one tiny planar job")
+    args = parser.parse_args(argv)
+    path = Path(args.out_dir or RESULTS_DIR) / "train_speed.json"
+    if args.summary:
+        print(render(read_results(path)))
+        return
+    jobs = {"quick": QUICK_JOB} if args.quick else {name: JOBS[name] for name in args.jobs}
+    reach_jobs = jobs if args.quick else {name: JOBS[name] for name in args.reach_jobs}
+    seeds = args.seeds[:1] if args.quick else args.seeds
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory() as scratch:
+        root = Path(args.runs or scratch)
+        results = {"import": import_seconds(1 if args.quick else args.import_repeats), "speed": {}}
+        for name, job in jobs.items():
+            run = root / "speed" / name
+            cmd = train_command((*job.overrides, f"episodes={job.episodes}"), run)
+            watched = watch(cmd, run, stop_at_reach=False)
+            summary = json.loads((run / "summary.json").read_text())
+            results["speed"][name] = speed_record(summary, watched)
+        results["reach"] = {}
+        for name, job in reach_jobs.items():
+            watched = []
+            for seed in seeds:
+                run = root / "reach" / name / f"s{seed}"
+                overrides = (*job.overrides, f"seed={seed}", f"episodes={job.reach_episodes}")
+                if not args.quick:
+                    overrides += ("eval_every_episodes=100", "eval_episodes=100")
+                watched.append(watch(train_command(overrides, run), run, stop_at_reach=True))
+            times = [w["reach_s"] for w in watched]
+            results["reach"][name] = {
+                "seeds": seeds,
+                "budget_episodes": job.reach_episodes,
+                "reach_s": [None if t is None else round(t, 1) for t in times],
+                "reach_episode": [w["reach_episode"] for w in watched],
+                "median_s": median_reach(times),
+            }
+    jobs_info = {
+        name: {"overrides": list(j.overrides), "episodes": j.episodes} for name, j in jobs.items()
+    }
+    load = [round(x, 2) for x in (*load_before, *os.getloadavg())]
+    out = write_results(
+        "train_speed",
+        results,
+        out_dir=args.out_dir,
+        jobs=jobs_info,
+        load_average={"before": load[:3], "after": load[3:]},
+        notes=args.notes,
+    )
+    print(render(read_results(out)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""benchmarks/train_speed.py: phase shares, the median time to reach, a quick run and its table."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+train_speed = importlib.import_module("train_speed")
+
+
+def test_speed_record_puts_what_train_did_not_time_outside_and_shares_sum_to_one():
+    summary = {
+        "episodes": 10,
+        "frames": 400,
+        "updates": 20,
+        "timing": {"start_up": 1.0, "collection": 2.0, "learner": 4.0, "shut_down": 0.5},
+    }
+    record = train_speed.speed_record(summary, {"process_s": 10.0, "first_episode_s": 4.0})
+    assert record["seconds"]["outside_train"] == pytest.approx(2.5)
+    assert sum(record["shares"].values()) == pytest.approx(1.0)
+    assert record["frames_per_s"] == 400 / 6.0  # over the loop: collection + learner
+    assert record["updates_per_s"] == 20 / 4.0
+
+
+def test_median_reach_counts_a_run_that_never_reached_as_the_longest():
+    assert train_speed.median_reach([30.0, None, 10.0]) == 30.0
+    assert train_speed.median_reach([30.0, None, None]) is None
+    assert train_speed.median_reach([10.0, 20.0, 40.0, None]) == 30.0
+    assert train_speed.median_reach([12.0]) == 12.0
+
+
+@pytest.mark.slow
+def test_quick_run_writes_the_results_file_and_its_table(tmp_path, capsys):
+    train_speed.main(["--quick", "--runs", str(tmp_path / "runs"), "--out-dir", str(tmp_path)])
+    payload = json.loads((tmp_path / "train_speed.json").read_text())
+    assert payload["name"] == "train_speed" and "before" in payload["load_average"]
+    record = payload["results"]["speed"]["quick"]
+    assert record["episodes"] >= 8 and record["frames"] > 0 and record["updates"] > 0
+    assert 0 < record["first_episode_s"] < record["process_s"]
+    assert sum(record["shares"].values()) == pytest.approx(1.0, abs=1e-3)
+    assert set(record["seconds"]) >= {"outside_train", "start_up", "collection", "learner"}
+    reach = payload["results"]["reach"]["quick"]
+    assert reach["seeds"] == [0] and len(reach["reach_s"]) == 1
+    assert payload["results"]["import"]["median_s"] > 0
+    table = capsys.readouterr().out
+    assert table == train_speed.render(payload) + "\n" and "| quick | " in table
