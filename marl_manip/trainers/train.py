@@ -4,7 +4,9 @@ checkpoint.
 ``train(cfg)`` runs one :class:`~marl_manip.trainers.config.TrainConfig`;
 ``marl-manip train key=value ...`` is its command line. Episodes are the paper's unit: the budget is
 ``cfg.episodes`` finished training episodes, evaluations and checkpoints are every K episodes, and
-everything is logged against frames and episodes.
+everything is logged against frames and episodes. The run's ``summary.json`` holds what
+:func:`train` returns, with the wall-clock seconds this process spent in each phase
+(:data:`~marl_manip.trainers.timing.PHASES`) under ``timing``.
 """
 
 from __future__ import annotations

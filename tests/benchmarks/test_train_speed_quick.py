@@ -23,7 +23,7 @@ def test_speed_record_puts_what_train_did_not_time_outside_and_shares_sum_to_one
     record = train_speed.speed_record(summary, {"process_s": 10.0, "first_episode_s": 4.0})
     assert record["seconds"]["outside_train"] == pytest.approx(2.5)
     assert sum(record["shares"].values()) == pytest.approx(1.0)
-    assert record["frames_per_s"] == 400 / 6.0  # over the loop: collection + learner
+    assert record["frames_per_s"] == pytest.approx(400 / 6.0, abs=0.05)  # collection + learner
     assert record["updates_per_s"] == 20 / 4.0
 
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.stats import trim_mean
@@ -50,3 +53,15 @@ def test_success_curve_is_the_iqm_of_the_seeds_on_their_union_of_episodes(tmp_pa
         {"da_rl": {"seeds": 4, "success_ratio": curve}}, "success_ratio", tmp_path / "f.png"
     )
     assert path.stat().st_size > 1000
+
+
+def test_the_plots_and_log_readers_import_without_torch_or_the_envs():
+    """``marl-manip plot`` and the benchmarks' readers of a run's logs need none of the training
+    stack (seconds of imports)."""
+    probe = (
+        "import sys, marl_manip.trainers.plotting, marl_manip.trainers.run_logger; "
+        "print(sorted(m for m in ('torch', 'torchrl', 'marl_manip.envs') if m in sys.modules))"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["[]"], f"imported {run.stdout.strip()}"
