@@ -26,7 +26,8 @@ run that has not reached it at the job's reach budget counts as not reached (``N
 over seeds is reported when at least half of them reached.
 
 Writes ``benchmarks/results/train_speed.json`` (``--out-dir``) through ``results_io.write_results``
-with the load average before and after, and prints the tables, rendered from that file.
+with the load average before and after, keeping the jobs and measurements of the file that were not
+rerun this time, and prints the tables, rendered from that file.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ REACH = 0.9
 PHASES = ("start_up", "collection", "learner", "evaluation", "checkpoint", "logging", "shut_down")
 LOOP_PHASES = PHASES[1:-1]  # the training loop's phases (frames per second are over these)
 COMMON = ("logger=csv", "logger.video=false", "progress=false")
+INTERRUPTED = 130  # the exit status of a run stopped by a signal (after its checkpoint)
 
 
 @dataclass(frozen=True)
@@ -108,7 +110,8 @@ def watch(cmd: list[str], run_dir: Path, stop_at_reach: bool, poll_s: float = 0.
                     break
         time.sleep(poll_s)
     stderr = proc.stderr.read()
-    if proc.returncode != 0:
+    stopped = reach is not None and stop_at_reach and proc.returncode == INTERRUPTED
+    if proc.returncode != 0 and not stopped:
         tail = stderr.strip().splitlines()[-1:] or [f"exit status {proc.returncode}"]
         raise RuntimeError(f"{' '.join(cmd)} failed: {tail[0]}")
     return {
@@ -169,8 +172,9 @@ def render(payload: dict) -> str:
         cells += [f"{r['first_episode_s']:.1f}", f"{r['frames_per_s']:.0f}"]
         cells += [f"{r['updates_per_s']:.0f}", *shares]
         lines.append("| " + " | ".join(map(str, cells)) + " |")
-    imports = results["import"]
-    lines += ["", f"`import marl_manip.trainers.train`: {imports['median_s']:.2f} s (median)"]
+    if results.get("import"):
+        median = results["import"]["median_s"]
+        lines += ["", f"`import marl_manip.trainers.train`: {median:.2f} s (median)"]
     if results.get("reach"):
         lines += ["", "| job | seeds | s to first 0.9 (per seed) | episode | median s |"]
         lines.append("|---|---|---|---|---|")
@@ -188,7 +192,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--jobs", nargs="*", choices=sorted(JOBS), default=list(JOBS))
     parser.add_argument("--reach-jobs", nargs="*", choices=sorted(JOBS), default=["default"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="reach seeds")
-    parser.add_argument("--import-repeats", type=int, default=3)
+    parser.add_argument("--import-repeats", type=int, default=3, help="0: keep the file's")
     parser.add_argument("--runs", default=None, help="run directories (default: a temporary one)")
     parser.add_argument("--out-dir", default=None, help="results folder (benchmarks/results)")
     parser.add_argument("--notes", default="", help="a note kept in the results file")
@@ -205,7 +209,9 @@ def main(argv: list[str] | None = None) -> None:
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as scratch:
         root = Path(args.runs or scratch)
-        results = {"import": import_seconds(1 if args.quick else args.import_repeats), "speed": {}}
+        results = {"speed": {}}
+        if args.import_repeats:
+            results["import"] = import_seconds(1 if args.quick else args.import_repeats)
         for name, job in jobs.items():
             run = root / "speed" / name
             cmd = train_command((*job.overrides, f"episodes={job.episodes}"), run)
@@ -229,6 +235,14 @@ def main(argv: list[str] | None = None) -> None:
                 "reach_episode": [w["reach_episode"] for w in watched],
                 "median_s": median_reach(times),
             }
+    if path.is_file() and not args.quick:  # the jobs and measurements not rerun this time stay
+        kept = read_results(path)
+        results = {
+            "import": results.get("import", kept["results"].get("import")),
+            "speed": {**kept["results"]["speed"], **results["speed"]},
+            "reach": {**kept["results"].get("reach", {}), **results["reach"]},
+        }
+        jobs = {**{n: JOBS[n] for n in kept["results"]["speed"] if n in JOBS}, **jobs}
     jobs_info = {
         name: {"overrides": list(j.overrides), "episodes": j.episodes} for name, j in jobs.items()
     }

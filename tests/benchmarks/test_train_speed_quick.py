@@ -34,6 +34,31 @@ def test_median_reach_counts_a_run_that_never_reached_as_the_longest():
     assert train_speed.median_reach([12.0]) == 12.0
 
 
+def test_watch_stops_a_run_at_its_first_evaluation_at_reach(tmp_path):
+    """A stand-in run (a plain Python process writing the two logs as training does, and exiting
+    130 on SIGTERM as an interrupted ``marl-manip train`` does) is stopped once it logs 0.9."""
+    script = f"""
+import signal, sys, time
+from pathlib import Path
+signal.signal(signal.SIGTERM, lambda *_: sys.exit({train_speed.INTERRUPTED}))
+run = Path({str(tmp_path)!r})
+(run / "episodes.csv").write_text("episode,frames\\n1,40\\n")
+(run / "eval.csv").write_text("episode,frames,success_ratio,system_return\\n0,0,0.1,-5\\n")
+time.sleep(0.3)
+with open(run / "eval.csv", "a") as f:
+    f.write("100,4000,0.92,-1\\n")
+time.sleep(60)
+"""
+    watched = train_speed.watch([sys.executable, "-c", script], tmp_path, stop_at_reach=True)
+    assert watched["reach_episode"] == 100 and watched["reach_s"] >= 0.3
+    assert watched["first_episode_s"] <= watched["reach_s"] <= watched["process_s"] < 30
+
+
+def test_watch_reports_a_run_that_fails(tmp_path):
+    with pytest.raises(RuntimeError, match="failed: SystemExit: 3|exit status 3"):
+        train_speed.watch([sys.executable, "-c", "raise SystemExit(3)"], tmp_path, False)
+
+
 @pytest.mark.slow
 def test_quick_run_writes_the_results_file_and_its_table(tmp_path, capsys):
     train_speed.main(["--quick", "--runs", str(tmp_path / "runs"), "--out-dir", str(tmp_path)])
