@@ -85,6 +85,14 @@ VARIANTS = {
     # hysteretic Q-learning: negative TD errors weigh 0.5 (0.2)
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     "da_rl:hysteretic_0.2": ("algo=da_rl", "algo.hysteresis=0.2"),
+    # the policy acts on the target network (a Polyak average of the online one)
+    "da_rl:act_target": ("algo=da_rl", "algo.acting_network=target"),
+    "gt_rl:act_target": ("algo=gt_rl", "algo.acting_network=target"),
+    # advantage learning: the taken action's target lowered by alpha times its action gap
+    "da_rl:al_0.9": ("algo=da_rl", "algo.advantage_learning=0.9"),
+    # a slower target network; fewer gradient updates per collected batch
+    "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
+    "da_rl:utd_4": ("algo=da_rl", "algo.utd=4"),
 }
 QUICK = ("env.num_envs=4", "env.horizon=20", "collector.frames_per_batch=40")
 QUICK += ("collector.init_random_frames=40", "algo.batch_size=32", "algo.hidden=[16,16]")
