@@ -11,3 +11,9 @@ as this file does for the tests.
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco then sets PYOPENGL_PLATFORM to match
+
+
+def pytest_collection_modifyitems(items):
+    """Tests marked ``starts_first`` (the default run's longest) go first: under pytest-xdist the
+    other processes run the rest of the suite beside them instead of waiting for them at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("starts_first") is None)

@@ -17,6 +17,8 @@ from marl_manip.trainers.algorithms import build_algorithm
 from marl_manip.trainers.checkpoint import load_checkpoint
 from marl_manip.trainers.config import load_config, merge_config
 
+pytestmark = pytest.mark.xdist_group("tiny_pairwise_run")  # one training for both modules
+
 ROOT = Path(__file__).resolve().parents[2]
 KEY = ("backend", "random_starts", "br_rounds", "max_iter")
 

@@ -103,13 +103,21 @@ def test_learner_update_quick(tmp_path):
     assert importlib.import_module("learner_update").render(payload) in proc.stdout
 
 
+@pytest.fixture(scope="module")
+def finished_runs(tmp_path_factory) -> Path:
+    """Two finished tiny DA-RL runs (seeds 0 and 1), named as the paper sweeps name theirs."""
+    runs = tmp_path_factory.mktemp("runs")
+    for seed in (0, 1):
+        train(load_config([*TINY, f"seed={seed}", f"run_dir={runs / f'da_rl_rs1_s{seed}'}"]))
+    return runs
+
+
+@pytest.mark.xdist_group("paper_runs")
 @pytest.mark.parametrize(
     "sweep, name", [("paper", "paper_reproduction"), ("paper_dynamic", "paper_dynamic")]
 )
-def test_paper_reproduction_collects_finished_runs(sweep, name, tmp_path):
-    runs = tmp_path / "runs"
-    for seed in (0, 1):
-        train(load_config([*TINY, f"seed={seed}", f"run_dir={runs / f'da_rl_rs1_s{seed}'}"]))
+def test_paper_reproduction_collects_finished_runs(sweep, name, finished_runs, tmp_path):
+    runs = finished_runs
     args = ("--quick", "--sweep", sweep, "--runs", str(runs), "--out-dir", str(tmp_path))
     proc = _run("paper_reproduction.py", *args)
     payload = read_results(tmp_path / f"{name}.json")

@@ -3,6 +3,7 @@ here)."""
 
 from __future__ import annotations
 
+import pytest
 import ray
 
 from marl_manip.collectors import make_collector
@@ -10,6 +11,7 @@ from marl_manip.collectors import make_collector
 from .collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
 
+@pytest.mark.xdist_group("ray")
 def test_ray_collector_batches_weights_and_shutdown():
     assert not ray.is_initialized(), "another test left Ray running"
     env = make_env()

@@ -32,9 +32,24 @@ def tiny_overrides(tmp_path):
 
 
 @pytest.fixture(scope="session")
-def tiny_trained_run(tmp_path_factory) -> dict:
-    """The summary of one finished tiny DA-RL run (its checkpoint, run directory), shared."""
+def tiny_run(tmp_path_factory):
+    """``tiny_run(algo)``: the summary of the finished tiny run of ``algo`` (its checkpoint, run
+    directory), trained once per test process and shared: a test that changes the run copies it."""
     from marl_manip.trainers.config import load_config
     from marl_manip.trainers.train import train
 
-    return train(load_config([*TINY, f"run_dir={tmp_path_factory.mktemp('trained') / 'run'}"]))
+    summaries: dict[str, dict] = {}
+
+    def run(algo: str) -> dict:
+        if algo not in summaries:
+            run_dir = tmp_path_factory.mktemp(f"trained_{algo}") / "run"
+            summaries[algo] = train(load_config([*TINY, f"algo={algo}", f"run_dir={run_dir}"]))
+        return summaries[algo]
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def tiny_trained_run(tiny_run) -> dict:
+    """The summary of the finished tiny DA-RL run, shared."""
+    return tiny_run("da_rl")

@@ -124,6 +124,7 @@ def test_a_killed_multiprocess_worker_is_replaced_and_the_run_finishes(tiny_over
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_a_killed_ray_actor_is_replaced_and_the_run_finishes(tiny_overrides):
     import ray
 

@@ -78,6 +78,7 @@ def _learns(algo: str, tmp_path) -> None:
 REACH = 0.9
 
 
+@pytest.mark.starts_first
 def test_da_rl_reaches_and_holds_planar2(tmp_path):
     run = tmp_path / "run"
     overrides = ["env=planar2", "algo.eps_anneal_frames=15000", "episodes=600"]

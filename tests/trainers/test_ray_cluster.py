@@ -128,6 +128,7 @@ def ray_cluster(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_training_runs_its_collectors_on_an_existing_ray_cluster(ray_cluster, tiny_overrides):
     cfg = load_config(
         tiny_overrides(

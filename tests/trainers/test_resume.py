@@ -9,6 +9,7 @@ uninterrupted run.
 
 from __future__ import annotations
 
+import shutil
 import signal
 import subprocess
 import sys
@@ -131,6 +132,7 @@ def reference(tmp_path_factory) -> Path:
     return run
 
 
+@pytest.mark.xdist_group("resume_reference")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
 def test_stopped_and_resumed_run_is_bit_identical(reference, tmp_path, sig):
     run = tmp_path / "run"
@@ -152,6 +154,7 @@ def test_stopped_and_resumed_run_is_bit_identical(reference, tmp_path, sig):
     assert not list(run.glob(".checkpoint.pt.*")), "stale temp checkpoint left behind"
 
 
+@pytest.mark.xdist_group("resume_reference")
 def test_truncated_checkpoint_resumes_from_the_previous_one(reference, tmp_path):
     run = tmp_path / "run"
     train(load_config(_overrides(run, "episodes=24")))
@@ -182,8 +185,9 @@ def test_ctrl_c_saves_and_exits_cleanly(tiny_overrides, tmp_path):
     _assert_consistent(run, state["counters"]["episodes"])
 
 
-def test_resuming_a_finished_run_changes_nothing(tiny_overrides, tmp_path):
-    first = train(load_config(tiny_overrides()))
+def test_resuming_a_finished_run_changes_nothing(tiny_trained_run, tiny_overrides, tmp_path):
+    first = tiny_trained_run
+    shutil.copytree(first["run_dir"], tmp_path / "run")
     rows = read_csv(tmp_path / "run" / "episodes.csv")
     evals = read_csv(tmp_path / "run" / "eval.csv")
     again = train(load_config(tiny_overrides("resume=true")))

@@ -22,6 +22,8 @@ from marl_manip.trainers.train import train
 
 from .conftest import TINY
 
+pytestmark = pytest.mark.xdist_group("resume_config")  # one finished run for all
+
 EPISODES = ["episodes=10", "progress=true"]  # 4 envs finish 12 episodes by the batch that ends it
 
 

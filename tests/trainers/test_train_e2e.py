@@ -46,10 +46,8 @@ def _check_best(summary: dict, evals: list[dict]) -> None:
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_every_algo_trains_with_the_sync_collector(algo, tiny_overrides):
-    cfg = load_config(tiny_overrides(f"algo={algo}"))
-    summary = train(cfg)
-    _check_run(summary, cfg)
+def test_every_algo_trains_with_the_sync_collector(algo, tiny_run):
+    _check_run(tiny_run(algo), load_config([*TINY, f"algo={algo}"]))
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -76,32 +74,34 @@ def test_training_changes_the_weights_and_the_target_follows(tiny_overrides):
     assert all(torch.equal(online[k], target[k]) for k in online)
 
 
-def test_plot_writes_images_from_a_real_run(tiny_overrides, tmp_path):
-    summary = train(load_config(tiny_overrides()))
-    paths = plot_runs(summary["run_dir"], tmp_path / "plots")
+def test_plot_writes_images_from_a_real_run(tiny_trained_run, tmp_path):
+    paths = plot_runs(tiny_trained_run["run_dir"], tmp_path / "plots")
     for path in paths.values():
         assert path.stat().st_size > 5_000, f"{path} is (nearly) empty"
 
 
+@pytest.mark.xdist_group("ray")
 def test_da_rl_trains_with_the_ray_collector(tiny_overrides):
     cfg = load_config(tiny_overrides("collector=ray", "collector.num_workers=2"))
     summary = train(cfg)
     _check_run(summary, cfg)
 
 
-def test_same_seed_same_numbers(tmp_path):
-    def run(name: str, seed: int) -> list[dict]:
-        summary = train(load_config([*TINY, f"run_dir={tmp_path / name}", f"seed={seed}"]))
+def test_same_seed_same_numbers(tiny_trained_run, tmp_path):
+    """The shared run (seed 0) was trained earlier in this process: what ran in between does not
+    change the numbers either."""
+
+    def run(seed: int) -> list[dict]:
+        summary = train(load_config([*TINY, f"run_dir={tmp_path / str(seed)}", f"seed={seed}"]))
         return read_csv(f"{summary['run_dir']}/episodes.csv")
 
-    first = run("first", 5)
-    assert run("again", 5) == first, "same seed and config gave different episodes"
-    assert run("other", 6) != first, "the seed had no effect"
+    first = read_csv(f"{tiny_trained_run['run_dir']}/episodes.csv")
+    assert run(0) == first, "same seed and config gave different episodes"
+    assert run(6) != first, "the seed had no effect"
 
 
-def test_replay_holds_transitions_not_the_acting_q_values(tiny_overrides):
-    summary = train(load_config(tiny_overrides("algo=gt_rl")))
-    stored = set(load_checkpoint(summary["checkpoint"])["replay"]["_storage"]["_storage"])
+def test_replay_holds_transitions_not_the_acting_q_values(tiny_run):
+    stored = set(load_checkpoint(tiny_run("gt_rl")["checkpoint"])["replay"]["_storage"]["_storage"])
     assert {"agents.action", "agents.observation", "next.agents.reward", "next.done"} <= stored
     assert not stored & {"agents.joint_action_value", "agents.nash_strategy"}, sorted(stored)
 
