@@ -117,8 +117,7 @@ def finished_runs(tmp_path_factory) -> Path:
     "sweep, name", [("paper", "paper_reproduction"), ("paper_dynamic", "paper_dynamic")]
 )
 def test_paper_reproduction_collects_finished_runs(sweep, name, finished_runs, tmp_path):
-    runs = finished_runs
-    args = ("--quick", "--sweep", sweep, "--runs", str(runs), "--out-dir", str(tmp_path))
+    args = ("--quick", "--sweep", sweep, "--runs", str(finished_runs), "--out-dir", str(tmp_path))
     proc = _run("paper_reproduction.py", *args)
     payload = read_results(tmp_path / f"{name}.json")
     _check_header(payload, name, "paper_reproduction.py")

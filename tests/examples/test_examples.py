@@ -122,7 +122,7 @@ def test_example_runs_as_a_script_from_any_directory(tmp_path):
 
 
 def test_gt_rl_with_default_modules_learns_where_only_the_index_tells_agents_apart():
-    """Agent identity (issue 12): VMAS navigation with every goal in every observation.
+    """Agent identity: VMAS navigation with every goal in every observation.
 
     The script builds ``JointActionQNet``, ``EquilibriumPolicy`` and ``NashQLoss`` at their defaults
     (width 64 aside). At seed 0 and 4,800 frames (one evaluation, at the end) the greedy return
