@@ -127,14 +127,21 @@ def test_physics_threads_quick(tmp_path):
     assert importlib.import_module("physics_threads").render(payload) in proc.stdout
 
 
+@pytest.fixture(scope="module")
+def finished_runs(tmp_path_factory) -> Path:
+    """Two finished tiny DA-RL runs (seeds 0 and 1), named as the paper sweeps name theirs."""
+    runs = tmp_path_factory.mktemp("runs")
+    for seed in (0, 1):
+        train(load_config([*TINY, f"seed={seed}", f"run_dir={runs / f'da_rl_rs1_s{seed}'}"]))
+    return runs
+
+
+@pytest.mark.xdist_group("paper_runs")
 @pytest.mark.parametrize(
     "sweep, name", [("paper", "paper_reproduction"), ("paper_dynamic", "paper_dynamic")]
 )
-def test_paper_reproduction_collects_finished_runs(sweep, name, tmp_path):
-    runs = tmp_path / "runs"
-    for seed in (0, 1):
-        train(load_config([*TINY, f"seed={seed}", f"run_dir={runs / f'da_rl_rs1_s{seed}'}"]))
-    args = ("--quick", "--sweep", sweep, "--runs", str(runs), "--out-dir", str(tmp_path))
+def test_paper_reproduction_collects_finished_runs(sweep, name, finished_runs, tmp_path):
+    args = ("--quick", "--sweep", sweep, "--runs", str(finished_runs), "--out-dir", str(tmp_path))
     proc = _run("paper_reproduction.py", *args)
     payload = read_results(tmp_path / f"{name}.json")
     _check_header(payload, name, "paper_reproduction.py")

@@ -14,6 +14,7 @@ from marl_manip.collectors import RayActorStartError, make_collector
 from .collector_helpers import KEYS, NUM_ENVS, ParamPolicy, actions_of, check_batch_layout, make_env
 
 
+@pytest.mark.xdist_group("ray")
 def test_ray_collector_batches_weights_and_shutdown():
     assert not ray.is_initialized(), "another test left Ray running"
     env = make_env()
@@ -64,6 +65,7 @@ def _fails_after(seconds: float):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_ray_actors_no_node_has_room_for_are_refused_after_the_start_timeout():
     """Actors asking for a resource no live node has (as after the loss of the only node that had
     it) would wait forever, and so would the collector: make_collector gives up on them after

@@ -145,6 +145,7 @@ def ray_cluster(ray_cluster_nodes):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_training_runs_its_collectors_on_an_existing_ray_cluster(ray_cluster, tiny_overrides):
     cfg = load_config(
         tiny_overrides(
@@ -207,6 +208,7 @@ def test_bad_ray_settings_fail_naming_the_key(override, needle):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_a_stopped_worker_node_stops_the_run_cleanly_with_a_checkpoint(
     ray_cluster_nodes, tiny_overrides
 ):

@@ -21,6 +21,10 @@ FRAMES_PER_BATCH = 40  # TINY's collector.frames_per_batch
 RUN_TAGS = ["algo=da_rl", "reward=rs1", "env=planar2", "n_agents=2", "dynamics=kinematic"]
 
 
+# The module's offline wandb runs, one after another in one test process.
+pytestmark = pytest.mark.xdist_group("wandb")
+
+
 def _offline_runs(run_dir: Path) -> list[Path]:
     return sorted(Path(run_dir).glob("wandb/offline-run-*"))
 
