@@ -6,9 +6,12 @@ defaults, 600 episodes, a greedy evaluation of 100 fresh episodes every 50 (the 
 reaches 0.9; from that one on, the median evaluation is >= 0.9 and the last or the one before it is
 >= 0.9; the final return is above the untrained one. The learner does not *hold* in the strict
 sense (single evaluations after the first 0.9 can drop far below it), so the test asserts the
-median and the end, not every evaluation; the per-seed results are in
-``benchmarks/results/stability.json`` (BENCHMARKS.md, section "Reach and hold"). A learner that
-does not learn (``algo.lr=1e-12``) fails it.
+median and the end, not every evaluation. Measured at seeds 0-9 on a 2-core AMD EPYC (the
+``da_rl`` row of ``benchmarks/results/stability.json``, BENCHMARKS.md "Reach and hold"): untrained
+0.32 at seed 0 and 0.00 elsewhere; first 0.9 at episode 103-272 (median 212); median from then on
+0.99-1.00; the better of the last two 0.98-1.00, every seed passing with a margin; the lowest
+evaluation after the first 0.9 is 0.00-0.95 (5 of 10 stay >= 0.8). A learner that does not learn
+(``algo.lr=1e-12``) fails it.
 
 **The others (slow).** Two planar arms, mostly with tightened tolerances (3 cm L1, 0.05 rad); the
 untrained greedy policy succeeds in none of the 32 evaluation episodes (asserted); the *final*
