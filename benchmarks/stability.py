@@ -182,7 +182,7 @@ def render(payload: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     per_seed = [
-        "| cell | variant | seed | first reach | lowest after | last |",
+        "| cell | variant | seeds | first reach (episode) | lowest after reach | last |",
         "|---|---|---|---|---|---|",
     ]
     for cell_name, variants in payload["results"].items():
@@ -199,15 +199,17 @@ def render(payload: dict) -> str:
                 f"{last[0]:.2f} [{last[1]:.2f}, {last[2]:.2f}] | "
                 f"{low[0]:.2f} [{low[1]:.2f}, {low[2]:.2f}] | {s['median_wall_clock_s']:.0f} |"
             )
-            for seed, r in sorted(block["runs"].items(), key=lambda kv: int(kv[0])):
-                if "error" in r:
-                    per_seed.append(f"| {cell_name} | {variant} | {seed} | error | | |")
-                    continue
-                first = "never" if r["first_reach"] is None else f"{r['first_reach']:,}"
-                low_s = "-" if r["lowest_after"] is None else f"{r['lowest_after']:.2f}"
-                per_seed.append(
-                    f"| {cell_name} | {variant} | {seed} | {first} | {low_s} | {r['last']:.2f} |"
-                )
+            runs = sorted(block["runs"].items(), key=lambda kv: int(kv[0]))
+            done = [r for _, r in runs if "error" not in r]
+            first = ", ".join(
+                "never" if r["first_reach"] is None else str(r["first_reach"]) for r in done
+            )
+            lowest = ", ".join(
+                "-" if r["lowest_after"] is None else f"{r['lowest_after']:.2f}" for r in done
+            )
+            ends = ", ".join(f"{r['last']:.2f}" for r in done)
+            seeds = ", ".join(seed for seed, r in runs if "error" not in r)
+            per_seed.append(f"| {cell_name} | {variant} | {seeds} | {first} | {lowest} | {ends} |")
     return "\n".join(lines) + "\n\n" + "\n".join(per_seed)
 
 

@@ -72,3 +72,18 @@ def test_quick_run_writes_the_results_file_and_its_table(tmp_path, capsys):
     assert record["curve"][0][0] == 0 and record["curve"][-1][0] >= 8
     table = capsys.readouterr().out
     assert table == stability.render(payload) + "\n" and "| planar2 | da_rl | 8 | 1 |" in table
+
+
+def test_the_per_seed_table_lists_each_seeds_first_lowest_and_last():
+    runs = {
+        "0": {"first_reach": 100, "lowest_after": 0.9, "last": 1.0, "holds": True},
+        "1": {"first_reach": None, "lowest_after": None, "last": 0.4, "holds": False},
+        "2": {"error": 1, "message": ["boom"]},
+    }
+    cell = stability.Cell(("env=planar2",), 300)
+    for r in runs.values():
+        r.setdefault("wall_clock_s", 1)
+    block = {"runs": runs, "summary": stability.summarize(cell, list(runs.values()))}
+    cells = {"planar2": {"episodes": 300, "reach": 0.9, "hold": 0.8}}
+    table = stability.render({"results": {"planar2": {"da_rl": block}}, "cells": cells})
+    assert "| planar2 | da_rl | 0, 1 | 100, never | 0.90, - | 1.00, 0.40 |" in table
