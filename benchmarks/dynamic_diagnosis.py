@@ -146,39 +146,54 @@ def episodes(num_envs: int, dynamics: str, policy: str, **kw) -> dict:
 def render(payload: dict) -> str:
     """The markdown tables of a ``dynamic_diagnosis`` results file (what BENCHMARKS.md shows)."""
     res = payload["results"]
-    head = " | ".join(f"step {i + 1}" for i in range(TRACK_STEPS))
+    joints = [row["joint"] for row in res["tracking"]["joints"]]
     lines = [
-        f"| dt s | joint (arm 0 drives it, arm 1 holds) | {head} | lag q_ref - q after, in moves |",
-        "|---" * (TRACK_STEPS + 3) + "|",
+        "| dt s | arm 0 drives one joint, arm 1 holds: per joint | "
+        + " | ".join(f"joint {j}" for j in joints)
+        + " |",
+        "|---|---" + "|---" * len(joints) + "|",
     ]
     for dt, key in (("0.04", "tracking"), (str(SLOW["dt"]), "tracking_slow")):
-        for row in res[key]["joints"]:
-            cells = " | ".join(f"{r:.2f}" for r in row["per_step"])
-            lines.append(f"| {dt} | {row['joint']} | {cells} | {row['lag_moves']:.1f} |")
+        rows = res[key]["joints"]
+        for label, value in (
+            ("joint move in step 1, in moves", lambda r: f"{r['per_step'][0]:.2f}"),
+            (f"joint move in step {TRACK_STEPS}, in moves", lambda r: f"{r['per_step'][-1]:.2f}"),
+            (f"lag q_ref - q after step {TRACK_STEPS}, moves", lambda r: f"{r['lag_moves']:.1f}"),
+        ):
+            lines.append(f"| {dt} | {label} | " + " | ".join(map(value, rows)) + " |")
     reset, mk = res["tracking"]["reset_lag_rad"], res["markov"]
     lines += [
         "",
         f"After a reset's settle: |q_ref - q| mean {reset['mean']:.3f} rad, max "
         f"{reset['max']:.3f} rad (one move: {res['move_rad']:.2f} rad).",
         "",
-        "| next joint move q' - q explained (held-out R^2, linear, random actions) | R^2 |",
-        "|---|---|",
-        f"| from the paper's state (q, p) and the action | {mk['r2_paper_state']:.3f} |",
-        f"| from (q, p), the servo state (q_ref - q, qvel dt) and the action "
-        f"| {mk['r2_servo_state']:.3f} |",
+        "| next joint move q' - q, held-out R^2 of a linear model under random actions "
+        "| from (q, p) and the action | with the servo state (q_ref - q, qvel dt) too |",
+        "|---|---|---|",
+        f"| R^2 | {mk['r2_paper_state']:.3f} | {mk['r2_servo_state']:.3f} |",
         "",
-        "| episodes | policy | success | horizon | physics failure | mean steps of successes |",
-        "|---|---|---|---|---|---|",
     ]
-    for key, ep in res["episodes"].items():
-        mode, policy = key.split("/")
-        mean = ep["mean_steps_of_successes"]
-        slow = f" (dt {SLOW['dt']})"
-        lines.append(
-            f"| {mode.replace('_slow', slow)} | {policy} "
-            f"| {ep['success']}/{ep['episodes']} | {ep['horizon']} "
-            f"| {ep['physics_failure']} | {'–' if mean is None else f'{mean:.1f}'} |"
-        )
+    modes = list(dict.fromkeys(key.split("/")[0] for key in res["episodes"]))
+    slow = f" (dt {SLOW['dt']})"
+    lines += [
+        "| policy: successes / episodes, mean steps of successes (horizon, physics failures) | "
+        + " | ".join(mode.replace("_slow", slow) for mode in modes)
+        + " |",
+        "|---|" + "---|" * len(modes),
+    ]
+    for policy in dict.fromkeys(key.split("/")[1] for key in res["episodes"]):
+        cells = []
+        for mode in modes:
+            ep = res["episodes"].get(f"{mode}/{policy}")
+            if ep is None:
+                cells.append("–")
+                continue
+            mean = ep["mean_steps_of_successes"]
+            cells.append(
+                f"{ep['success']}/{ep['episodes']}, {'–' if mean is None else f'{mean:.1f}'} "
+                f"({ep['horizon']}, {ep['physics_failure']})"
+            )
+        lines.append(f"| {policy} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -137,7 +137,9 @@ def main() -> None:
     path = write_results(
         "dynamic_learning", {"runs": results}, out_dir=args.out_dir, settings=settings
     )
-    print(render(read_results(path)))
+    payload = read_results(path)
+    print(render(payload))
+    print(render_runs(payload))
     print(f"wrote {path}")
     failed = [r for r in results if "error" in r]
     if failed:
@@ -145,12 +147,15 @@ def main() -> None:
 
 
 def render(payload: dict) -> str:
-    """The markdown tables of a ``dynamic_learning`` results file (what BENCHMARKS.md shows): per
-    variant as ``benchmarks/ablation.py`` renders it, then every run."""
+    """The markdown table of a ``dynamic_learning`` results file (what BENCHMARKS.md shows): per
+    variant, as ``benchmarks/ablation.py`` renders it."""
+    return render_summary(payload)
+
+
+def render_runs(payload: dict) -> str:
+    """One row per run: its first evaluation at the threshold, final success and wall clock."""
     st = payload["settings"]
     lines = [
-        render_summary(payload),
-        "",
         f"| variant | seed | first episode at {st['threshold']} | final success "
         f"({st['episodes']} episodes) | wall clock s |",
         "|---|---|---|---|---|",

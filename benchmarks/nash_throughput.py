@@ -233,6 +233,7 @@ def main() -> None:
         kernels = "numba missing (torch backend)"
     start = time.perf_counter()
     rows, nashpy_rows = [], []
+    print(HEADER, flush=True)  # every cell as it is measured; the file's table follows
     for kind in KINDS:
         for a in args.actions:
             m1, m2 = make_games(kind, max(args.batches), a, args.seed + a)
@@ -304,16 +305,38 @@ def render_row(r: dict) -> str:
 
 
 def render(payload: dict) -> str:
-    """The markdown tables of a ``nash_throughput`` results file (what BENCHMARKS.md shows)."""
+    """The markdown tables of a ``nash_throughput`` results file (what BENCHMARKS.md shows): per
+    game set and size, our rate at each batch and its ratio to QuantEcon's prebuilt loop; every
+    other measured column stays in the file (``render_row``)."""
     st, res = payload["settings"], payload["results"]
     lines = [
         f"nash_throughput: {payload['machine']['cpu']}, torch {payload['machine']['torch']} "
         f"({st['torch_threads']} threads), numba kernels {st['numba_bimatrix']}, "
         f"tol {st['nash_tol']}, dist tol {st['dist_tol']}",
         "",
-        HEADER,
-        *map(render_row, res["rows"]),
     ]
+    batches = sorted({r["batch"] for r in res["rows"]})
+    cells: dict[tuple, list[dict]] = {}
+    for r in res["rows"]:
+        cells.setdefault((r["kind"], r["actions"]), []).append(r)
+    lines += [
+        "| games | A | QE prebuilt g/s | "
+        + " | ".join(f"ours g/s at {b} (× QE)" for b in batches)
+        + " | verified, ours / QE |",
+        "|---|---|---|" + "---|" * len(batches) + "---|",
+    ]
+    for (kind, a), rs in cells.items():
+        by_batch = {r["batch"]: r for r in rs}
+        rates = " | ".join(
+            f"{by_batch[b]['ours_best']:,.0f} ({by_batch[b]['ratio_prebuilt']:.1f}×)"
+            if b in by_batch
+            else "–"
+            for b in batches
+        )
+        ours, qe = min(r["verified"] for r in rs), min(r["qe_verified"] for r in rs)
+        lines.append(
+            f"| {kind} | {a} | {rs[0]['qe_prebuilt']:,.0f} | {rates} | {ours:.2%} / {qe:.2%} |"
+        )
     nashpy = [r for r in res["nashpy"] if r["games"] > 0]
     if nashpy:
         lines += [

@@ -42,7 +42,7 @@ initialisation; the rows say ``replay_run`` and ``from_checkpoint``.
 ``--quick`` (for tests): N in {2, 3}, batch 16, 3 updates, no runs, unless overridden.
 Writes ``docs/scaling.png`` unless ``--no-plot``; ``--table FILE`` prints the BENCHMARKS.md table of
 a results file (a line per cell and seed), ``--summary FILE`` its summary (a line per cell, medians
-over the seeds).
+over the seeds), ``--grid FILE`` the summary's main columns as one line per algo and a column per N.
 """
 
 from __future__ import annotations
@@ -273,11 +273,15 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument(
         "--summary", metavar="RESULTS", help="print the per-cell summary of a results file"
     )
+    parser.add_argument(
+        "--grid", metavar="RESULTS", help="print the per-algo, per-N grid of a results file"
+    )
     args = parser.parse_args(argv)
-    if args.table or args.summary:
-        render = markdown_table if args.table else summary_table
-        print(render(read_results(args.table or args.summary)["results"]))
-        return Path(args.table or args.summary)
+    shown = args.table or args.summary or args.grid
+    if shown:
+        render = markdown_table if args.table else summary_table if args.summary else grid_table
+        print(render(read_results(shown)["results"]))
+        return Path(shown)
     arms = args.arms or ([2, 3] if args.quick else [2, 3, 4, 6])
     algos = args.algos or list(ALGOS)
     batch = args.batch or (16 if args.quick else 256)
@@ -410,6 +414,35 @@ def summary_table(rows: list[dict]) -> str:
         else:
             runs = "0 | – | – | – | –"
         lines.append(f"| {algo} | {n} | {cost} | {runs} |")
+    return "\n".join(lines)
+
+
+def grid_table(rows: list[dict]) -> str:
+    """One line per algo, a column per N: the cell's median episodes to 90%, how many of its runs'
+    last evaluations are >= 0.9, and its learner update against DA-RL's (``refused`` where the
+    trainer refuses the cell)."""
+    arms = sorted({r["n_agents"] for r in rows})
+    lines = [
+        "| algo | " + " | ".join(f"{n} arms" for n in arms) + " |",
+        "|---|" + "---|" * len(arms),
+    ]
+    for algo in dict.fromkeys(r["algo"] for r in rows):
+        cells = []
+        for n in arms:
+            cell = [r for r in rows if (r["algo"], r["n_agents"]) == (algo, n)]
+            ran = [r for r in cell if r.get("trained")]
+            if not cell or "refused" in cell[0]:
+                cells.append("refused" if cell else "–")
+                continue
+            ratio = cell[0].get("learner_ratio_vs_da_rl")
+            cost = "–" if ratio is None else f"{ratio:.1f}×"
+            if ran:
+                held = sum(r["final_success"] >= 0.9 for r in ran)
+                runs = f"{_median_episodes([r['episodes_to_90'] for r in ran])} · {held}/{len(ran)}"
+            else:
+                runs = "not run"
+            cells.append(f"{runs} · {cost}")
+        lines.append(f"| {algo} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

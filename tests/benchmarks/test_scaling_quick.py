@@ -115,6 +115,18 @@ def test_summary_has_one_line_per_cell_over_its_seeds(quick_results):
     assert any(line.startswith("| gt_rl:full | 4 | refused |") for line in lines)
 
 
+def test_grid_has_one_line_per_algo_and_a_column_per_n(quick_results):
+    rows = quick_results["results"]
+    lines = _load_script().grid_table(rows).splitlines()
+    arms = sorted({r["n_agents"] for r in rows})
+    assert lines[0] == "| algo | " + " | ".join(f"{n} arms" for n in arms) + " |"
+    assert len(lines[2:]) == len({r["algo"] for r in rows})
+    (da_rl,) = [line for line in lines if line.startswith("| da_rl |")]
+    assert da_rl.startswith("| da_rl | never · 0/1 · 1.0× |"), da_rl
+    (full,) = [line for line in lines if line.startswith("| gt_rl:full |")]
+    assert "| refused |" in full
+
+
 def test_summary_median_counts_runs_that_never_reached_as_latest():
     median = _load_script()._median_episodes
     assert median([600, None, 800]) == "800"
