@@ -538,30 +538,20 @@ def _phase(run: dict, hold: float, reach: float) -> list[tuple[str, dict]]:
     return out
 
 
-def render(payload: dict) -> str:
-    """The tables: per run and evaluation; held against collapsed evaluations; the swap test and
-    the failing episodes at each collapse."""
-    cell = payload["cell"]
-    per_eval = [
+def render_evals(payload: dict) -> str:
+    """One row per run and evaluation: success, churn, action gap, Q against the return, TD errors
+    and the replay's shares."""
+    lines = [
         "| run | episode | updates | success (trainer) | eps | churn / update: joint, near goal "
         "| churn / update per robot | action gap near goal (median) | Q(s0) per robot | "
         "G0 per robot | Q - G on success steps | TD RMS near goal | TD RMS recent | "
         "replay success share (window) | near-goal share (window) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    phase_rows: dict[str, list[dict]] = {"held": [], "collapse": []}
-    swaps = [
-        "| run | collapse at | success | last good at | robot put back (1 / 2) | all put back | "
-        "churn / update per robot, interval before | "
-        "failing episodes: stall near / move near / drift away / never near | "
-        "robot within tol at end | action reversal rate | no-op share | "
-        "end-effector motion mm/step |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
     for name, run in payload["results"].items():
         for row in run["evals"]:
             c, q, rp = row["churn_per_update"], row["q"], row["replay"]
-            per_eval.append(
+            lines.append(
                 f"| {name} | {row['episode']} | {row['updates']} | {row['success']:.2f} "
                 f"({_fmt(row['trainer_success'])}) | {row['epsilon']:.2f} | "
                 f"{_fmt(c['churn'], 3)}, {_fmt(c['churn_near_goal'], 3)} | "
@@ -572,6 +562,23 @@ def render(payload: dict) -> str:
                 f"{rp['success_share']:.3f} ({rp['window_success_share']:.3f}) | "
                 f"{rp['near_goal_share']:.3f} ({rp['window_near_goal_share']:.3f}) |"
             )
+    return "\n".join(lines)
+
+
+def render(payload: dict) -> str:
+    """The BENCHMARKS.md tables: held against collapsed evaluations, then the swap test and the
+    failing episodes at each collapse (``render_evals`` has every evaluation)."""
+    cell = payload["cell"]
+    phase_rows: dict[str, list[dict]] = {"held": [], "collapse": []}
+    swaps = [
+        "| run | collapse at | success | last good at | robot put back (1 / 2) | all put back | "
+        "churn / update per robot, interval before | "
+        "failing episodes: stall near / move near / drift away / never near | "
+        "robot within tol at end | action reversal rate | no-op share | "
+        "end-effector motion mm/step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, run in payload["results"].items():
         for label, row in _phase(run, cell["hold"], cell["reach"]):
             phase_rows[label].append(row)
             if label == "collapse" and "swap" in row:
@@ -617,7 +624,7 @@ def render(payload: dict) -> str:
             f"{mean(lambda r: r['replay']['success_share']):.3f} | "
             f"{_fmt(mean(lambda r: np.subtract(r['q']['q0'], r['q']['return0'])), 3)} |"
         )
-    return "\n\n".join("\n".join(t) for t in (per_eval, compare, swaps))
+    return "\n\n".join("\n".join(t) for t in (compare, swaps))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -629,12 +636,15 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--seeds", type=int, nargs="+", help="with --algo (default: 2 8 1)")
     parser.add_argument("--quick", action="store_true", help="smoke run: the first run, tiny")
-    parser.add_argument("--summary", action="store_true", help="print the results file's tables")
+    parser.add_argument(
+        "--summary", action="store_true", help="print the results file's tables (and every eval)"
+    )
     parser.add_argument("--runs", default="runs/collapse_diagnosis", help="run directories")
     parser.add_argument("--out-dir", default=None, help="results folder (benchmarks/results)")
     args = parser.parse_args(argv)
     if args.summary:
-        print(render(read_results(Path(args.out_dir or RESULTS_DIR) / "collapse_diagnosis.json")))
+        payload = read_results(Path(args.out_dir or RESULTS_DIR) / "collapse_diagnosis.json")
+        print(render(payload) + "\n\n" + render_evals(payload))
         return
     cell = CELLS[args.cell]
     jobs = list(DEFAULT_RUNS)

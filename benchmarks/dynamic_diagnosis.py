@@ -167,10 +167,9 @@ def render(payload: dict) -> str:
         f"After a reset's settle: |q_ref - q| mean {reset['mean']:.3f} rad, max "
         f"{reset['max']:.3f} rad (one move: {res['move_rad']:.2f} rad).",
         "",
-        "| next joint move q' - q, held-out R^2 of a linear model under random actions "
-        "| from (q, p) and the action | with the servo state (q_ref - q, qvel dt) too |",
-        "|---|---|---|",
-        f"| R^2 | {mk['r2_paper_state']:.3f} | {mk['r2_servo_state']:.3f} |",
+        "The next joint move q' - q, held-out R^2 of a linear model under random actions: "
+        f"{mk['r2_paper_state']:.3f} from (q, p) and the action, {mk['r2_servo_state']:.3f} "
+        "with the servo state (q_ref - q, qvel dt) too.",
         "",
     ]
     modes = list(dict.fromkeys(key.split("/")[0] for key in res["episodes"]))

@@ -341,13 +341,13 @@ def render(payload: dict) -> str:
     if nashpy:
         lines += [
             "",
-            "| games | A | nashpy games | hangs (> timeout) | invalid | nashpy g/s (returned) |",
-            "|---|---|---|---|---|---|",
-        ]
-        lines += [
-            f"| {r['kind']} | {r['actions']} | {r['games']} | {r['hangs']} "
-            f"({st['nashpy_timeout_s']:g} s) | {r['invalid']} | {r['rate']:,.0f} |"
-            for r in nashpy
+            "nashpy's lemke_howson on the first games of a set: "
+            + "; ".join(
+                f"{r['kind']} A={r['actions']}: {r['hangs']} of {r['games']} hang past "
+                f"{st['nashpy_timeout_s']:g} s, {r['invalid']} invalid, {r['rate']:,.0f} g/s"
+                for r in nashpy
+            )
+            + ".",
         ]
     return "\n".join(lines)
 

@@ -56,7 +56,8 @@ def test_quick_run_replays_the_trainer_and_writes_its_tables(tmp_path, capsys):
     swaps = [e["swap"] for e in evals[1:] if e["success"] < payload["cell"]["hold"]]
     assert swaps and all(len(s["restored_robot"]) == 2 for s in swaps)
     table = capsys.readouterr().out
-    assert table == collapse.render(payload) + "\n" and "| da_rl s2 | 4 |" in table
+    assert table == collapse.render(payload) + "\n" and "| collapse |" in table
+    assert "| da_rl s2 | 4 |" in collapse.render_evals(payload)  # every evaluation, by episode
     # the probe only reads the learner: the same run without it logs the same episodes
     probed = tmp_path / "runs" / "planar2" / "da_rl" / "s2"
     cell = collapse.quick_cell(collapse.CELLS["planar2"])

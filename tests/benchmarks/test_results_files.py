@@ -214,6 +214,7 @@ def test_run_all_forwards_flags_and_checks_the_file(tmp_path):
         ("paper_dynamic", "paper_reproduction"),
         ("fault_recovery", "fault_recovery"),
         ("stability", "stability"),
+        ("collapse_diagnosis", "collapse_diagnosis"),
     ],
 )
 def test_committed_results_are_the_tables_in_benchmarks_md(name, script):
