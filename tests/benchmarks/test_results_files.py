@@ -215,6 +215,7 @@ def test_run_all_forwards_flags_and_checks_the_file(tmp_path):
         ("fault_recovery", "fault_recovery"),
         ("stability", "stability"),
         ("collapse_diagnosis", "collapse_diagnosis"),
+        ("physics_threads", "physics_threads"),
     ],
 )
 def test_committed_results_are_the_tables_in_benchmarks_md(name, script):
