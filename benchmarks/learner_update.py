@@ -362,7 +362,9 @@ def main() -> None:
     path = write_results(
         args.name, results, out_dir=args.out_dir, settings=settings, load_avg=load_avg
     )
-    print(render(read_results(path)))
+    payload = read_results(path)
+    print(render(payload))
+    print(render_phases(payload))
     print(f"wrote {path}")
 
 
@@ -375,35 +377,26 @@ def _load(payload: dict) -> str:
 
 
 def render(payload: dict) -> str:
-    """The markdown table of a ``learner_update`` results file (what BENCHMARKS.md shows)."""
+    """The markdown table of a ``learner_update`` results file (what BENCHMARKS.md shows): per
+    cell the update's wall and CPU time on both paths, the solver's share and the arithmetic limit
+    (``render_phases`` has each phase's CPU time)."""
     res, st = payload["results"], payload["settings"]
     lines = [
         f"learner_update: {st['updates']} timed updates per path after {st['warmup']} warm-up, "
         f"torch threads {st['torch_threads']}; {payload['machine']['cpu']}" + _load(payload),
         "",
-        "| cell | arms | batch | previous ms | new ms | new / previous | solver ms | GFLOP "
-        "| matmul GFLOP/s | limit ms | new / limit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| cell | arms | batch | ms previous -> new (ratio) | CPU ms previous -> new (ratio) "
+        "| solver ms | GFLOP | matmul GFLOP/s | limit ms | new / limit |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in res["rows"]:
         solver = "-" if r["solver_ms"] is None else f"{r['solver_ms']:.2f}"
         lines.append(
-            f"| {r['cell']} | {r['n_agents']} | {r['batch']} | {r['previous_ms']:.2f} | "
-            f"{r['new_ms']:.2f} | {r['ratio']:.2f} | {solver} | {r['gflop']:.3f} | "
+            f"| {r['cell']} | {r['n_agents']} | {r['batch']} | {r['previous_ms']:.2f} -> "
+            f"{r['new_ms']:.2f} ({r['ratio']:.2f}) | {r['previous_cpu_ms']:.2f} -> "
+            f"{r['new_cpu_ms']:.2f} ({r['cpu_ratio']:.2f}) | {solver} | {r['gflop']:.3f} | "
             f"{r['matmul_gflops']:.1f} | {r['limit_ms']:.2f} | {r['new_over_limit']:.2f} |"
         )
-    lines += [
-        "",
-        "| cell | CPU ms previous -> new (ratio) | "
-        + " | ".join(f"{p} CPU ms" for p in PHASES)
-        + " |",
-        "|---|---|" + "---|" * len(PHASES),
-    ]
-    for r in res["rows"]:
-        old, new = r["phases_cpu_ms"]["previous"], r["phases_cpu_ms"]["new"]
-        total = f"{r['previous_cpu_ms']:.2f} -> {r['new_cpu_ms']:.2f} ({r['cpu_ratio']:.2f})"
-        cells = " | ".join(f"{old[p]:.2f} -> {new[p]:.2f}" for p in PHASES)
-        lines.append(f"| {r['cell']} | {total} | {cells} |")
     wall = sum(r["ratio"] <= res["target_ratio"] for r in res["rows"])
     cpu = sum(r["cpu_ratio"] <= res["target_ratio"] for r in res["rows"])
     lines += [
@@ -411,6 +404,19 @@ def render(payload: dict) -> str:
         f"new / previous <= {res['target_ratio']}: {wall} of {len(res['rows'])} cells in wall "
         f"time, {cpu} in CPU time",
     ]
+    return "\n".join(lines)
+
+
+def render_phases(payload: dict) -> str:
+    """Each phase's thread CPU time per cell, previous -> new."""
+    lines = [
+        "| cell | " + " | ".join(f"{p} CPU ms" for p in PHASES) + " |",
+        "|---|" + "---|" * len(PHASES),
+    ]
+    for r in payload["results"]["rows"]:
+        old, new = r["phases_cpu_ms"]["previous"], r["phases_cpu_ms"]["new"]
+        cells = " | ".join(f"{old[p]:.2f} -> {new[p]:.2f}" for p in PHASES)
+        lines.append(f"| {r['cell']} | {cells} |")
     return "\n".join(lines)
 
 
