@@ -19,7 +19,7 @@ $(PY):
 $(STAMP): $(PY) pyproject.toml constraints.txt
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install --no-compile -c constraints.txt -e '.[dev,distributed]'
-	-$(PY) -m compileall -qq -j 0 $(VENV)/lib
+	$(PY) -m compileall -qq -j 0 $(VENV)/lib || true
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from marl_manip.nash import DIST_TOL, NASH_TOL, solve_bimatrix, solve_normal_form
-from marl_manip.nash import solve as solve_module
+from marl_manip.nash import DIST_TOL, NASH_TOL, bimatrix, solve_bimatrix, solve_normal_form
 from marl_manip.nash.verify import bimatrix_gap, distribution_error, is_distribution, profile_gap
 
 from .games import prisoners_dilemma
@@ -102,8 +101,8 @@ def test_solver_never_flags_a_non_distribution_converged(monkeypatch, backend):
     gen = torch.Generator().manual_seed(0)
     m1 = torch.rand(32, 3, 3, generator=gen, dtype=torch.float64)
     m2 = torch.rand(32, 3, 3, generator=gen, dtype=torch.float64)
-    monkeypatch.setattr(solve_module, "lemke_howson_flat", _faulty_lemke_howson)
-    monkeypatch.setattr(solve_module, "solve_lemke_howson_numba", _faulty_fused)
+    monkeypatch.setattr(bimatrix, "lemke_howson_flat", _faulty_lemke_howson)
+    monkeypatch.setattr(bimatrix, "solve_lemke_howson_numba", _faulty_fused)
     sol = solve_bimatrix(m1, m2, method="lemke_howson", retry=False, backend=backend)
     assert not sol.converged.any(), f"{backend}: zero strategies flagged converged"
     # With the retry, support enumeration finds real equilibria and those verify.
