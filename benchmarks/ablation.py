@@ -34,11 +34,11 @@ SHARED = "algo.share_params=true"
 HARD = ["algo.target_update=hard"]
 VARIANTS = {
     "hard target updates, the baseline (DA-RL)": HARD,
-    "eps annealed over 100k frames (was 40k)": [*HARD, "algo.eps_anneal_frames=100000"],
+    "eps annealed over 100k frames instead of 40k": [*HARD, "algo.eps_anneal_frames=100000"],
     "1 update per batch (utd 8 -> 1)": [*HARD, "algo.utd=1"],
     "no double DQN": [*HARD, "algo.double_dqn=false"],
     "soft target updates (tau 0.01)": ["algo.target_update=soft"],
-    "l2 loss (was smooth_l1)": [*HARD, "algo.loss_function=l2"],
+    "l2 loss instead of smooth_l1": [*HARD, "algo.loss_function=l2"],
     "hard target updates (GT-RL)": ["algo=gt_rl", *HARD],
     "soft target updates (GT-RL)": ["algo=gt_rl", "algo.target_update=soft"],
 }
