@@ -208,6 +208,7 @@ def test_run_all_forwards_flags_and_checks_the_file(tmp_path):
         ("learner_step", "learner_step"),
         ("learner_step_independent", "learner_step"),
         ("learner_update", "learner_update"),
+        ("train_speed", "train_speed"),
         ("dynamic_diagnosis", "dynamic_diagnosis"),
         ("dynamic_learning", "dynamic_learning"),
         ("dynamic_transfer", "dynamic_transfer"),
