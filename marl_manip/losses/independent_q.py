@@ -169,7 +169,7 @@ class IndependentQLoss(GroupQLoss):
         if not 0 < hysteresis <= 1:
             raise ValueError(f"hysteresis={hysteresis!r}; expected a float in (0, 1]")
         self.negative_td_weight = float(hysteresis)
-        if isinstance(advantage_learning, bool) or not isinstance(advantage_learning, int | float):
+        if not is_real(advantage_learning):
             raise TypeError(
                 f"advantage_learning={advantage_learning!r}; expected a float in [0, 1)"
             )

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf, open_dict
 
-from marl_manip.checks import is_int
+from marl_manip.checks import is_int, is_real
 from marl_manip.collectors.factory import DEFAULT_RAY_START_TIMEOUT_S
 from marl_manip.envs import CarryConfig
 
@@ -211,9 +211,7 @@ class AlgoConfig:
             _positive(f"algo.{key}", getattr(self, key))
         _check(0 <= self.gamma < 1, "algo.gamma", self.gamma, "a discount in [0, 1)")
         _check(
-            isinstance(self.hysteresis, int | float)
-            and not isinstance(self.hysteresis, bool)
-            and 0 < self.hysteresis <= 1,
+            is_real(self.hysteresis) and 0 < self.hysteresis <= 1,
             "algo.hysteresis",
             self.hysteresis,
             "a number in (0, 1] (1: plain Q-learning)",
@@ -225,12 +223,16 @@ class AlgoConfig:
             "1 unless algo.name is 'da_rl' (hysteresis is for DA-RL's independent learners)",
         )
         _check(
-            isinstance(self.advantage_learning, int | float)
-            and not isinstance(self.advantage_learning, bool)
-            and 0 <= self.advantage_learning < 1,
+            is_real(self.advantage_learning) and 0 <= self.advantage_learning < 1,
             "algo.advantage_learning",
             self.advantage_learning,
             "a number in [0, 1) (0: the Q-learning target)",
+        )
+        _check(
+            self.advantage_learning == 0 or self.name == "da_rl",
+            "algo.advantage_learning",
+            self.advantage_learning,
+            "0 unless algo.name is 'da_rl' (IndependentQLoss's advantage_learning)",
         )
         _check(
             self.acting_network == "online"
@@ -240,14 +242,7 @@ class AlgoConfig:
             "'online', or 'target' with algo.name 'da_rl' or 'gt_rl'",
         )
         _check(
-            self.advantage_learning == 0 or self.name == "da_rl",
-            "algo.advantage_learning",
-            self.advantage_learning,
-            "0 unless algo.name is 'da_rl' (IndependentQLoss's advantage_learning)",
-        )
-        lr_end_ok = isinstance(self.lr_end, int | float) and not isinstance(self.lr_end, bool)
-        _check(
-            self.lr_end is None or (lr_end_ok and self.lr_end > 0),
+            self.lr_end is None or (is_real(self.lr_end) and self.lr_end > 0),
             "algo.lr_end",
             self.lr_end,
             "null (a constant learning rate) or a number > 0",
