@@ -85,9 +85,13 @@ VARIANTS = {
     # hysteretic Q-learning: negative TD errors weigh 0.5 (0.2)
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     "da_rl:hysteretic_0.2": ("algo=da_rl", "algo.hysteresis=0.2"),
-    # the policy acts on the target network (a Polyak average of the online one)
-    "da_rl:act_target": ("algo=da_rl", "algo.acting_network=target"),
-    "gt_rl:act_target": ("algo=gt_rl", "algo.acting_network=target"),
+    # the policy acts on the target network (a Polyak average of the online one), collecting and
+    # evaluated
+    "da_rl:act_target": ("algo=da_rl", "algo.acting_network=target", "algo.eval_network=target"),
+    "gt_rl:act_target": ("algo=gt_rl", "algo.acting_network=target", "algo.eval_network=target"),
+    # collecting on the online network, evaluated (and kept as best.pt) on the target network
+    "da_rl:eval_target": ("algo=da_rl", "algo.eval_network=target"),
+    "gt_rl:eval_target": ("algo=gt_rl", "algo.eval_network=target"),
     # advantage learning: the taken action's target lowered by alpha times its action gap
     "da_rl:al_0.9": ("algo=da_rl", "algo.advantage_learning=0.9"),
     # a slower target network; fewer gradient updates per collected batch

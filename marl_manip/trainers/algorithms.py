@@ -101,20 +101,24 @@ class Algorithm:
         exploration: its ``EGreedyModule`` (``.step(frames)`` anneals epsilon; ``.eps`` reads it).
         loss: the TorchRL loss module (holds the online and target parameters).
         target_updater: ``HardUpdate`` or ``SoftUpdate`` on ``loss``; ``.step()`` once per update.
-        acting_q: with ``algo.acting_network="target"``, the policy's own copy of the Q network,
-            which :meth:`sync_acting_network` sets to the target parameters; ``None`` when the
-            policy acts on the online network itself (it shares the loss's parameters).
+        greedy_policy: the policy evaluated, kept as ``best.pt``, rendered: ``policy``'s greedy
+            part (no exploration module) on the network of ``algo.eval_network``.
+        acting_q: with ``algo.acting_network`` or ``algo.eval_network`` ``"target"``, the
+            policies' own copy of the Q network, which :meth:`sync_acting_network` sets to the
+            target parameters; ``None`` when both act on the online network itself (they share
+            the loss's parameters).
     """
 
     policy: TensorDictSequential
     exploration: EGreedyModule
     loss: LossModule
     target_updater: HardUpdate | SoftUpdate
+    greedy_policy: TensorDictSequential
     acting_q: TensorDictModule | None = None
 
     def sync_acting_network(self) -> None:
-        """Copy the target network's parameters into the policy's Q network (a no-op when the
-        policy acts on the online one). The trainer calls it after each batch's updates."""
+        """Copy the target network's parameters into the policies' copy of the Q network (a no-op
+        when both act on the online one). The trainer calls it after each batch's updates."""
         if self.acting_q is not None:
             target = self.loss.target_value_network_params["module", "0"]
             TensorDict.from_module(self.acting_q).data.update_(target.data)
@@ -388,11 +392,14 @@ def build_algorithm(cfg: TrainConfig, env: CooperativeCarryEnv) -> Algorithm:
         updater = HardUpdate(loss, value_network_update_interval=a.target_update_interval)
     else:
         updater = SoftUpdate(loss, tau=a.tau)
-    acting_q = None
-    if a.acting_network == "target":  # the policy acts on its own copy, synced to the target
-        assert policy[0] is loss.value_network.module[0], "the policy's Q network is the loss's"
-        acting_q = copy.deepcopy(policy[0])
+    online_q, acting_q = policy[0], None
+    if "target" in (a.acting_network, a.eval_network):  # a copy, synced to the target
+        assert online_q is loss.value_network.module[0], "the policy's Q network is the loss's"
+        acting_q = copy.deepcopy(online_q)
+    if a.acting_network == "target":
         policy.module[0] = acting_q
-    alg = Algorithm(policy, explore, loss, updater, acting_q)
+    greedy_q = acting_q if a.eval_network == "target" else online_q
+    greedy = TensorDictSequential(greedy_q, *(m for m in policy.module[1:] if m is not explore))
+    alg = Algorithm(policy, explore, loss, updater, greedy, acting_q)
     alg.sync_acting_network()
     return alg

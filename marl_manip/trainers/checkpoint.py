@@ -502,3 +502,4 @@ def restore_learner(state: dict[str, Any], alg, optimizer, buffer, eval_env) -> 
         alg.target_updater.counter = state["target_updater"]["counter"]
     if "eval_env" in state:
         eval_env.set_episode_state(state["eval_env"])
+    alg.sync_acting_network()

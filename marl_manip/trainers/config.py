@@ -168,10 +168,12 @@ class AlgoConfig:
     # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
     # hysteresis); 1 is plain Q-learning.
     hysteresis: float = 1.0
-    # The network the policy acts on, in training and evaluation: "online" (the network being
+    # The network the exploring policy acts on while collecting: "online" (the network being
     # trained) or "target" (DA-RL, GT-RL: the target network, a Polyak average of the online one
     # over about 1/tau updates, copied into the policy after each batch's updates).
     acting_network: str = "online"
+    # The network the greedy policy acts on (evaluations, best.pt, eval, render): the same choices.
+    eval_network: str = "online"
     # DA-RL: advantage learning's alpha in [0, 1) (IndependentQLoss's advantage_learning); 0 is
     # the Q-learning target.
     advantage_learning: float = 0.0
@@ -234,13 +236,14 @@ class AlgoConfig:
             self.advantage_learning,
             "0 unless algo.name is 'da_rl' (IndependentQLoss's advantage_learning)",
         )
-        _check(
-            self.acting_network == "online"
-            or (self.acting_network == "target" and self.name in ("da_rl", "gt_rl")),
-            "algo.acting_network",
-            self.acting_network,
-            "'online', or 'target' with algo.name 'da_rl' or 'gt_rl'",
-        )
+        for key in ("acting_network", "eval_network"):
+            value = getattr(self, key)
+            _check(
+                value == "online" or (value == "target" and self.name in ("da_rl", "gt_rl")),
+                f"algo.{key}",
+                value,
+                "'online', or 'target' with algo.name 'da_rl' or 'gt_rl'",
+            )
         _check(
             self.lr_end is None or (is_real(self.lr_end) and self.lr_end > 0),
             "algo.lr_end",

@@ -78,6 +78,7 @@ def load_trained(
     # is the config's, and an exported policy carries only the networks.
     init_weights(alg.loss, state, cfg, origin=str(checkpoint))
     alg.policy.load_state_dict(state["policy"])
+    alg.sync_acting_network()
     env.close()
     return cfg, alg
 
@@ -118,7 +119,7 @@ def evaluate_checkpoint(
     cfg, alg = load_trained(checkpoint, overrides)
     env = CooperativeCarryEnv(num_envs=episodes, seed=seed, **cfg.carry_kwargs())
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        out = episode_outcomes(env, alg.policy)
+        out = episode_outcomes(env, alg.greedy_policy)
     env.close()
     result = {
         "checkpoint": str(checkpoint_path(checkpoint)),
@@ -145,6 +146,6 @@ def render_checkpoint(
     cfg, alg = load_trained(checkpoint, overrides)
     env = CooperativeCarryEnv(num_envs=1, seed=seed, **cfg.carry_kwargs())
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        path = record_rollout(env, out, alg.policy)
+        path = record_rollout(env, out, alg.greedy_policy)
     env.close()
     return path

@@ -550,7 +550,7 @@ def _evaluate(job: TrainingJob) -> dict:
     """Evaluate the greedy policy on the evaluation env, log it, and keep its policy as ``best.pt``
     when it is the best so far."""
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        out = episode_outcomes(job.eval_env, job.alg.policy)
+        out = episode_outcomes(job.eval_env, job.alg.greedy_policy)
     row = {
         "episode": job.counters["episodes"],
         "frames": job.counters["frames"],
@@ -600,7 +600,7 @@ def _record_video(job: TrainingJob) -> Path:
     cfg = job.cfg
     video_env = CooperativeCarryEnv(num_envs=1, seed=cfg.seed + 7, **cfg.carry_kwargs())
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        video = record_rollout(video_env, job.run_dir / "eval.mp4", job.alg.policy)
+        video = record_rollout(video_env, job.run_dir / "eval.mp4", job.alg.greedy_policy)
     video_env.close()
     job.logger.log_video(video, step=job.counters["frames"])
     return video

@@ -1,4 +1,5 @@
-"""algo.acting_network: the policy acts on the online network, or on its own copy of the target."""
+"""algo.acting_network and algo.eval_network: the collecting and the greedy policy act on the
+online network, or on their own copy of the target."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import EGreedyModule
 
 from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.trainers.algorithms import build_algorithm
@@ -68,3 +70,42 @@ def test_the_online_default_shares_the_loss_network():
 def test_bad_acting_network_is_refused_naming_the_key(overrides):
     with pytest.raises(ConfigError, match="algo.acting_network"):
         load_config(overrides)
+
+
+@pytest.mark.parametrize("algo", ["da_rl", "gt_rl"])
+def test_eval_network_target_evaluates_the_target_while_collection_acts_online(algo):
+    cfg = load_config(
+        [f"algo={algo}", "env=planar2", "algo.hidden=[16]", "algo.eval_network=target"]
+    )
+    env = CooperativeCarryEnv(num_envs=8, seed=0, **cfg.carry_kwargs())
+    alg = build_algorithm(cfg, env)
+    online = alg.loss.value_network.module[0]
+    assert alg.policy[0] is online and alg.greedy_policy[0] is alg.acting_q is not online
+    assert not any(isinstance(m, EGreedyModule) for m in alg.greedy_policy.module)
+    with torch.no_grad():
+        for p in alg.loss.target_value_network_params.values(True, True):
+            if p.is_floating_point():
+                p.mul_(-1.5)
+    alg.sync_acting_network()
+    td = env.reset()
+    key = alg.acting_q.out_keys[0]
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        greedy = alg.greedy_policy(td.clone())
+        collecting = alg.policy(td.clone())
+        of_target = alg.loss._q_network(target=True)(td.clone()).get(key)
+    assert torch.equal(greedy.get(key), of_target)
+    assert not torch.equal(collecting.get(key), of_target)
+    assert torch.equal(collecting.get(key), online(td.clone()).get(key))
+    env.close()
+
+
+def test_the_online_default_evaluates_the_collecting_networks():
+    alg, env = _built("da_rl", "online")
+    assert alg.greedy_policy[0] is alg.policy[0] and alg.greedy_policy[1] is alg.policy[1]
+    assert not any(isinstance(m, EGreedyModule) for m in alg.greedy_policy.module)
+    env.close()
+
+
+def test_bad_eval_network_is_refused_naming_the_key():
+    with pytest.raises(ConfigError, match="algo.eval_network"):
+        load_config(["algo=qmix", "algo.eval_network=target"])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -32,6 +33,8 @@ def records(path: Path) -> Iterator[wandb_internal_pb2.Record]:
             continue
         crc, length, kind = struct.unpack_from("<IHB", data, offset)
         if (crc, length, kind) == (0, 0, 0):  # zero padding at the end
+            break
+        if offset + _HEADER + length > len(data):  # a record still being written
             break
         chunk = data[offset + _HEADER : offset + _HEADER + length]
         assert crc == zlib.crc32(chunk, zlib.crc32(bytes([kind]))), f"bad CRC at {offset}"
@@ -57,11 +60,26 @@ class OfflineRun:
     history: list[dict] = field(default_factory=list)  # one dict per row, ``_step`` included
 
 
+def finished_records(path: Path, timeout_s: float = 60.0) -> list[wandb_internal_pb2.Record]:
+    """The records of ``path`` once its ``exit`` record (written when the run finishes) is in.
+
+    ``wandb.finish`` hands the last records to wandb's service, which may write them after it
+    returns on a loaded machine; this polls the file every 0.2 s for at most ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        read = list(records(path))
+        if any(r.WhichOneof("record_type") == "exit" for r in read):
+            return read
+        assert time.monotonic() < deadline, f"no exit record in {path} after {timeout_s} s"
+        time.sleep(0.2)
+
+
 def read_offline_run(run_dir: Path) -> OfflineRun:
-    """The run record and the history rows of ``run_dir/run-<id>.wandb``."""
+    """The run record and the history rows of ``run_dir/run-<id>.wandb``, once it finished."""
     (path,) = Path(run_dir).glob("run-*.wandb")
     run, history = None, []
-    for record in records(path):
+    for record in finished_records(path):
         kind = record.WhichOneof("record_type")
         if kind == "run":
             r = record.run
