@@ -82,6 +82,10 @@ VARIANTS = {
     "gt_rl:lr_decay": ("algo=gt_rl", "algo.lr_end=0.0001"),
     # a constant, lower learning rate
     "da_rl:lr_3e-4": ("algo=da_rl", "algo.lr=0.0003"),
+    "gt_rl:lr_3e-4": ("algo=gt_rl", "algo.lr=0.0003"),
+    # four times the batch per update
+    "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
+    "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),
     # hysteretic Q-learning: negative TD errors weigh 0.5 (0.2)
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     "da_rl:hysteretic_0.2": ("algo=da_rl", "algo.hysteresis=0.2"),
