@@ -98,6 +98,7 @@ VARIANTS = {
     "gt_rl:eval_target": ("algo=gt_rl", "algo.eval_network=target"),
     # advantage learning: the taken action's target lowered by alpha times its action gap
     "da_rl:al_0.9": ("algo=da_rl", "algo.advantage_learning=0.9"),
+    "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     # a slower target network; fewer gradient updates per collected batch
     "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
     "da_rl:utd_4": ("algo=da_rl", "algo.utd=4"),
