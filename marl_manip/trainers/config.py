@@ -480,6 +480,12 @@ class TrainConfig:
             }
         )
         _check(
+            self.device == "cpu",
+            "device",
+            self.device,
+            "'cpu' (the trainer runs its networks, replay and envs on the CPU)",
+        )
+        _check(
             self.collector.frames_per_batch % self.env.num_envs == 0,
             "collector.frames_per_batch",
             self.collector.frames_per_batch,
