@@ -83,6 +83,8 @@ VARIANTS = {
     # a constant, lower learning rate
     "da_rl:lr_3e-4": ("algo=da_rl", "algo.lr=0.0003"),
     "gt_rl:lr_3e-4": ("algo=gt_rl", "algo.lr=0.0003"),
+    # dueling per-robot Q networks (a state value plus mean-centred advantages)
+    "da_rl:dueling": ("algo=da_rl", "algo.dueling=true"),
     # four times the batch per update
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),

@@ -1,6 +1,7 @@
 """Networks and policies for DA-RL and GT-RL.
 
 - :class:`AgentMLP`: per-agent MLP as batched products; appends the agent index when shared.
+- :class:`DuelingHead`: Q values from a state value and mean-centred advantages (a dueling Q).
 - :class:`JointQNet`: joint-action Q values ``[*B, n_agents, A_1, ..., A_N]`` (GT-RL).
 - :class:`NashPolicy`: acts on the stage-game Nash equilibrium of the online joint Q.
 - :class:`PairwiseQNet`: factored Q, per-agent utilities ``[*B, N, A]`` plus pairwise tables
@@ -19,6 +20,7 @@ The full joint table and the pairwise factoring pair by name: :class:`JointQNet`
 
 from marl_manip.deprecation import renamed_attributes
 from marl_manip.modules.agent_mlp import AgentMLP, convert_legacy_state_dict
+from marl_manip.modules.dueling import DuelingHead
 from marl_manip.modules.joint_q import MAX_JOINT_ACTIONS, JointQNet, joint_action_count
 from marl_manip.modules.nash_policy import NashPolicy
 from marl_manip.modules.pairwise_nash_policy import PairwiseNashPolicy
@@ -27,6 +29,7 @@ from marl_manip.nash import stage_game
 
 __all__ = [
     "AgentMLP",
+    "DuelingHead",
     "NashPolicy",
     "JointQNet",
     "MAX_JOINT_ACTIONS",

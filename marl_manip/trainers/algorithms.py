@@ -51,6 +51,7 @@ from marl_manip.envs.carry_env import KEYS
 from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
 from marl_manip.modules import (
     AgentMLP,
+    DuelingHead,
     JointQNet,
     NashPolicy,
     PairwiseNashPolicy,
@@ -147,8 +148,12 @@ def _mlp_options(cfg: TrainConfig) -> dict:
 def _per_agent_q(cfg: TrainConfig, env: CooperativeCarryEnv) -> TensorDictModule:
     obs_dim = env.observation_spec[OBS].shape[-1]
     # A shared network gets the agent index itself (AgentMLP), whatever the env's observation holds.
-    mlp = AgentMLP(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
-    return TensorDictModule(mlp, in_keys=[OBS], out_keys=[ACTION_VALUE])
+    if cfg.algo.dueling:  # a state value and the advantages, combined into Q by the head
+        mlp = AgentMLP(obs_dim, 1 + env.num_actions, env.n_agents, **_mlp_options(cfg))
+        net = nn.Sequential(mlp, DuelingHead())
+    else:
+        net = AgentMLP(obs_dim, env.num_actions, env.n_agents, **_mlp_options(cfg))
+    return TensorDictModule(net, in_keys=[OBS], out_keys=[ACTION_VALUE])
 
 
 def _greedy_per_agent(env: CooperativeCarryEnv) -> QValueModule:

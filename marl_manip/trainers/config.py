@@ -162,6 +162,9 @@ class AlgoConfig:
     # One per robot learns where a shared one does not (6 Sawyers), is not worse on RS-1 at 2, and
     # helps RS-2, whose robots have unrelated rewards: see BENCHMARKS.md, section "Scaling".
     share_params: bool = False
+    # DA-RL, VDN, QMIX: each robot's Q network is dueling (a state value plus mean-centred
+    # advantages, modules.DuelingHead) instead of one output per action.
+    dueling: bool = False
     batch_size: int = 256
     utd: int = 8
     loss_function: str = "smooth_l1"
@@ -235,6 +238,12 @@ class AlgoConfig:
             "algo.advantage_learning",
             self.advantage_learning,
             "0 unless algo.name is 'da_rl' (IndependentQLoss's advantage_learning)",
+        )
+        _check(
+            not self.dueling or self.name in ("da_rl", "vdn", "qmix"),
+            "algo.dueling",
+            self.dueling,
+            "false unless algo.name is 'da_rl', 'vdn' or 'qmix' (their per-robot Q networks)",
         )
         for key in ("acting_network", "eval_network"):
             value = getattr(self, key)
