@@ -85,6 +85,9 @@ VARIANTS = {
     "gt_rl:lr_3e-4": ("algo=gt_rl", "algo.lr=0.0003"),
     # dueling per-robot Q networks (a state value plus mean-centred advantages)
     "da_rl:dueling": ("algo=da_rl", "algo.dueling=true"),
+    # epsilon annealed over 20,000 frames instead of 40,000
+    "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
+    "gt_rl:eps_20k": ("algo=gt_rl", "algo.eps_anneal_frames=20000"),
     # four times the batch per update
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),
