@@ -108,7 +108,7 @@ def measure_dynamic(
     num_envs: int, threads: list[int], device: str, min_time: float, rounds: int, **env_kw
 ) -> list:
     """Dynamic rows at ``num_envs``, one per physics thread count; ``env_kw``: the task's
-    settings (default: :class:`~marl_manip.envs.carry_task.CarryConfig`'s)."""
+    settings (default: :class:`~marl_manip.envs.CarryConfig`'s)."""
     envs = {
         t: _env_and_actions(num_envs, device, dynamics="dynamic", physics_threads=t, **env_kw)
         for t in threads

@@ -503,7 +503,7 @@ def _headless_gl() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    _headless_gl()  # first: --help and every verb import dm_control
+    _headless_gl()  # first: before any verb imports dm_control
     argv = list(sys.argv[1:] if argv is None else argv)
     show_traceback = "--traceback" in argv or os.environ.get(TRACEBACK_ENV, "") not in ("", "0")
     argv = [a for a in argv if a != "--traceback"]

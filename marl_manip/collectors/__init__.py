@@ -10,33 +10,45 @@
 - :func:`make_replay_buffer`: a seeded ``TensorDictReplayBuffer`` on a lazy tensor or memmap
   storage, uniform or (where TorchRL's C++ extension loads) prioritized sampling;
   :func:`replay_state` / :func:`load_replay_state`: its checkpoint state, written rows only.
+
+Importing the package loads only the Ray defaults (:mod:`~marl_manip.collectors.ray_defaults`);
+every other name imports its module, with torch and TorchRL, when it is first used.
 """
 
-from marl_manip.collectors.factory import (
-    COLLECTOR_KINDS,
+from marl_manip.collectors.ray_defaults import (
     DEFAULT_RAY_INIT_KWARGS,
     DEFAULT_RAY_REMOTE_CONFIG,
     DEFAULT_RAY_START_TIMEOUT_S,
-    RayActorStartError,
-    SeededEnvFactory,
-    make_collector,
-    worker_seeds,
 )
-from marl_manip.collectors.fault_tolerant import (
-    CollectorFailure,
-    CollectorRestartWarning,
-    FaultTolerantCollector,
-    lost_worker,
-)
-from marl_manip.collectors.replay import (
-    REPLAY_SAMPLERS,
-    REPLAY_STORAGES,
-    UniformReplayBuffer,
-    load_replay_state,
-    make_replay_buffer,
-    prioritized_replay_available,
-    prioritized_replay_unavailable_reason,
-    replay_state,
+from marl_manip.lazy_imports import lazy_attributes
+
+__getattr__, __dir__ = lazy_attributes(
+    __name__,
+    {
+        "factory": (
+            "COLLECTOR_KINDS",
+            "RayActorStartError",
+            "SeededEnvFactory",
+            "make_collector",
+            "worker_seeds",
+        ),
+        "fault_tolerant": (
+            "CollectorFailure",
+            "CollectorRestartWarning",
+            "FaultTolerantCollector",
+            "lost_worker",
+        ),
+        "replay": (
+            "REPLAY_SAMPLERS",
+            "REPLAY_STORAGES",
+            "UniformReplayBuffer",
+            "load_replay_state",
+            "make_replay_buffer",
+            "prioritized_replay_available",
+            "prioritized_replay_unavailable_reason",
+            "replay_state",
+        ),
+    },
 )
 
 __all__ = [

@@ -57,6 +57,11 @@ from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from marl_manip.checks import check_int
+from marl_manip.collectors.ray_defaults import (
+    DEFAULT_RAY_INIT_KWARGS,
+    DEFAULT_RAY_REMOTE_CONFIG,
+    DEFAULT_RAY_START_TIMEOUT_S,
+)
 
 __all__ = [
     "COLLECTOR_KINDS",
@@ -71,15 +76,6 @@ __all__ = [
 
 COLLECTOR_KINDS = ("sync", "multiprocess", "ray")
 
-#: ``ray.init`` keyword arguments used when ``ray_init_kwargs`` is ``None``: a local 2-CPU cluster
-#: with no dashboard, no worker logs forwarded, and (through ``RAY_USAGE_STATS_ENABLED=0``, set
-#: before Ray starts unless already set) no usage report sent anywhere.
-DEFAULT_RAY_INIT_KWARGS = {"num_cpus": 2, "include_dashboard": False, "log_to_driver": False}
-#: ``ray.remote`` options of each collector actor when ``ray_remote_config`` is ``None``.
-DEFAULT_RAY_REMOTE_CONFIG = {"num_cpus": 1}
-#: How long a Ray collector's actors have, by default, to start (be placed on a live node and
-#: constructed) before :func:`make_collector` gives up on them (``ray_start_timeout_s``).
-DEFAULT_RAY_START_TIMEOUT_S = 300.0
 # RayCollector loops ``while collected_frames < total_frames``: TorchRL's "-1 = endless" would
 # yield nothing there, so endless Ray collection asks for this many frames instead.
 _RAY_ENDLESS_FRAMES = sys.maxsize

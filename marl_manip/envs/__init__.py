@@ -1,25 +1,44 @@
-"""The cooperative-carry task: robots' MJCF, scene, rewards, composer task and the TorchRL env."""
+"""The cooperative-carry task: robots' MJCF, scene, rewards, composer task and the TorchRL env.
 
-from marl_manip.envs.action_sets import ACTION_SETS, increment_table
-from marl_manip.envs.carry_env import CarryKeys, CooperativeCarryEnv
-from marl_manip.envs.carry_task import TARGETS, CarryConfig, CooperativeCarry
-from marl_manip.envs.evaluation import episode_outcomes, success_ratio
-from marl_manip.envs.gym_env import GYM_ID, CentralizedCarryEnv, register
-from marl_manip.envs.oracle import JacobianOracle
-from marl_manip.envs.rendering import record_rollout, rollout_frames, write_video
-from marl_manip.envs.rewards import (
+Importing the package registers the gymnasium id (:data:`GYM_ID`) and loads only the task's
+config (:class:`CarryConfig` and its valid values); every other name imports its module, with
+torch, TorchRL, MuJoCo and dm_control, when it is first used.
+"""
+
+from marl_manip.envs.carry_config import (
+    ACTION_SETS,
+    DYNAMICS,
     REWARD_STRUCTURES,
-    carry_rewards,
-    l1_distance,
-    object_rotation_angle,
-    posture_angle,
-    rs1,
-    rs2,
-    system_reward,
+    TARGETS,
+    CarryConfig,
 )
-from marl_manip.envs.scene import DYNAMICS, build_carry_scene
+from marl_manip.envs.registration import GYM_ID, register
+from marl_manip.lazy_imports import lazy_attributes
 
 register()
+
+__getattr__, __dir__ = lazy_attributes(
+    __name__,
+    {
+        "action_sets": ("increment_table",),
+        "carry_env": ("CarryKeys", "CooperativeCarryEnv"),
+        "carry_task": ("CooperativeCarry",),
+        "evaluation": ("episode_outcomes", "success_ratio"),
+        "gym_env": ("CentralizedCarryEnv",),
+        "oracle": ("JacobianOracle",),
+        "rendering": ("record_rollout", "rollout_frames", "write_video"),
+        "rewards": (
+            "carry_rewards",
+            "l1_distance",
+            "object_rotation_angle",
+            "posture_angle",
+            "rs1",
+            "rs2",
+            "system_reward",
+        ),
+        "scene": ("build_carry_scene",),
+    },
+)
 
 __all__ = [
     "ACTION_SETS",

@@ -12,9 +12,9 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["ACTION_SETS", "increment_table"]
+from marl_manip.envs.carry_config import ACTION_SETS
 
-ACTION_SETS = ("single_joint", "factored")
+__all__ = ["ACTION_SETS", "increment_table"]
 
 
 def increment_table(

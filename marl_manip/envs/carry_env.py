@@ -89,7 +89,7 @@ class CooperativeCarryEnv(EnvBase):
 
     Args:
         num_envs: batch size ``B`` (independent physics instances of one compiled scene).
-        config: a :class:`~marl_manip.envs.carry_task.CarryConfig`; or pass its fields as keyword
+        config: a :class:`~marl_manip.envs.CarryConfig`; or pass its fields as keyword
             arguments (``robot="planar3", n_agents=3, dynamics="dynamic", reward="rs2", ...``);
             ``physics_threads=k`` sets the threads stepping dynamic mode's MuJoCo instances
             (default: the cores available; the numbers do not depend on it). Those cores are the

@@ -13,10 +13,9 @@ import numpy as np
 import torch
 
 from marl_manip.envs.carry_env import KEYS, CooperativeCarryEnv
+from marl_manip.envs.registration import GYM_ID
 
 __all__ = ["CentralizedCarryEnv", "GYM_ID"]
-
-GYM_ID = "marl_manip/CooperativeCarry-v0"
 
 
 class CentralizedCarryEnv(gym.Env):
@@ -83,9 +82,3 @@ class CentralizedCarryEnv(gym.Env):
 
     def close(self):
         self._env.close()
-
-
-def register() -> None:
-    """Register :data:`GYM_ID` with gymnasium (idempotent)."""
-    if GYM_ID not in gym.registry:
-        gym.register(id=GYM_ID, entry_point=CentralizedCarryEnv)

@@ -35,6 +35,8 @@ from collections.abc import Sequence
 
 import torch
 
+from marl_manip.envs.carry_config import REWARD_STRUCTURES
+
 __all__ = [
     "REWARD_STRUCTURES",
     "l1_distance",
@@ -50,8 +52,6 @@ __all__ = [
     "carry_rewards",
     "system_reward",
 ]
-
-REWARD_STRUCTURES = ("rs1", "rs2")
 
 
 def l1_distance(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

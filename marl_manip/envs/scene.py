@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 from dm_control import composer, mjcf
 
+from marl_manip.envs.carry_config import DYNAMICS
 from marl_manip.envs.robots import Arm, make_arm
 
 __all__ = [
@@ -28,8 +29,6 @@ __all__ = [
     "minimal_rotation",
     "DYNAMICS",
 ]
-
-DYNAMICS = ("kinematic", "dynamic")
 
 # Distance (m) from the workspace centre to each home end effector, per robot kind.
 _GRASP_RADIUS = {"sawyer": 0.2, "sawyer_menagerie": 0.2, "planar3": 0.15}

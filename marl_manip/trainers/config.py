@@ -27,8 +27,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf, open_dict
 
 from marl_manip.checks import is_int, is_real
-from marl_manip.collectors.factory import DEFAULT_RAY_START_TIMEOUT_S
-from marl_manip.envs import CarryConfig
+from marl_manip.collectors.ray_defaults import DEFAULT_RAY_START_TIMEOUT_S
+from marl_manip.envs.carry_config import CarryConfig
 
 __all__ = [
     "ALGOS",
@@ -496,9 +496,7 @@ class TrainConfig:
             self.logger.wandb_tags,
             "tags of 1 to 64 characters (wandb's limit)",
         )
-        from marl_manip.envs.carry_task import CarryConfig  # the task's own checks, now not later
-
-        try:
+        try:  # the task's own checks, now not later
             CarryConfig(**self.carry_kwargs())
         except ValueError as exc:
             raise ConfigError(f"config env/reward is invalid: {exc}") from exc

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from marl_manip.envs.carry_config import ARM_KINDS
 from marl_manip.envs.robots.base import (
     END_EFFECTOR_SITE_NAME,
     LINK_CONAFFINITY,
@@ -42,13 +43,9 @@ from marl_manip.envs.robots.menagerie import (
 from marl_manip.envs.robots.planar import PLANAR3_HOME_QPOS, build_planar3
 from marl_manip.envs.robots.sawyer import SAWYER_HOME_QPOS, build_sawyer
 
-_BUILDERS: dict[str, Callable[[str], Arm]] = {
-    "sawyer": build_sawyer,
-    "sawyer_menagerie": build_menagerie_sawyer,
-    "planar3": build_planar3,
-}
-ARM_KINDS: tuple[str, ...] = tuple(_BUILDERS)
-"""The valid ``kind`` values of :func:`make_arm`."""
+_BUILDERS: dict[str, Callable[[str], Arm]] = dict(
+    zip(ARM_KINDS, (build_sawyer, build_menagerie_sawyer, build_planar3), strict=True)
+)  # in ARM_KINDS' order
 
 
 def make_arm(kind: str, name: str) -> Arm:
