@@ -88,6 +88,11 @@ VARIANTS = {
     # epsilon annealed over 20,000 frames instead of 40,000
     "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
     "gt_rl:eps_20k": ("algo=gt_rl", "algo.eps_anneal_frames=20000"),
+    # Adam's epsilon at 1e-4 (1e-3) instead of 1e-8: steps that shrink with the TD errors
+    "da_rl:adam_eps_1e-4": ("algo=da_rl", "algo.adam_eps=0.0001"),
+    "gt_rl:adam_eps_1e-4": ("algo=gt_rl", "algo.adam_eps=0.0001"),
+    "da_rl:adam_eps_1e-3": ("algo=da_rl", "algo.adam_eps=0.001"),
+    "gt_rl:adam_eps_1e-3": ("algo=gt_rl", "algo.adam_eps=0.001"),
     # four times the batch per update
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),

@@ -258,7 +258,8 @@ def _gt_rl_pairwise(cfg, env):
 
 
 def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
-    """The learner's optimizer: Adam at ``algo.lr`` over the loss's parameters.
+    """The learner's optimizer: Adam at ``algo.lr`` with ``algo.adam_eps`` over the loss's
+    parameters.
 
     ``fused=True``: torch's one-kernel Adam, a tenth of the multi-tensor (``foreach``) step's time
     on the default job's networks (``benchmarks/learner_update.py``). Its updates are Adam's up
@@ -266,7 +267,7 @@ def make_optimizer(loss: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
     the default Adam's in the last bits), and the same on every run on one machine
     (``tests/trainers/test_optimizer.py``).
     """
-    return torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr, fused=True)
+    return torch.optim.Adam(loss.parameters(), lr=cfg.algo.lr, eps=cfg.algo.adam_eps, fused=True)
 
 
 def learning_rate(cfg: TrainConfig, frames: int) -> float:

@@ -153,6 +153,10 @@ class AlgoConfig:
     name: str = "da_rl"
     gamma: float = 0.95
     lr: float = 1e-3
+    # Adam's epsilon, added to the root of its second-moment estimate: far above the gradients'
+    # scale, the steps shrink with the gradients; far below it (torch's 1e-8), each step is about
+    # lr whatever the TD error left.
+    adam_eps: float = 1e-8
     # The learning rate anneals linearly from lr to lr_end (null: a constant lr) over
     # lr_anneal_frames collected frames (null: eps_anneal_frames, with epsilon).
     lr_end: float | None = None
@@ -212,7 +216,7 @@ class AlgoConfig:
 
     def __post_init__(self) -> None:
         _check(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
-        for key in ("lr", "tau", "max_grad_norm"):
+        for key in ("lr", "adam_eps", "tau", "max_grad_norm"):
             _positive(f"algo.{key}", getattr(self, key))
         _check(0 <= self.gamma < 1, "algo.gamma", self.gamma, "a discount in [0, 1)")
         _check(
