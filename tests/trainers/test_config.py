@@ -156,6 +156,7 @@ def test_unparsable_override_fails_naming_it():
         ("algo.advantage_learning=1.0", r"algo.advantage_learning.*\[0, 1\)"),
         ("algo.hysteresis=0", r"algo.hysteresis.*\(0, 1\]"),
         (["algo=gt_rl", "algo.advantage_learning=0.5"], "0 unless algo.name is 'da_rl'"),
+        ("algo.adam_eps=0", "algo.adam_eps"),
         ("device=cuda", r"^config value device='cuda' is invalid; expected 'cpu' \(the trainer"),
     ],
 )

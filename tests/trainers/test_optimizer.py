@@ -22,6 +22,7 @@ def _trained(cfg, env, batch, make) -> list[torch.Tensor]:
     alg = build_algorithm(cfg, env)
     optimizer = make(alg.loss, cfg)
     assert optimizer.defaults["lr"] == cfg.algo.lr
+    assert optimizer.defaults["eps"] == cfg.algo.adam_eps
     for _ in range(STEPS):
         optimizer.zero_grad()
         alg.loss(batch.clone())["loss"].backward()
@@ -29,14 +30,19 @@ def _trained(cfg, env, batch, make) -> list[torch.Tensor]:
     return [p.detach().clone() for p in alg.loss.parameters()]
 
 
-@pytest.mark.parametrize("algo", ["da_rl", "gt_rl"])
-def test_trainer_adam_is_the_default_adam_up_to_rounding_and_repeats_bit_for_bit(algo):
-    cfg = load_config([f"algo={algo}", "env=sawyer4_kinematic", "algo.hidden=[32,32]"])
+@pytest.mark.parametrize("algo,eps", [("da_rl", 1e-8), ("gt_rl", 1e-8), ("da_rl", 1e-3)])
+def test_trainer_adam_is_the_default_adam_up_to_rounding_and_repeats_bit_for_bit(algo, eps):
+    cfg = load_config(
+        [f"algo={algo}", "env=sawyer4_kinematic", "algo.hidden=[32,32]", f"algo.adam_eps={eps}"]
+    )
     env = CooperativeCarryEnv(num_envs=16, seed=0, **cfg.carry_kwargs())
     batch = env.rollout(1, build_algorithm(cfg, env).policy, break_when_any_done=False)[:, 0]
     env.close()
     default = _trained(
-        cfg, env, batch, lambda loss, c: torch.optim.Adam(loss.parameters(), lr=c.algo.lr)
+        cfg,
+        env,
+        batch,
+        lambda loss, c: torch.optim.Adam(loss.parameters(), lr=c.algo.lr, eps=c.algo.adam_eps),
     )
     ours = _trained(cfg, env, batch, make_optimizer)
     again = _trained(cfg, env, batch, make_optimizer)
