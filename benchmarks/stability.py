@@ -93,6 +93,9 @@ VARIANTS = {
     "gt_rl:adam_eps_1e-4": ("algo=gt_rl", "algo.adam_eps=0.0001"),
     "da_rl:adam_eps_1e-3": ("algo=da_rl", "algo.adam_eps=0.001"),
     "gt_rl:adam_eps_1e-3": ("algo=gt_rl", "algo.adam_eps=0.001"),
+    # the learner's rewards ten times the env's
+    "da_rl:reward_x10": ("algo=da_rl", "algo.reward_scale=10"),
+    "gt_rl:reward_x10": ("algo=gt_rl", "algo.reward_scale=10"),
     # four times the batch per update
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),
