@@ -96,6 +96,10 @@ VARIANTS = {
     # the learner's rewards ten times the env's
     "da_rl:reward_x10": ("algo=da_rl", "algo.reward_scale=10"),
     "gt_rl:reward_x10": ("algo=gt_rl", "algo.reward_scale=10"),
+    # epsilon annealed to 0.2 (0.1) instead of 0.05
+    "da_rl:eps_end_0.2": ("algo=da_rl", "algo.eps_end=0.2"),
+    "gt_rl:eps_end_0.2": ("algo=gt_rl", "algo.eps_end=0.2"),
+    "da_rl:eps_end_0.1": ("algo=da_rl", "algo.eps_end=0.1"),
     # four times the batch per update
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),
