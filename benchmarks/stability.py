@@ -103,6 +103,9 @@ VARIANTS = {
     # four times the batch per update
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),
+    # the same transitions per batch as 256 x 8 updates, in 2 updates of 1024
+    "da_rl:batch_1024_utd_2": ("algo=da_rl", "algo.batch_size=1024", "algo.utd=2"),
+    "gt_rl:batch_1024_utd_2": ("algo=gt_rl", "algo.batch_size=1024", "algo.utd=2"),
     # and the learning rate annealed with epsilon, 1e-3 -> 1e-4
     "da_rl:batch_1024_lr_decay": ("algo=da_rl", "algo.batch_size=1024", "algo.lr_end=0.0001"),
     "gt_rl:batch_1024_lr_decay": ("algo=gt_rl", "algo.batch_size=1024", "algo.lr_end=0.0001"),
