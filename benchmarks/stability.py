@@ -110,6 +110,7 @@ VARIANTS = {
     "da_rl:batch_1024_lr_decay": ("algo=da_rl", "algo.batch_size=1024", "algo.lr_end=0.0001"),
     "gt_rl:batch_1024_lr_decay": ("algo=gt_rl", "algo.batch_size=1024", "algo.lr_end=0.0001"),
     "da_rl:batch_2048_lr_decay": ("algo=da_rl", "algo.batch_size=2048", "algo.lr_end=0.0001"),
+    "gt_rl:batch_2048_lr_decay": ("algo=gt_rl", "algo.batch_size=2048", "algo.lr_end=0.0001"),
     # hysteretic Q-learning: negative TD errors weigh 0.5 (0.2)
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     "da_rl:hysteretic_0.2": ("algo=da_rl", "algo.hysteresis=0.2"),
