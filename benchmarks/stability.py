@@ -93,9 +93,6 @@ VARIANTS = {
     "gt_rl:adam_eps_1e-4": ("algo=gt_rl", "algo.adam_eps=0.0001"),
     "da_rl:adam_eps_1e-3": ("algo=da_rl", "algo.adam_eps=0.001"),
     "gt_rl:adam_eps_1e-3": ("algo=gt_rl", "algo.adam_eps=0.001"),
-    # the learner's rewards ten times the env's
-    "da_rl:reward_x10": ("algo=da_rl", "algo.reward_scale=10"),
-    "gt_rl:reward_x10": ("algo=gt_rl", "algo.reward_scale=10"),
     # epsilon annealed to 0.2 (0.1) instead of 0.05
     "da_rl:eps_end_0.2": ("algo=da_rl", "algo.eps_end=0.2"),
     "gt_rl:eps_end_0.2": ("algo=gt_rl", "algo.eps_end=0.2"),

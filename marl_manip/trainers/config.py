@@ -152,9 +152,6 @@ class AlgoConfig:
 
     name: str = "da_rl"
     gamma: float = 0.95
-    # The learner's rewards are this times the env's (a positive scale leaves every policy's
-    # ranking as it is; the action gaps grow with it, the optimiser's per-step noise does not).
-    reward_scale: float = 1.0
     lr: float = 1e-3
     # Adam's epsilon, added to the root of its second-moment estimate: far above the gradients'
     # scale, the steps shrink with the gradients; far below it (torch's 1e-8), each step is about
@@ -219,7 +216,7 @@ class AlgoConfig:
 
     def __post_init__(self) -> None:
         _check(self.name in ALGOS, "algo.name", self.name, f"one of {ALGOS}")
-        for key in ("lr", "adam_eps", "tau", "max_grad_norm", "reward_scale"):
+        for key in ("lr", "adam_eps", "tau", "max_grad_norm"):
             _positive(f"algo.{key}", getattr(self, key))
         _check(0 <= self.gamma < 1, "algo.gamma", self.gamma, "a discount in [0, 1)")
         _check(

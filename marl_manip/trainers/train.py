@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase, unravel_key
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import BaseCollector
 from torchrl.data import TensorDictReplayBuffer
@@ -477,15 +477,6 @@ def _count_episodes(job: TrainingJob, batch: TensorDictBase) -> list[dict]:
     return rows
 
 
-def _scaled_reward(sample: TensorDictBase, loss, scale: float) -> TensorDictBase:
-    """``sample`` with the reward the loss reads (``("next", loss.tensor_keys.reward)``) times
-    ``scale`` (``algo.reward_scale``; the stored transitions keep the env's)."""
-    if scale == 1.0:
-        return sample
-    key = unravel_key(("next", loss.tensor_keys.reward))
-    return sample.set(key, sample.get(key) * scale)
-
-
 def _learn(job: TrainingJob, batch: TensorDictBase) -> tuple[list[TensorDictBase], float]:
     """Store ``batch``, then take ``utd`` gradient steps once the buffer can fill a minibatch;
     anneal epsilon and the learning rate, and hand the new weights to the collector. Returns the
@@ -495,7 +486,7 @@ def _learn(job: TrainingJob, batch: TensorDictBase) -> tuple[list[TensorDictBase
     outputs = []
     if len(buffer) >= max(cfg.algo.batch_size, cfg.collector.init_random_frames):
         for _ in range(cfg.algo.utd):
-            sample = _scaled_reward(buffer.sample(), alg.loss, cfg.algo.reward_scale)
+            sample = buffer.sample()
             loss_td = alg.loss(sample)
             if not torch.isfinite(loss_td["loss"]).all():  # before it reaches the weights
                 raise NonFiniteLossError(
