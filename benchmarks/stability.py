@@ -4,6 +4,7 @@
     python benchmarks/stability.py --summary          # the table, from the results file alone
     python benchmarks/stability.py --summary --figures docs   # and docs/stability_<cell>.png
     python benchmarks/stability.py --quick --out-dir /tmp/stability   # smoke run (tiny)
+    python benchmarks/stability.py --from-runs        # the file from finished runs, training none
 
 A cell is a task and a budget (the targets' table: 2 Sawyers RS-1 and RS-2 for 3,000 episodes, 6
 Sawyers for 5,000, ``sawyer2_dynamic`` for 1,500; two planar arms, the default suite's learning
@@ -74,56 +75,47 @@ CELLS = {
         eval_episodes=32,
     ),
 }
+# The learner the defaults replaced: minibatches of 256 at a constant learning rate of 1e-3.
+BATCH_256 = ("algo.batch_size=256", "algo.lr_end=null")
 VARIANTS = {
+    # the defaults: minibatches of 2048, the learning rate annealed 1e-3 -> 1e-4 with epsilon
     "da_rl": ("algo=da_rl",),
     "gt_rl": ("algo=gt_rl",),
-    # the learning rate annealed with epsilon, 1e-3 -> 1e-4
-    "da_rl:lr_decay": ("algo=da_rl", "algo.lr_end=0.0001"),
-    "gt_rl:lr_decay": ("algo=gt_rl", "algo.lr_end=0.0001"),
+    # the learner of 256 at a constant rate, and single changes to it
+    "da_rl:batch_256": ("algo=da_rl", *BATCH_256),
+    "gt_rl:batch_256": ("algo=gt_rl", *BATCH_256),
+    # four times the batch, at a constant rate and annealed
+    "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024", "algo.lr_end=null"),
+    "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024", "algo.lr_end=null"),
+    "da_rl:batch_1024_lr_decay": ("algo=da_rl", "algo.batch_size=1024"),
+    "gt_rl:batch_1024_lr_decay": ("algo=gt_rl", "algo.batch_size=1024"),
     # a constant, lower learning rate
-    "da_rl:lr_3e-4": ("algo=da_rl", "algo.lr=0.0003"),
-    "gt_rl:lr_3e-4": ("algo=gt_rl", "algo.lr=0.0003"),
-    # dueling per-robot Q networks (a state value plus mean-centred advantages)
-    "da_rl:dueling": ("algo=da_rl", "algo.dueling=true"),
+    "da_rl:lr_3e-4": ("algo=da_rl", *BATCH_256, "algo.lr=0.0003"),
+    # Adam's epsilon at 1e-4 instead of 1e-8: steps that shrink with the gradients
+    "da_rl:adam_eps_1e-4": ("algo=da_rl", *BATCH_256, "algo.adam_eps=0.0001"),
     # epsilon annealed over 20,000 frames instead of 40,000
-    "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
-    "gt_rl:eps_20k": ("algo=gt_rl", "algo.eps_anneal_frames=20000"),
-    # Adam's epsilon at 1e-4 (1e-3) instead of 1e-8: steps that shrink with the TD errors
-    "da_rl:adam_eps_1e-4": ("algo=da_rl", "algo.adam_eps=0.0001"),
-    "gt_rl:adam_eps_1e-4": ("algo=gt_rl", "algo.adam_eps=0.0001"),
-    "da_rl:adam_eps_1e-3": ("algo=da_rl", "algo.adam_eps=0.001"),
-    "gt_rl:adam_eps_1e-3": ("algo=gt_rl", "algo.adam_eps=0.001"),
-    # epsilon annealed to 0.2 (0.1) instead of 0.05
-    "da_rl:eps_end_0.2": ("algo=da_rl", "algo.eps_end=0.2"),
-    "gt_rl:eps_end_0.2": ("algo=gt_rl", "algo.eps_end=0.2"),
-    "da_rl:eps_end_0.1": ("algo=da_rl", "algo.eps_end=0.1"),
-    # four times the batch per update
-    "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024"),
-    "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024"),
-    # the same transitions per batch as 256 x 8 updates, in 2 updates of 1024
-    "da_rl:batch_1024_utd_2": ("algo=da_rl", "algo.batch_size=1024", "algo.utd=2"),
-    "gt_rl:batch_1024_utd_2": ("algo=gt_rl", "algo.batch_size=1024", "algo.utd=2"),
-    # and the learning rate annealed with epsilon, 1e-3 -> 1e-4
-    "da_rl:batch_1024_lr_decay": ("algo=da_rl", "algo.batch_size=1024", "algo.lr_end=0.0001"),
-    "gt_rl:batch_1024_lr_decay": ("algo=gt_rl", "algo.batch_size=1024", "algo.lr_end=0.0001"),
-    "da_rl:batch_2048_lr_decay": ("algo=da_rl", "algo.batch_size=2048", "algo.lr_end=0.0001"),
-    "gt_rl:batch_2048_lr_decay": ("algo=gt_rl", "algo.batch_size=2048", "algo.lr_end=0.0001"),
-    # hysteretic Q-learning: negative TD errors weigh 0.5 (0.2)
-    "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
-    "da_rl:hysteretic_0.2": ("algo=da_rl", "algo.hysteresis=0.2"),
+    "da_rl:eps_20k": ("algo=da_rl", *BATCH_256, "algo.eps_anneal_frames=20000"),
+    # dueling per-robot Q networks (a state value plus mean-centred advantages)
+    "da_rl:dueling": ("algo=da_rl", *BATCH_256, "algo.dueling=true"),
+    # advantage learning: the taken action's target lowered by 0.9 times its action gap
+    "da_rl:al_0.9": ("algo=da_rl", *BATCH_256, "algo.advantage_learning=0.9"),
     # the policy acts on the target network (a Polyak average of the online one), collecting and
     # evaluated
-    "da_rl:act_target": ("algo=da_rl", "algo.acting_network=target", "algo.eval_network=target"),
-    "gt_rl:act_target": ("algo=gt_rl", "algo.acting_network=target", "algo.eval_network=target"),
+    "da_rl:act_target": (
+        "algo=da_rl",
+        *BATCH_256,
+        "algo.acting_network=target",
+        "algo.eval_network=target",
+    ),
+    "gt_rl:act_target": (
+        "algo=gt_rl",
+        *BATCH_256,
+        "algo.acting_network=target",
+        "algo.eval_network=target",
+    ),
     # collecting on the online network, evaluated (and kept as best.pt) on the target network
-    "da_rl:eval_target": ("algo=da_rl", "algo.eval_network=target"),
-    "gt_rl:eval_target": ("algo=gt_rl", "algo.eval_network=target"),
-    # advantage learning: the taken action's target lowered by alpha times its action gap
-    "da_rl:al_0.9": ("algo=da_rl", "algo.advantage_learning=0.9"),
-    "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
-    # a slower target network; fewer gradient updates per collected batch
-    "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
-    "da_rl:utd_4": ("algo=da_rl", "algo.utd=4"),
+    "da_rl:eval_target": ("algo=da_rl", *BATCH_256, "algo.eval_network=target"),
+    "gt_rl:eval_target": ("algo=gt_rl", *BATCH_256, "algo.eval_network=target"),
 }
 QUICK = ("env.num_envs=4", "env.horizon=20", "collector.frames_per_batch=40")
 QUICK += ("collector.init_random_frames=40", "algo.batch_size=32", "algo.hidden=[16,16]")
@@ -272,6 +264,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--summary", action="store_true", help="print the results file's table")
     parser.add_argument("--figures", default=None, help="write stability_<cell>.png here (docs)")
     parser.add_argument("--quick", action="store_true", help="smoke run: planar2, 1 seed, tiny")
+    parser.add_argument(
+        "--from-runs", action="store_true", help="read finished runs only; train none"
+    )
     args = parser.parse_args(argv)
     path = Path(args.out_dir or RESULTS_DIR) / "stability.json"
     if args.summary:
@@ -287,16 +282,20 @@ def main(argv: list[str] | None = None) -> None:
     jobs = [
         (name, variant, seed) for name in cells for variant in args.variants for seed in args.seeds
     ]
-    with ThreadPoolExecutor(args.parallel) as pool:
-        records = pool.map(
-            lambda job: train_run(
-                train_command(cells[job[0]], job[1], job[2], run_dir(root, *job)),
-                run_dir(root, *job),
-                cells[job[0]],
-            ),
-            jobs,
-        )
-        records = list(records)
+    if args.from_runs:  # the file rebuilt from the run directories that finished
+        jobs = [job for job in jobs if (run_dir(root, *job) / "summary.json").is_file()]
+        records = [run_record(cells[job[0]], run_dir(root, *job)) for job in jobs]
+    else:
+        with ThreadPoolExecutor(args.parallel) as pool:
+            records = pool.map(
+                lambda job: train_run(
+                    train_command(cells[job[0]], job[1], job[2], run_dir(root, *job)),
+                    run_dir(root, *job),
+                    cells[job[0]],
+                ),
+                jobs,
+            )
+            records = list(records)
     previous = read_results(path) if path.is_file() else {"results": {}, "cells": {}}
     results, cell_info = previous["results"], previous["cells"]
     for (name, variant, seed), record in zip(jobs, records, strict=True):

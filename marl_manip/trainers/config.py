@@ -159,7 +159,7 @@ class AlgoConfig:
     adam_eps: float = 1e-8
     # The learning rate anneals linearly from lr to lr_end (null: a constant lr) over
     # lr_anneal_frames collected frames (null: eps_anneal_frames, with epsilon).
-    lr_end: float | None = None
+    lr_end: float | None = 1e-4
     lr_anneal_frames: int | None = None
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     # One network per robot (false) or one shared by all, the agent index in its input (true).
@@ -169,7 +169,10 @@ class AlgoConfig:
     # DA-RL, VDN, QMIX: each robot's Q network is dueling (a state value plus mean-centred
     # advantages, modules.DuelingHead) instead of one output per action.
     dueling: bool = False
-    batch_size: int = 256
+    # DA-RL and GT-RL: minibatches of 2048 with the learning rate annealed to 1e-4 hold what they
+    # reach on two Sawyers, where 256 at a constant 1e-3 falls back after reaching on most seeds
+    # (BENCHMARKS.md, section "Reach and hold"); the baselines keep 256 at a constant rate.
+    batch_size: int = 2048
     utd: int = 8
     loss_function: str = "smooth_l1"
     # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
@@ -327,10 +330,11 @@ ALGO_OPTIONS: dict[str, dict] = {
     # do at a smaller update cost (BENCHMARKS.md, sections "GT-RL pairwise" and "Scaling"); null
     # gives free 15 x 15 pair tables.
     "gt_rl": {"pairwise_rank": 1},
-    # The baselines: one network shared by the robots (VDN's and QMIX's per-agent Q).
-    "central_dqn": {"share_params": True},
-    "vdn": {"share_params": True},
-    "qmix": {"share_params": True},
+    # The baselines: one network shared by the robots (VDN's and QMIX's per-agent Q), minibatches
+    # of 256 at a constant learning rate.
+    "central_dqn": {"share_params": True, "batch_size": 256, "lr_end": None},
+    "vdn": {"share_params": True, "batch_size": 256, "lr_end": None},
+    "qmix": {"share_params": True, "batch_size": 256, "lr_end": None},
 }
 ALGOS = tuple(ALGO_OPTIONS)
 
