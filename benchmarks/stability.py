@@ -81,6 +81,9 @@ VARIANTS = {
     # the defaults: minibatches of 2048, the learning rate annealed 1e-3 -> 1e-4 with epsilon
     "da_rl": ("algo=da_rl",),
     "gt_rl": ("algo=gt_rl",),
+    # the defaults with the learning rate annealed over 40,000 frames (the planar cells anneal
+    # epsilon, and with it the rate, over 15,000)
+    "da_rl:lr_40k": ("algo=da_rl", "algo.lr_anneal_frames=40000"),
     # the learner of 256 at a constant rate, and single changes to it
     "da_rl:batch_256": ("algo=da_rl", *BATCH_256),
     "gt_rl:batch_256": ("algo=gt_rl", *BATCH_256),
@@ -197,8 +200,13 @@ def summarize(cell: Cell, runs: list[dict]) -> dict:
     }
 
 
+# The variants whose runs the per-seed table lists (the others: their summary row only).
+PER_SEED = ("da_rl", "gt_rl", "da_rl:batch_256", "gt_rl:batch_256")
+
+
 def render(payload: dict) -> str:
-    """The BENCHMARKS.md table (one row per cell and variant) and the per-seed table."""
+    """The BENCHMARKS.md table (one row per cell and variant) and the per-seed table of the
+    :data:`PER_SEED` variants."""
     lines = [
         "| cell | variant | budget | runs | median first reach | hold | end | IQM last [95% CI] "
         "| IQM lowest after reach [95% CI] | wall clock / run (s) |",
@@ -222,6 +230,8 @@ def render(payload: dict) -> str:
                 f"{last[0]:.2f} [{last[1]:.2f}, {last[2]:.2f}] | "
                 f"{low[0]:.2f} [{low[1]:.2f}, {low[2]:.2f}] | {s['median_wall_clock_s']:.0f} |"
             )
+            if variant not in PER_SEED:
+                continue
             runs = sorted(block["runs"].items(), key=lambda kv: int(kv[0]))
             done = [r for _, r in runs if "error" not in r]
             first = ", ".join(
