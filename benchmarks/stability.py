@@ -81,9 +81,10 @@ VARIANTS = {
     # the defaults: minibatches of 2048, the learning rate annealed 1e-3 -> 1e-4 with epsilon
     "da_rl": ("algo=da_rl",),
     "gt_rl": ("algo=gt_rl",),
-    # the defaults with the learning rate annealed over 40,000 frames (the planar cells anneal
-    # epsilon, and with it the rate, over 15,000)
-    "da_rl:lr_40k": ("algo=da_rl", "algo.lr_anneal_frames=40000"),
+    # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
+    # 15,000 frames instead of 40,000 on the planar ones)
+    "da_rl:lr_with_eps": ("algo=da_rl", "algo.lr_anneal_frames=null"),
+    "gt_rl:lr_with_eps": ("algo=gt_rl", "algo.lr_anneal_frames=null"),
     # the learner of 256 at a constant rate, and single changes to it
     "da_rl:batch_256": ("algo=da_rl", *BATCH_256),
     "gt_rl:batch_256": ("algo=gt_rl", *BATCH_256),
@@ -91,7 +92,6 @@ VARIANTS = {
     "da_rl:batch_1024": ("algo=da_rl", "algo.batch_size=1024", "algo.lr_end=null"),
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024", "algo.lr_end=null"),
     "da_rl:batch_1024_lr_decay": ("algo=da_rl", "algo.batch_size=1024"),
-    "gt_rl:batch_1024_lr_decay": ("algo=gt_rl", "algo.batch_size=1024"),
     # a constant, lower learning rate
     "da_rl:lr_3e-4": ("algo=da_rl", *BATCH_256, "algo.lr=0.0003"),
     # Adam's epsilon at 1e-4 instead of 1e-8: steps that shrink with the gradients

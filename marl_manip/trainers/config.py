@@ -158,9 +158,11 @@ class AlgoConfig:
     # lr whatever the TD error left.
     adam_eps: float = 1e-8
     # The learning rate anneals linearly from lr to lr_end (null: a constant lr) over
-    # lr_anneal_frames collected frames (null: eps_anneal_frames, with epsilon).
+    # lr_anneal_frames collected frames (null: eps_anneal_frames, with epsilon). 40,000 frames, as
+    # epsilon's default: where epsilon anneals faster (15,000 on two planar arms), a rate annealed
+    # with it ends at 0.9 on 5 of 10 seeds instead of 9 (BENCHMARKS.md, "Reach and hold").
     lr_end: float | None = 1e-4
-    lr_anneal_frames: int | None = None
+    lr_anneal_frames: int | None = 40_000
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     # One network per robot (false) or one shared by all, the agent index in its input (true).
     # One per robot learns where a shared one does not (6 Sawyers), is not worse on RS-1 at 2, and
