@@ -13,6 +13,19 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")  # mujoco then sets PYOPENGL_PLATFORM to match
 
 
+def pytest_configure(config):
+    """Each pytest-xdist process runs torch on its share of the cores (at least one): torch's
+    default, a thread per core in every process, oversubscribes the cores, and its threads then
+    spin waiting for each other (a small test several times slower). A test that needs another
+    count sets it and restores this one."""
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        import torch
+
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        torch.set_num_threads(max(1, (cores or 1) // int(workers)))
+
+
 def pytest_collection_modifyitems(items):
     """Tests marked ``starts_first`` (the default run's longest) go first: under pytest-xdist the
     other processes run the rest of the suite beside them instead of waiting for them at the end."""
