@@ -52,8 +52,12 @@ def test_every_algo_trains_with_the_sync_collector(algo, tiny_run):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algo_trains_with_the_multiprocess_collector(algo, tiny_overrides):
+    """Each algorithm's policy acts in a worker process and takes its weights from the trainer;
+    the default algorithm's run has two workers, the others one each (a worker process is
+    seconds of imports; what a second worker adds is the algorithm's no more than DA-RL's)."""
+    workers = 2 if algo == "da_rl" else 1
     cfg = load_config(
-        tiny_overrides(f"algo={algo}", "collector=multiprocess", "collector.num_workers=2")
+        tiny_overrides(f"algo={algo}", "collector=multiprocess", f"collector.num_workers={workers}")
     )
     summary = train(cfg)
     _check_run(summary, cfg)
