@@ -1,17 +1,21 @@
 """Every algorithm the trainer offers learns; DA-RL, in the default suite, reaches and holds.
 
-**DA-RL (default suite).** Two planar arms with the default tolerances (5 cm, 0.1 rad), DA-RL's
-defaults, 600 episodes, a greedy evaluation of 100 fresh episodes every 50 (the cell ``planar2`` of
-``benchmarks/stability.py``). Asserted: the untrained policy fails most episodes; an evaluation
-reaches 0.9; from that one on, the median evaluation is >= 0.9 and the last or the one before it is
->= 0.9; the final return is above the untrained one. The learner does not *hold* in the strict
-sense (single evaluations after the first 0.9 can drop far below it), so the test asserts the
-median and the end, not every evaluation. Measured at seeds 0-9 on a 2-core AMD EPYC (the
-``da_rl`` row of ``benchmarks/results/stability.json``, BENCHMARKS.md "Reach and hold"): untrained
-0.32 at seed 0 and 0.00 elsewhere; first 0.9 at episode 103-272 (median 212); median from then on
-0.99-1.00; the better of the last two 0.98-1.00, every seed passing with a margin; the lowest
-evaluation after the first 0.9 is 0.00-0.95 (5 of 10 stay >= 0.8). A learner that does not learn
-(``algo.lr=1e-12``) fails it.
+**DA-RL (default suite).** Two planar arms with the default tolerances (5 cm, 0.1 rad), DA-RL on
+minibatches of 256 at a constant learning rate (``algo.batch_size=256 algo.lr_end=null``), 600
+episodes, a greedy evaluation of 100 fresh episodes every 50 (the cell ``planar2`` of
+``benchmarks/stability.py``, variant ``da_rl:batch_256``). That learner passes at every seed
+measured; DA-RL's defaults (2048, the rate annealed) pass at 9 of seeds 0-9 here (seed 8 ends at
+0.78 and 0.72) while they hold better on two Sawyers, the cell they were chosen on. Asserted: the
+untrained policy fails most episodes; an evaluation reaches 0.9; from that one on, the median
+evaluation is >= 0.9 and the last or the one before it is >= 0.9; the final return is above the
+untrained one. The learner does not *hold* in the strict sense (single evaluations after the first
+0.9 can drop far below it), so the test asserts the median and the end, not every evaluation.
+Measured at seeds 0-9 on a 2-core AMD EPYC (the ``da_rl:batch_256`` row of
+``benchmarks/results/stability.json``, BENCHMARKS.md "Reach and hold"): untrained 0.32 at seed 0
+and 0.00 elsewhere; first 0.9 at episode 103-272 (median 212); median from then on 0.99-1.00; the
+better of the last two 0.98-1.00, every seed passing with a margin; the lowest evaluation after the
+first 0.9 is 0.00-0.95 (5 of 10 stay >= 0.8). The same numbers on two AMD EPYC machines, one with
+AVX-512 and one without. A learner that does not learn (``algo.lr=1e-12``) fails it.
 
 **The others (slow).** Two planar arms, mostly with tightened tolerances (3 cm L1, 0.05 rad); the
 untrained greedy policy succeeds in none of the 32 evaluation episodes (asserted); the *final*
@@ -43,7 +47,7 @@ TIGHT = ["env.pos_tol=0.03", "env.ang_tol=0.05"]
 # algo: (episodes, required final success ratio, env and seed overrides)
 BUDGET = {
     "vdn": (400, 0.8, TIGHT),
-    "gt_rl": (400, 0.8, TIGHT),
+    "gt_rl": (400, 0.8, [*TIGHT, "algo.batch_size=256", "algo.lr_end=null"]),  # as measured
     "central_dqn": (1000, 0.5, TIGHT),
     "qmix": (600, 0.4, []),
 }
@@ -80,6 +84,7 @@ REACH = 0.9
 def test_da_rl_reaches_and_holds_planar2(tmp_path):
     run = tmp_path / "run"
     overrides = ["env=planar2", "algo.eps_anneal_frames=15000", "episodes=600"]
+    overrides += ["algo.batch_size=256", "algo.lr_end=null"]
     overrides += ["eval_every_episodes=50", "eval_episodes=100", "logger=csv"]
     overrides += ["logger.video=false", "progress=false", f"run_dir={run}"]
     summary = train(load_config(overrides))
@@ -110,7 +115,7 @@ def test_da_rl_learns_the_sawyer_carry_in_physics(tmp_path):
     0.94 at episode 705 and ends 1,500 episodes at 1.00 (BENCHMARKS.md, about 3 min here)."""
     run = tmp_path / "run"
     overrides = ["env=sawyer2_dynamic", "env.physics_threads=1", "episodes=1500", "seed=3"]
-    overrides += ["algo.share_params=true"]  # as measured (DA-RL's default then)
+    overrides += ["algo.share_params=true", "algo.batch_size=256", "algo.lr_end=null"]  # measured
     overrides += ["eval_every_episodes=100", "logger=csv", "logger.video=false", "progress=false"]
     summary = train(load_config([*overrides, f"run_dir={run}"]))
     curve = [r["success_ratio"] for r in read_csv(run / "eval.csv")]
