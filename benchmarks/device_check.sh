@@ -14,6 +14,7 @@
 #   physics_threads.json the dynamic env at 64 envs with torch at its default threads (16) against
 #                        its own physics replayed on one thread
 #   nash_throughput.*    the Nash operator benchmark (torch, numba, quantecon; no device flag yet)
+# train_speed.py has no step: the trainer runs on the CPU (config `device` accepts only "cpu").
 # Each step runs under its own time limit and a failed step does not stop the others; the whole
 # check is sized to end within about 6 minutes. Copy the results files into benchmarks/results/
 # and the tables into BENCHMARKS.md with the command that made them.

@@ -77,7 +77,7 @@ CELLS = {
 }
 TARGET_RATIO = 0.5  # new update / previous update
 PHASES = ("sample", "loss", "backward", "clip", "adam", "target_update")
-ROLLOUT_ENVS, ROLLOUT_STEPS = 64, 16  # transitions in the replay buffer: 1,024
+ROLLOUT_ENVS, ROLLOUT_STEPS = 128, 32  # transitions in the replay buffer: 4,096 (2x the batch)
 
 
 class PreviousAgentMLP(nn.Module):

@@ -247,12 +247,15 @@ def render(payload: dict) -> str:
 
 
 def plot(payload: dict, out_dir: Path) -> list[Path]:
-    """``stability_<cell>.png`` per cell: each variant's success ratio over training, the IQM over
-    its seeds with a 95% bootstrap band (Figure 3's statistic)."""
+    """``stability_<cell>.png`` per cell: the success ratio over training of each
+    :data:`PER_SEED` variant, the IQM over its seeds with a 95% bootstrap band (Figure 3's
+    statistic)."""
     paths = []
     for cell_name, variants in payload["results"].items():
         curves = {}
         for variant, block in variants.items():
+            if variant not in PER_SEED:
+                continue
             runs = [r for r in block["runs"].values() if "error" not in r]
             curve = success_curve([[tuple(point) for point in r["curve"]] for r in runs])
             if curve is not None:
