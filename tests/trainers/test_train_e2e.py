@@ -117,7 +117,8 @@ def test_on_batch_sees_every_batch_after_its_updates(tiny_overrides):
         seen.append((info.counters, len(info.replay), info.epsilon, info.learning_rate))
         info.counters["frames"] = -1  # a copy: the run's own counters stay as they are
 
-    cfg = load_config(tiny_overrides("algo.lr_end=0.0001", "algo.eps_anneal_frames=200"))
+    overrides = ("algo.lr_end=0.0001", "algo.eps_anneal_frames=200", "algo.lr_anneal_frames=200")
+    cfg = load_config(tiny_overrides(*overrides))
     summary = train(cfg, on_batch=on_batch)
     assert [c["batches"] for c, *_ in seen] == list(range(1, len(seen) + 1))
     last, replay_size, epsilon, lr = seen[-1]
