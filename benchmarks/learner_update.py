@@ -69,25 +69,16 @@ from marl_manip.trainers.config import load_config
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
 
-CELLS = {  # the defaults' minibatches of 2048, and 256 (the learner they replaced)
+_DEFAULT_BATCH_CELLS = {
     "da_rl_n2": ("algo=da_rl", "env=sawyer2_kinematic"),
     "da_rl_n6": ("algo=da_rl", "env=sawyer6_kinematic"),
     "gt_rl_full_n2": ("algo=gt_rl", "env=sawyer2_kinematic", "algo.joint_q=full"),
     "gt_rl_pairwise_n6": ("algo=gt_rl", "env=sawyer6_kinematic", "algo.joint_q=pairwise"),
-    "da_rl_n2_b256": ("algo=da_rl", "env=sawyer2_kinematic", "algo.batch_size=256"),
-    "da_rl_n6_b256": ("algo=da_rl", "env=sawyer6_kinematic", "algo.batch_size=256"),
-    "gt_rl_full_n2_b256": (
-        "algo=gt_rl",
-        "env=sawyer2_kinematic",
-        "algo.joint_q=full",
-        "algo.batch_size=256",
-    ),
-    "gt_rl_pairwise_n6_b256": (
-        "algo=gt_rl",
-        "env=sawyer6_kinematic",
-        "algo.joint_q=pairwise",
-        "algo.batch_size=256",
-    ),
+}
+# each at the defaults' minibatch of 2048, and at 256 (``_b256``, the learner they replaced)
+CELLS = {
+    **_DEFAULT_BATCH_CELLS,
+    **{f"{k}_b256": (*v, "algo.batch_size=256") for k, v in _DEFAULT_BATCH_CELLS.items()},
 }
 TARGET_RATIO = 0.5  # new update / previous update
 PHASES = ("sample", "loss", "backward", "clip", "adam", "target_update")

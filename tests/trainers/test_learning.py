@@ -4,13 +4,13 @@
 minibatches of 256 at a constant learning rate (``algo.batch_size=256 algo.lr_end=null``), 600
 episodes, a greedy evaluation of 100 fresh episodes every 50 (the cell ``planar2`` of
 ``benchmarks/stability.py``, variant ``da_rl:batch_256``). That learner passes at every seed
-measured; DA-RL's defaults (2048, the rate annealed) pass at 9 of seeds 0-9 here (seed 8 ends at
-0.78 and 0.72) while they hold better on two Sawyers, the cell they were chosen on. Asserted: the
-untrained policy fails most episodes; an evaluation reaches 0.9; from that one on, the median
-evaluation is >= 0.9 and the last or the one before it is >= 0.9; the final return is above the
-untrained one. The learner does not *hold* in the strict sense (single evaluations after the first
-0.9 can drop far below it), so the test asserts the median and the end, not every evaluation.
-Measured at seeds 0-9 on a 2-core AMD EPYC (the ``da_rl:batch_256`` row of
+measured; DA-RL's defaults (2048, the rate annealed) pass at 9 of seeds 0-9 on this cell (seed 8
+ends at 0.78 and 0.72) while they hold better on two Sawyers, the cell they were chosen on.
+Asserted: the untrained policy fails most episodes; an evaluation reaches 0.9; from that one on,
+the median evaluation is >= 0.9 and the last or the one before it is >= 0.9; the final return is
+above the untrained one. The learner does not *hold* in the strict sense (single evaluations after
+the first 0.9 can drop far below it), so the test asserts the median and the end, not every
+evaluation. Measured at seeds 0-9 on a 2-core AMD EPYC (the ``da_rl:batch_256`` row of
 ``benchmarks/results/stability.json``, BENCHMARKS.md "Reach and hold"): untrained 0.32 at seed 0
 and 0.00 elsewhere; first 0.9 at episode 103-272 (median 212); median from then on 0.99-1.00; the
 better of the last two 0.98-1.00, every seed passing with a margin; the lowest evaluation after the
