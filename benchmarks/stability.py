@@ -78,9 +78,17 @@ CELLS = {
 # The learner the defaults replaced: minibatches of 256 at a constant learning rate of 1e-3.
 BATCH_256 = ("algo.batch_size=256", "algo.lr_end=null")
 VARIANTS = {
-    # the defaults: minibatches of 2048, the learning rate annealed 1e-3 -> 1e-4 with epsilon
+    # the defaults: minibatches of 2048, the learning rate annealed 1e-3 -> 1e-4 over 40,000 frames
     "da_rl": ("algo=da_rl",),
     "gt_rl": ("algo=gt_rl",),
+    # single changes to the defaults
+    "da_rl:batch_4096": ("algo=da_rl", "algo.batch_size=4096"),
+    "da_rl:lr_end_3e-5": ("algo=da_rl", "algo.lr_end=0.00003"),
+    "da_rl:lr_80k": ("algo=da_rl", "algo.lr_anneal_frames=80000"),
+    "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
+    "da_rl:utd_4": ("algo=da_rl", "algo.utd=4"),
+    "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
+    "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
     # 15,000 frames instead of 40,000 on the planar ones)
     "da_rl:lr_with_eps": ("algo=da_rl", "algo.lr_anneal_frames=null"),
