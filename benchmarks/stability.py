@@ -86,7 +86,8 @@ VARIANTS = {
     "da_rl:lr_end_3e-5": ("algo=da_rl", "algo.lr_end=0.00003"),
     "da_rl:lr_80k": ("algo=da_rl", "algo.lr_anneal_frames=80000"),
     "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
-    "da_rl:utd_4": ("algo=da_rl", "algo.utd=4"),
+    "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
+    "da_rl:hidden_256": ("algo=da_rl", "algo.hidden=[256,256]"),
     "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
