@@ -88,6 +88,8 @@ VARIANTS = {
     "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
     "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
     "da_rl:hidden_256": ("algo=da_rl", "algo.hidden=[256,256]"),
+    "da_rl:replay_50k": ("algo=da_rl", "replay.capacity=50000"),
+    "da_rl:replay_200k": ("algo=da_rl", "replay.capacity=200000"),
     "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
