@@ -88,15 +88,21 @@ VARIANTS = {
     "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
     "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
     "da_rl:hidden_256": ("algo=da_rl", "algo.hidden=[256,256]"),
-    "da_rl:replay_50k": ("algo=da_rl", "replay.capacity=50000"),
-    "da_rl:replay_200k": ("algo=da_rl", "replay.capacity=200000"),
+    "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
+    "da_rl:lr_20k": ("algo=da_rl", "algo.lr_anneal_frames=20000"),
+    "da_rl:eps_lr_20k": (
+        "algo=da_rl",
+        "algo.eps_anneal_frames=20000",
+        "algo.lr_anneal_frames=20000",
+    ),
+    "da_rl:eps_end_0.01": ("algo=da_rl", "algo.eps_end=0.01"),
     "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
     # 15,000 frames instead of 40,000 on the planar ones)
     "da_rl:lr_with_eps": ("algo=da_rl", "algo.lr_anneal_frames=null"),
     "gt_rl:lr_with_eps": ("algo=gt_rl", "algo.lr_anneal_frames=null"),
-    # the learner of 256 at a constant rate, and single changes to it
+    # the learner of 256 at a constant rate, and single changes to it (:b256_*)
     "da_rl:batch_256": ("algo=da_rl", *BATCH_256),
     "gt_rl:batch_256": ("algo=gt_rl", *BATCH_256),
     # four times the batch, at a constant rate and annealed
@@ -104,32 +110,32 @@ VARIANTS = {
     "gt_rl:batch_1024": ("algo=gt_rl", "algo.batch_size=1024", "algo.lr_end=null"),
     "da_rl:batch_1024_lr_decay": ("algo=da_rl", "algo.batch_size=1024"),
     # a constant, lower learning rate
-    "da_rl:lr_3e-4": ("algo=da_rl", *BATCH_256, "algo.lr=0.0003"),
+    "da_rl:b256_lr_3e-4": ("algo=da_rl", *BATCH_256, "algo.lr=0.0003"),
     # Adam's epsilon at 1e-4 instead of 1e-8: steps that shrink with the gradients
-    "da_rl:adam_eps_1e-4": ("algo=da_rl", *BATCH_256, "algo.adam_eps=0.0001"),
+    "da_rl:b256_adam_eps_1e-4": ("algo=da_rl", *BATCH_256, "algo.adam_eps=0.0001"),
     # epsilon annealed over 20,000 frames instead of 40,000
-    "da_rl:eps_20k": ("algo=da_rl", *BATCH_256, "algo.eps_anneal_frames=20000"),
+    "da_rl:b256_eps_20k": ("algo=da_rl", *BATCH_256, "algo.eps_anneal_frames=20000"),
     # dueling per-robot Q networks (a state value plus mean-centred advantages)
-    "da_rl:dueling": ("algo=da_rl", *BATCH_256, "algo.dueling=true"),
+    "da_rl:b256_dueling": ("algo=da_rl", *BATCH_256, "algo.dueling=true"),
     # advantage learning: the taken action's target lowered by 0.9 times its action gap
-    "da_rl:al_0.9": ("algo=da_rl", *BATCH_256, "algo.advantage_learning=0.9"),
+    "da_rl:b256_al_0.9": ("algo=da_rl", *BATCH_256, "algo.advantage_learning=0.9"),
     # the policy acts on the target network (a Polyak average of the online one), collecting and
     # evaluated
-    "da_rl:act_target": (
+    "da_rl:b256_act_target": (
         "algo=da_rl",
         *BATCH_256,
         "algo.acting_network=target",
         "algo.eval_network=target",
     ),
-    "gt_rl:act_target": (
+    "gt_rl:b256_act_target": (
         "algo=gt_rl",
         *BATCH_256,
         "algo.acting_network=target",
         "algo.eval_network=target",
     ),
     # collecting on the online network, evaluated (and kept as best.pt) on the target network
-    "da_rl:eval_target": ("algo=da_rl", *BATCH_256, "algo.eval_network=target"),
-    "gt_rl:eval_target": ("algo=gt_rl", *BATCH_256, "algo.eval_network=target"),
+    "da_rl:b256_eval_target": ("algo=da_rl", *BATCH_256, "algo.eval_network=target"),
+    "gt_rl:b256_eval_target": ("algo=gt_rl", *BATCH_256, "algo.eval_network=target"),
 }
 QUICK = ("env.num_envs=4", "env.horizon=20", "collector.frames_per_batch=40")
 QUICK += ("collector.init_random_frames=40", "algo.batch_size=32", "algo.hidden=[16,16]")
