@@ -85,17 +85,10 @@ VARIANTS = {
     "da_rl:batch_4096": ("algo=da_rl", "algo.batch_size=4096"),
     "da_rl:lr_end_3e-5": ("algo=da_rl", "algo.lr_end=0.00003"),
     "da_rl:lr_80k": ("algo=da_rl", "algo.lr_anneal_frames=80000"),
+    "gt_rl:lr_80k": ("algo=gt_rl", "algo.lr_anneal_frames=80000"),
     "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
     "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
     "da_rl:hidden_256": ("algo=da_rl", "algo.hidden=[256,256]"),
-    "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
-    "da_rl:lr_20k": ("algo=da_rl", "algo.lr_anneal_frames=20000"),
-    "da_rl:eps_lr_20k": (
-        "algo=da_rl",
-        "algo.eps_anneal_frames=20000",
-        "algo.lr_anneal_frames=20000",
-    ),
-    "da_rl:eps_end_0.01": ("algo=da_rl", "algo.eps_end=0.01"),
     "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
