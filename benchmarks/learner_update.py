@@ -57,6 +57,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.modules import MultiAgentMLP
+from torchrl.objectives import SoftUpdate
 
 from marl_manip.collectors.replay import make_replay_buffer
 from marl_manip.envs import CooperativeCarryEnv
@@ -65,6 +66,7 @@ from marl_manip.modules import AgentMLP, joint_q, pairwise_q
 from marl_manip.trainers import algorithms
 from marl_manip.trainers.algorithms import build_algorithm, make_optimizer
 from marl_manip.trainers.config import load_config
+from marl_manip.trainers.gradients import clip_grad_norm_
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
@@ -189,6 +191,7 @@ def previous_path():
         (algorithms, "AgentMLP", PreviousAgentMLP),
         (joint_q, "AgentMLP", PreviousAgentMLP),
         (pairwise_q, "AgentMLP", PreviousAgentMLP),
+        (algorithms, "PolyakUpdate", SoftUpdate),
         *[
             (algorithms, cls.__name__, previous_loss(cls))
             for cls in (IndependentQLoss, NashQLoss, PairwiseNashQLoss)
@@ -229,6 +232,12 @@ class Learner:
         self.buffer.extend(data.exclude(*acting_only).reshape(-1))
         plain = functools.partial(TensorDictReplayBuffer.sample, self.buffer)
         self.sample = plain if previous else self.buffer.sample
+        max_norm, loss = cfg.algo.max_grad_norm, self.alg.loss
+        if previous:  # torch's clip_grad_norm_, walking the parameters at every call
+            self.clip = lambda: torch.nn.utils.clip_grad_norm_(loss.parameters(), max_norm)
+        else:  # the trainer's, on its list of the parameters (walked once)
+            parameters = list(loss.parameters())
+            self.clip = lambda: clip_grad_norm_(parameters, max_norm)
         self.n_agents, self.batch = env.n_agents, cfg.algo.batch_size
         self.hidden = max(cfg.algo.hidden)
         env.close()
@@ -244,7 +253,7 @@ class Learner:
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
         marks.append(time.thread_time())
-        torch.nn.utils.clip_grad_norm_(self.alg.loss.parameters(), self.cfg.algo.max_grad_norm)
+        self.clip()
         marks.append(time.thread_time())
         self.optimizer.step()
         marks.append(time.thread_time())

@@ -12,9 +12,10 @@ where it does not load (a torchrl wheel built for another torch), :func:`make_re
 raises a ``RuntimeError`` that says so; :func:`prioritized_replay_available` tells in advance.
 
 Sampling: a uniform buffer without prefetch is a :class:`UniformReplayBuffer`, whose ``sample()``
-draws the indices from its sampler and gathers them from its storage directly: the batch, its
-``"index"`` and the generator's draws of TorchRL's ``sample()``, without the machinery around
-them (locks, the info dict, collation, transforms) that costs as much as the gather.
+draws the indices from its sampler and gathers them from its storage directly (the RAM storage's
+entries by ``torch.index_select``): the batch, its ``"index"`` and the generator's draws of
+TorchRL's ``sample()``, without the machinery around them (locks, the info dict, collation,
+transforms) that costs as much as the gather.
 
 Checkpoints: ``buffer.state_dict()`` holds the contents (plain tensors, also for the memmap
 storage), the write cursor, the sampler's state and the generator's state;
@@ -33,6 +34,7 @@ import tempfile
 from collections import OrderedDict
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import (
     LazyMemmapStorage,
     LazyTensorStorage,
@@ -225,9 +227,37 @@ class UniformReplayBuffer(TensorDictReplayBuffer):
         if args or kwargs or len(self.transform) or self.batch_size is None:
             return super().sample(*args, **kwargs)
         index, _ = self.sampler.sample(self.storage, self.batch_size)
-        data = self.storage.get(index)
+        storage = self.storage
+        rows = storage._storage if type(storage) is LazyTensorStorage else None
+        data = _index_select(rows, index) if storage.initialized and rows is not None else None
+        if data is None:  # a memmap storage, or leaves other than tensors: the storage's get
+            data = storage.get(index)
         data.set("index", index)
         return data
+
+
+def _index_select(rows: TensorDictBase, index: torch.Tensor) -> TensorDict | None:
+    """``rows[index]`` for a tensordict of plain tensors and tensordicts (a
+    :class:`~torchrl.data.LazyTensorStorage`'s) and an int64 ``index [B]`` of valid rows: the same
+    entries, batch sizes and device, gathered by ``torch.index_select`` (a few microseconds less
+    per entry than indexing) without the storage's slice to its written rows; ``None`` when an
+    entry is something else."""
+    batch = torch.Size([index.shape[0]])
+
+    def select(node: TensorDictBase, batch_size: torch.Size) -> TensorDict | None:
+        source = {}
+        for key, value in node.items():
+            if type(value) is torch.Tensor:
+                source[key] = torch.index_select(value, 0, index)
+            elif type(value) is TensorDict:
+                source[key] = select(value, batch_size + value.batch_size[1:])
+                if source[key] is None:
+                    return None
+            else:
+                return None
+        return TensorDict._new_unsafe(source=source, batch_size=batch_size, device=node.device)
+
+    return select(rows, batch)
 
 
 def _prioritized_sampler(capacity: int, alpha: float, beta: float) -> PrioritizedSampler:

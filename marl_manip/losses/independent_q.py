@@ -204,7 +204,10 @@ class IndependentQLoss(GroupQLoss):
         return self.double_dqn
 
     def _double_next_value(self, next_td, group_shape) -> torch.Tensor:
-        next_a = self._q_values(next_td).argmax(-1)
+        q = self._q_values(next_td)
+        # the argmax along a contiguous last dim (the same indices): torch's CPU argmax along a
+        # strided one, as AgentMLP's output (a view of its feature-major product), is 5x slower
+        next_a = (q if q.stride(-1) == 1 else q.contiguous()).argmax(-1)
         next_q = self._q_values(next_td, target=True)
         return next_q.gather(-1, next_a.unsqueeze(-1))
 

@@ -42,13 +42,12 @@ from torchrl.objectives import (
     HardUpdate,
     LossModule,
     QMixerLoss,
-    SoftUpdate,
     ValueEstimators,
 )
 
 from marl_manip.envs import CooperativeCarryEnv
 from marl_manip.envs.carry_env import KEYS
-from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss
+from marl_manip.losses import IndependentQLoss, NashQLoss, PairwiseNashQLoss, PolyakUpdate
 from marl_manip.modules import (
     AgentMLP,
     DuelingHead,
@@ -101,7 +100,8 @@ class Algorithm:
             exploration).
         exploration: its ``EGreedyModule`` (``.step(frames)`` anneals epsilon; ``.eps`` reads it).
         loss: the TorchRL loss module (holds the online and target parameters).
-        target_updater: ``HardUpdate`` or ``SoftUpdate`` on ``loss``; ``.step()`` once per update.
+        target_updater: ``HardUpdate`` or :class:`~marl_manip.losses.PolyakUpdate` (TorchRL's
+            ``SoftUpdate`` in one multi-tensor op) on ``loss``; ``.step()`` once per update.
         greedy_policy: the policy evaluated, kept as ``best.pt``, rendered: ``policy``'s greedy
             part (no exploration module) on the network of ``algo.eval_network``.
         acting_q: with ``algo.acting_network`` or ``algo.eval_network`` ``"target"``, the
@@ -113,7 +113,7 @@ class Algorithm:
     policy: TensorDictSequential
     exploration: EGreedyModule
     loss: LossModule
-    target_updater: HardUpdate | SoftUpdate
+    target_updater: HardUpdate | PolyakUpdate
     greedy_policy: TensorDictSequential
     acting_q: TensorDictModule | None = None
 
@@ -397,7 +397,7 @@ def build_algorithm(cfg: TrainConfig, env: CooperativeCarryEnv) -> Algorithm:
     if a.target_update == "hard":
         updater = HardUpdate(loss, value_network_update_interval=a.target_update_interval)
     else:
-        updater = SoftUpdate(loss, tau=a.tau)
+        updater = PolyakUpdate(loss, tau=a.tau)
     online_q, acting_q = policy[0], None
     if "target" in (a.acting_network, a.eval_network):  # a copy, synced to the target
         assert online_q is loss.value_network.module[0], "the policy's Q network is the loss's"

@@ -60,6 +60,7 @@ from marl_manip.trainers.checkpoint import (
 from marl_manip.trainers.config import TrainConfig
 from marl_manip.trainers.evaluate import BEST_NAME, policy_state
 from marl_manip.trainers.fatal import NonFiniteLossError, checkpoint_before_stop
+from marl_manip.trainers.gradients import clip_grad_norm_
 from marl_manip.trainers.resume import CONFIG_NAME, check_resume
 from marl_manip.trainers.run_logger import RunLogger, read_csv
 from marl_manip.trainers.timing import PhaseTimer
@@ -496,7 +497,7 @@ def _learn(job: TrainingJob, batch: TensorDictBase) -> tuple[list[TensorDictBase
                 )
             job.optimizer.zero_grad(set_to_none=True)
             loss_td["loss"].backward()
-            torch.nn.utils.clip_grad_norm_(job.parameters, cfg.algo.max_grad_norm)
+            clip_grad_norm_(job.parameters, cfg.algo.max_grad_norm)
             job.optimizer.step()
             alg.target_updater.step()  # hard copy every N updates, or Polyak averaging
             if cfg.replay.sampler == "prioritized":
