@@ -46,8 +46,10 @@ class PolyakUpdate(SoftUpdate):
                 "before calling step()"
             )
         keys, sources = self._sources._items_list(True, True)
-        target_keys = [("target_" + key[0], *key[1:]) for key in map(_as_tuple, keys)]
-        targets = self._targets._values_list(True, True, sorting_keys=target_keys)
+        target_keys, targets = self._targets._items_list(True, True)
+        paired = [("target_" + key[0], *key[1:]) for key in map(_as_tuple, keys)]
+        if list(map(_as_tuple, target_keys)) != paired:  # pair them by key, as TorchRL does
+            targets = self._targets._values_list(True, True, sorting_keys=paired)
         if any(target.requires_grad for target in targets):
             raise RuntimeError("the target parameter is part of a graph.")
         torch._foreach_lerp_(

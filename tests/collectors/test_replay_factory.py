@@ -66,6 +66,35 @@ def test_uniform_sample_is_torchrls_sample_bit_for_bit(storage, tmp_path):
         assert (a["obs"][:, 0] == a["index"]).all(), f"draw {draw}: rows not at their index"
 
 
+@pytest.mark.parametrize("rows", [40, 64], ids=["partly_written", "full"])
+def test_uniform_sample_keeps_group_batch_dims_and_dtypes(rows):
+    """Entries in an agent group ``[B, n_agents]`` come back with their batch dims and dtypes, in
+    a partly written and in a full buffer, as TorchRL's ``sample()`` gives them."""
+
+    def data() -> TensorDict:
+        n = torch.arange(rows)
+        group = {
+            "action": n.unsqueeze(-1).expand(rows, 2).clone(),
+            "observation": n.float().reshape(rows, 1, 1).expand(rows, 2, 3).clone(),
+            "done": (n % 2 == 0).reshape(rows, 1, 1).expand(rows, 2, 1).clone(),
+        }
+        after = TensorDict({"agents": TensorDict(group, [rows, 2]), "done": n.unsqueeze(-1) > 5})
+        return TensorDict({"agents": TensorDict(group, [rows, 2]), "next": after}, [rows])
+
+    ours, torchrl = (make_replay_buffer(64, 16, seed=0) for _ in range(2))
+    for rb in (ours, torchrl):
+        rb.extend(data())
+    for draw in range(3):
+        a, b = ours.sample(), TensorDictReplayBuffer.sample(torchrl)
+        assert set(a.keys(True, True)) == set(b.keys(True, True)), f"draw {draw}: other keys"
+        for key in b.keys(True):
+            assert a[key].shape == b[key].shape, f"draw {draw}: {key} has another shape"
+            if not isinstance(b[key], TensorDict):
+                assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
+        assert a["agents"].batch_size == (16, 2) and a["next", "agents"].batch_size == (16, 2)
+        assert (a["agents", "action"][:, 0] == a["index"]).all(), f"draw {draw}: other rows"
+
+
 @pytest.mark.parametrize("storage", REPLAY_STORAGES)
 def test_stores_flattened_collector_batches(storage, tmp_path):
     env = make_env()

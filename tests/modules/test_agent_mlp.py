@@ -109,6 +109,29 @@ def test_the_function_and_gradients_of_torchrl_multiagent_mlp(share_params, cent
             torch.testing.assert_close(getattr(layer, name).grad, theirs, msg=f"{i}.{name}")
 
 
+class _ModuleReLU(torch.nn.ReLU):
+    """A ReLU that AgentMLP calls as a module (it runs only ``nn.ReLU`` itself in place)."""
+
+
+@pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
+def test_the_in_place_relu_gives_the_module_relus_values_and_gradients(share_params):
+    """The default ReLU runs in place on each product: the outputs and every gradient are those
+    of the ReLU module called on a new tensor, to the bit."""
+    nets = []
+    for activation in (torch.nn.ReLU, _ModuleReLU):
+        torch.manual_seed(3)
+        options = {"share_params": share_params, "num_cells": [16, 8]}
+        nets.append(AgentMLP(OBS_DIM, OUT, N_AGENTS, activation_class=activation, **options))
+    obs = torch.randn(4, N_AGENTS, OBS_DIM)
+    weights = torch.randn(4, N_AGENTS, OUT)
+    outs = [net(obs) for net in nets]
+    assert torch.equal(*outs), "the in-place ReLU changed the outputs"
+    for out in outs:
+        (out * weights).sum().backward()
+    for (name, ours), (_, theirs) in zip(*(n.named_parameters() for n in nets), strict=True):
+        assert torch.equal(ours.grad, theirs.grad), f"the in-place ReLU changed {name}'s gradient"
+
+
 @pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
 def test_a_seed_gives_the_weights_multiagent_mlp_draws(share_params):
     cells = [16, 8]
