@@ -22,13 +22,15 @@ draw the same batches:
 - ``new``: the package as it is (``AgentMLP``'s layers as batched products; the losses run the
   online network and a target copy bound to the target parameters, nothing swapped per call;
   the Nash-Q prediction computes only the taken joint action's output; the fused Adam; the
-  uniform buffer's own ``sample()``);
+  uniform buffer's own ``sample()``; the trainer's ``clip_grad_norm_`` on its list of the
+  parameters; ``PolyakUpdate``);
 - ``previous`` (the baseline, kept only here): ``AgentMLP`` over TorchRL's ``MultiAgentMLP``
   (``vmap`` and the parameters swapped in per call) and the loss path that swapped the online
   or target parameters into the network for every forward, let the value estimator swap the
   target parameters in for the next-state value, and computed the whole joint table for the
-  Nash-Q prediction; the multi-tensor (``foreach``) Adam and TorchRL's ``sample()`` of the
-  replay buffer (``TensorDictReplayBuffer.sample``).
+  Nash-Q prediction; the multi-tensor (``foreach``) Adam, TorchRL's ``sample()`` of the
+  replay buffer (``TensorDictReplayBuffer.sample``), torch's ``clip_grad_norm_`` on the
+  parameters walked at each call and TorchRL's ``SoftUpdate``.
 
 The two paths alternate update by update after ``--warmup`` updates each, so load from other
 processes hits both alike; beside the wall time, the thread's CPU time (``time.thread_time``) of
