@@ -32,8 +32,8 @@ class PolyakUpdate(SoftUpdate):
         >>> loss = IndependentQLoss(net)
         >>> updater = PolyakUpdate(loss, tau=0.5)
         >>> with torch.no_grad():
-        ...     net.module.bias.fill_(1.0)
-        ...     loss.target_value_network_params["module", "0", "module", "bias"].fill_(0.0)
+        ...     _ = net.module.bias.fill_(1.0)
+        ...     _ = loss.target_value_network_params["module", "0", "module", "bias"].fill_(0.0)
         >>> updater.step()
         >>> loss.target_value_network_params["module", "0", "module", "bias"]
         tensor([0.5000, 0.5000, 0.5000, 0.5000])
