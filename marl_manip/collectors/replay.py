@@ -227,9 +227,14 @@ class UniformReplayBuffer(TensorDictReplayBuffer):
         if args or kwargs or len(self.transform) or self.batch_size is None:
             return super().sample(*args, **kwargs)
         index, _ = self.sampler.sample(self.storage, self.batch_size)
-        storage = self.storage
-        rows = storage._storage if type(storage) is LazyTensorStorage else None
-        data = _index_select(rows, index) if storage.initialized and rows is not None else None
+        storage, data = self.storage, None
+        if (
+            type(storage) is LazyTensorStorage
+            and storage.initialized
+            and storage.ndim == 1
+            and type(index) is torch.Tensor
+        ):
+            data = _index_select(storage._storage, index)
         if data is None:  # a memmap storage, or leaves other than tensors: the storage's get
             data = storage.get(index)
         data.set("index", index)
