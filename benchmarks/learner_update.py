@@ -22,13 +22,15 @@ draw the same batches:
 - ``new``: the package as it is (``AgentMLP``'s layers as batched products; the losses run the
   online network and a target copy bound to the target parameters, nothing swapped per call;
   the Nash-Q prediction computes only the taken joint action's output; the fused Adam; the
-  uniform buffer's own ``sample()``);
+  uniform buffer's own ``sample()``; the trainer's ``clip_grad_norm_`` on its list of the
+  parameters; ``PolyakUpdate``);
 - ``previous`` (the baseline, kept only here): ``AgentMLP`` over TorchRL's ``MultiAgentMLP``
   (``vmap`` and the parameters swapped in per call) and the loss path that swapped the online
   or target parameters into the network for every forward, let the value estimator swap the
   target parameters in for the next-state value, and computed the whole joint table for the
-  Nash-Q prediction; the multi-tensor (``foreach``) Adam and TorchRL's ``sample()`` of the
-  replay buffer (``TensorDictReplayBuffer.sample``).
+  Nash-Q prediction; the multi-tensor (``foreach``) Adam, TorchRL's ``sample()`` of the
+  replay buffer (``TensorDictReplayBuffer.sample``), torch's ``clip_grad_norm_`` on the
+  parameters walked at each call and TorchRL's ``SoftUpdate``.
 
 The two paths alternate update by update after ``--warmup`` updates each, so load from other
 processes hits both alike; beside the wall time, the thread's CPU time (``time.thread_time``) of
@@ -57,6 +59,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import flop_registry
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.modules import MultiAgentMLP
+from torchrl.objectives import SoftUpdate
 
 from marl_manip.collectors.replay import make_replay_buffer
 from marl_manip.envs import CooperativeCarryEnv
@@ -65,6 +68,7 @@ from marl_manip.modules import AgentMLP, joint_q, pairwise_q
 from marl_manip.trainers import algorithms
 from marl_manip.trainers.algorithms import build_algorithm, make_optimizer
 from marl_manip.trainers.config import load_config
+from marl_manip.trainers.gradients import clip_grad_norm_
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_io import read_results, write_results  # noqa: E402
@@ -189,6 +193,7 @@ def previous_path():
         (algorithms, "AgentMLP", PreviousAgentMLP),
         (joint_q, "AgentMLP", PreviousAgentMLP),
         (pairwise_q, "AgentMLP", PreviousAgentMLP),
+        (algorithms, "PolyakUpdate", SoftUpdate),
         *[
             (algorithms, cls.__name__, previous_loss(cls))
             for cls in (IndependentQLoss, NashQLoss, PairwiseNashQLoss)
@@ -229,6 +234,12 @@ class Learner:
         self.buffer.extend(data.exclude(*acting_only).reshape(-1))
         plain = functools.partial(TensorDictReplayBuffer.sample, self.buffer)
         self.sample = plain if previous else self.buffer.sample
+        max_norm, loss = cfg.algo.max_grad_norm, self.alg.loss
+        if previous:  # torch's clip_grad_norm_, walking the parameters at every call
+            self.clip = lambda: torch.nn.utils.clip_grad_norm_(loss.parameters(), max_norm)
+        else:  # the trainer's, on its list of the parameters (walked once)
+            parameters = list(loss.parameters())
+            self.clip = lambda: clip_grad_norm_(parameters, max_norm)
         self.n_agents, self.batch = env.n_agents, cfg.algo.batch_size
         self.hidden = max(cfg.algo.hidden)
         env.close()
@@ -244,7 +255,7 @@ class Learner:
         self.optimizer.zero_grad(set_to_none=True)
         out["loss"].backward()
         marks.append(time.thread_time())
-        torch.nn.utils.clip_grad_norm_(self.alg.loss.parameters(), self.cfg.algo.max_grad_norm)
+        self.clip()
         marks.append(time.thread_time())
         self.optimizer.step()
         marks.append(time.thread_time())
