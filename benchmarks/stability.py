@@ -81,13 +81,14 @@ VARIANTS = {
     # the defaults: minibatches of 2048, the learning rate annealed 1e-3 -> 1e-4 over 40,000 frames
     "da_rl": ("algo=da_rl",),
     "gt_rl": ("algo=gt_rl",),
-    # single changes to the defaults
+    # single changes to the defaults: the batch, the rate's floor and schedule, the target's rate,
+    # the width, advantage learning, hysteresis
     "da_rl:batch_4096": ("algo=da_rl", "algo.batch_size=4096"),
     "da_rl:lr_end_3e-5": ("algo=da_rl", "algo.lr_end=0.00003"),
+    "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
     "da_rl:lr_80k": ("algo=da_rl", "algo.lr_anneal_frames=80000"),
     "gt_rl:lr_80k": ("algo=gt_rl", "algo.lr_anneal_frames=80000"),
     "da_rl:tau_0.005": ("algo=da_rl", "algo.tau=0.005"),
-    "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
     "da_rl:hidden_256": ("algo=da_rl", "algo.hidden=[256,256]"),
     "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
