@@ -172,8 +172,9 @@ class AlgoConfig:
     # advantages, modules.DuelingHead) instead of one output per action.
     dueling: bool = False
     # DA-RL and GT-RL: minibatches of 2048 with the learning rate annealed to 1e-4 hold what they
-    # reach on two Sawyers on 8 of 10 seeds each, 256 at a constant 1e-3 on 1 and 3, and reach
-    # sooner (BENCHMARKS.md, section "Reach and hold"); the baselines keep 256 at a constant rate.
+    # reach on two Sawyers on 15 and 14 of 20 seeds, 256 at a constant 1e-3 on 1 and 3 of 10, and
+    # reach sooner; 4096 holds as 2048 does (BENCHMARKS.md, section "Reach and hold"). The
+    # baselines keep 256 at a constant rate.
     batch_size: int = 2048
     utd: int = 8
     loss_function: str = "smooth_l1"
