@@ -82,7 +82,7 @@ VARIANTS = {
     "da_rl": ("algo=da_rl",),
     "gt_rl": ("algo=gt_rl",),
     # single changes to the defaults: the batch, the rate's floor and schedule, the target's rate,
-    # the width, advantage learning, hysteresis
+    # the width, advantage learning, hysteresis, epsilon's schedule
     "da_rl:batch_4096": ("algo=da_rl", "algo.batch_size=4096"),
     "da_rl:lr_end_3e-5": ("algo=da_rl", "algo.lr_end=0.00003"),
     "da_rl:lr_end_3e-4": ("algo=da_rl", "algo.lr_end=0.0003"),
@@ -92,6 +92,8 @@ VARIANTS = {
     "da_rl:hidden_256": ("algo=da_rl", "algo.hidden=[256,256]"),
     "da_rl:al_0.5": ("algo=da_rl", "algo.advantage_learning=0.5"),
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
+    "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
+    "da_rl:eps_80k": ("algo=da_rl", "algo.eps_anneal_frames=80000"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
     # 15,000 frames instead of 40,000 on the planar ones)
     "da_rl:lr_with_eps": ("algo=da_rl", "algo.lr_anneal_frames=null"),
