@@ -320,6 +320,10 @@ class AlgoConfig:
         return cls(name=name, **ALGO_OPTIONS[name])
 
 
+# The baselines' learner: one network shared by the robots (VDN's and QMIX's per-agent Q),
+# minibatches of 256 at a constant learning rate.
+_BASELINE_OPTIONS = {"share_params": True, "batch_size": 256, "lr_end": None}
+
 #: The ``algo`` group's options: each algorithm's values where they differ from
 #: :class:`AlgoConfig`'s (DA-RL's), the one home of per-algorithm settings (registered by
 #: :func:`register_configs`, so ``algo=gt_rl`` and ``AlgoConfig.of("gt_rl")`` are the same config).
@@ -333,11 +337,9 @@ ALGO_OPTIONS: dict[str, dict] = {
     # do at a smaller update cost (BENCHMARKS.md, sections "GT-RL pairwise" and "Scaling"); null
     # gives free 15 x 15 pair tables.
     "gt_rl": {"pairwise_rank": 1},
-    # The baselines: one network shared by the robots (VDN's and QMIX's per-agent Q), minibatches
-    # of 256 at a constant learning rate.
-    "central_dqn": {"share_params": True, "batch_size": 256, "lr_end": None},
-    "vdn": {"share_params": True, "batch_size": 256, "lr_end": None},
-    "qmix": {"share_params": True, "batch_size": 256, "lr_end": None},
+    "central_dqn": dict(_BASELINE_OPTIONS),
+    "vdn": dict(_BASELINE_OPTIONS),
+    "qmix": dict(_BASELINE_OPTIONS),
 }
 ALGOS = tuple(ALGO_OPTIONS)
 
