@@ -94,6 +94,14 @@ VARIANTS = {
     "da_rl:hysteretic_0.5": ("algo=da_rl", "algo.hysteresis=0.5"),
     "da_rl:eps_20k": ("algo=da_rl", "algo.eps_anneal_frames=20000"),
     "da_rl:eps_80k": ("algo=da_rl", "algo.eps_anneal_frames=80000"),
+    # the policy acts on the target network (a Polyak average of the online one, tau 0.01),
+    # collecting and evaluated
+    "da_rl:act_target": ("algo=da_rl", "algo.acting_network=target", "algo.eval_network=target"),
+    # a shorter horizon: the discount at 0.9 instead of 0.95
+    "da_rl:gamma_0.9": ("algo=da_rl", "algo.gamma=0.9"),
+    # each hidden layer of the Q networks normalized before its ReLU (LayerNorm, no affine)
+    "da_rl:layer_norm": ("algo=da_rl", "algo.layer_norm=true"),
+    "gt_rl:layer_norm": ("algo=gt_rl", "algo.layer_norm=true"),
     # the defaults with the learning rate annealed with epsilon (the same on the Sawyer cells;
     # 15,000 frames instead of 40,000 on the planar ones)
     "da_rl:lr_with_eps": ("algo=da_rl", "algo.lr_anneal_frames=null"),

@@ -66,6 +66,9 @@ class AgentMLP(nn.Module):
             networks already know whose they are).
         depth, num_cells, activation_class, device: as in
             :class:`~torchrl.modules.MultiAgentMLP` (defaults 2, 256, ``nn.ReLU``, ``None``).
+        layer_norm: normalize each hidden layer's features to zero mean and unit variance
+            (:func:`torch.nn.functional.layer_norm` without affine parameters: no new
+            parameters) before its ReLU (Ba et al., 2016). Defaults to ``False``.
 
     Examples:
         >>> import torch
@@ -93,9 +96,16 @@ class AgentMLP(nn.Module):
         depth: int = 2,
         num_cells: int | list[int] = 256,
         activation_class: type[nn.Module] = nn.ReLU,
+        layer_norm: bool = False,
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
+        if layer_norm and activation_class is not nn.ReLU:
+            raise ValueError(
+                f"layer_norm=True normalizes each hidden layer before a ReLU; got "
+                f"activation_class={activation_class!r}, expected torch.nn.ReLU"
+            )
+        self.layer_norm = layer_norm
         self.n_agents, self.obs_dim = n_agents, n_agent_inputs
         self.share_params, self.centralized = share_params, centralized
         self.agent_index = share_params if agent_index is None else agent_index
@@ -152,6 +162,8 @@ class AgentMLP(nn.Module):
             torch.relu_ if type(activation) is nn.ReLU else activation
             for activation in self.activations
         ]
+        if self.layer_norm:  # each hidden layer's features normalized, then the ReLU
+            activations = [_normalized_relu] * len(activations)
         if self.share_params:  # one product over the agent-flattened batch: h [in, prod(B) * N]
             h = x.reshape(-1, x.shape[-1]).T
             for i, (weight, bias) in enumerate(params):
@@ -188,6 +200,32 @@ class AgentMLP(nn.Module):
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
         )
+
+
+class NormalizedReLU(torch.autograd.Function):
+    """``relu(layer_norm(h))`` over the features of a feature-major ``h [*S, features, rows]``
+    (no affine parameters), with its backward written out: torch's ``layer_norm`` wants the
+    features last, and its ops' autograd keeps three more tensors of ``h``'s size."""
+
+    @staticmethod
+    def forward(ctx, h: torch.Tensor, eps: float) -> torch.Tensor:
+        d = h - h.mean(-2, keepdim=True)
+        inv = torch.rsqrt((d * d).mean(-2, keepdim=True).add_(eps))
+        y = d.mul_(inv)  # the normalized features
+        ctx.save_for_backward(y, inv)
+        return y.clamp(min=0)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        y, inv = ctx.saved_tensors
+        g = grad * (y > 0)
+        dy_mean = g.mean(-2, keepdim=True)
+        dy_y_mean = (g * y).mean(-2, keepdim=True)
+        return (g - dy_mean - y * dy_y_mean) * inv, None
+
+
+def _normalized_relu(h: torch.Tensor) -> torch.Tensor:
+    return NormalizedReLU.apply(h, 1e-5)
 
 
 class LayerParameters(nn.Module):

@@ -142,7 +142,12 @@ class JointActionDecoder(nn.Module):
 def _mlp_options(cfg: TrainConfig) -> dict:
     """AgentMLP's keyword arguments from ``algo``: parameter sharing and hidden layers."""
     a = cfg.algo
-    return {"share_params": a.share_params, "depth": len(a.hidden), "num_cells": list(a.hidden)}
+    return {
+        "share_params": a.share_params,
+        "depth": len(a.hidden),
+        "num_cells": list(a.hidden),
+        "layer_norm": a.layer_norm,
+    }
 
 
 def _per_agent_q(cfg: TrainConfig, env: CooperativeCarryEnv) -> TensorDictModule:

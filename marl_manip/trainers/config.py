@@ -177,6 +177,9 @@ class AlgoConfig:
     # baselines keep 256 at a constant rate.
     batch_size: int = 2048
     utd: int = 8
+    # Each hidden layer of the Q networks normalized (LayerNorm without affine parameters) before
+    # its ReLU (AgentMLP's layer_norm).
+    layer_norm: bool = False
     loss_function: str = "smooth_l1"
     # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
     # hysteresis); 1 is plain Q-learning.

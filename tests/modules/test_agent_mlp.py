@@ -168,3 +168,53 @@ def test_legacy_state_dicts_are_converted_or_refused_with_the_way_out():
     assert list(convert_legacy_state_dict(wrapped)) == [
         "loss.value_network_params.module.0.module.layers.1.weight"
     ], "a nested AgentMLP's prefix is lost"
+
+
+def _reference_forward(net: AgentMLP, obs: torch.Tensor) -> torch.Tensor:
+    """``net``'s function written per agent with torch's own layers: each hidden layer's features
+    through ``F.layer_norm`` (no affine), then a ReLU."""
+    outs = []
+    for k in range(N_AGENTS):
+        h = obs[:, k]
+        if net.agent_index:
+            h = torch.cat([h, net.one_hot[k].expand(obs.shape[0], -1)], -1)
+        for i, layer in enumerate(net.layers):
+            w, b = layer.weight, layer.bias
+            h = torch.nn.functional.linear(h, *((w, b) if net.share_params else (w[k], b[k])))
+            if i < len(net.layers) - 1:
+                h = torch.relu(torch.nn.functional.layer_norm(h, h.shape[-1:]))
+        outs.append(h)
+    return torch.stack(outs, 1)
+
+
+@pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
+def test_layer_norm_is_torchs_layer_norm_before_each_hidden_relu(share_params):
+    torch.manual_seed(5)
+    options = {"share_params": share_params, "num_cells": [16, 8]}
+    net = AgentMLP(OBS_DIM, OUT, N_AGENTS, layer_norm=True, **options)
+    plain = AgentMLP(OBS_DIM, OUT, N_AGENTS, **options)
+    plain.load_state_dict(net.state_dict())  # no new parameters: the same layout loads
+    obs = torch.randn(7, N_AGENTS, OBS_DIM)
+    weights = torch.randn(7, N_AGENTS, OUT)
+    ours, theirs = net(obs), _reference_forward(net, obs)
+    torch.testing.assert_close(ours, theirs)
+    assert not torch.allclose(ours, plain(obs)), "layer_norm=True computed the plain network"
+    grads = []
+    for out in (ours, theirs):
+        net.zero_grad()
+        (out * weights).sum().backward()
+        grads.append([p.grad.clone() for p in net.parameters()])
+    for (name, _), g_ours, g_theirs in zip(net.named_parameters(), *grads, strict=True):
+        torch.testing.assert_close(g_ours, g_theirs, msg=f"{name}'s gradient")
+
+
+def test_the_normalized_relu_backward_is_its_forwards_derivative():
+    from marl_manip.modules.agent_mlp import NormalizedReLU
+
+    h = torch.randn(2, 6, 5, dtype=torch.float64, requires_grad=True)  # [S, features, rows]
+    assert torch.autograd.gradcheck(lambda x: NormalizedReLU.apply(x, 1e-5), (h,))
+
+
+def test_layer_norm_with_another_activation_is_refused():
+    with pytest.raises(ValueError, match=r"layer_norm=True .*activation_class=.*Tanh"):
+        AgentMLP(OBS_DIM, OUT, N_AGENTS, layer_norm=True, activation_class=torch.nn.Tanh)
