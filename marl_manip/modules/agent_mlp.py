@@ -7,6 +7,7 @@ import re
 from collections.abc import Mapping
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
@@ -162,8 +163,8 @@ class AgentMLP(nn.Module):
             torch.relu_ if type(activation) is nn.ReLU else activation
             for activation in self.activations
         ]
-        if self.layer_norm:  # each hidden layer's features normalized, then the ReLU
-            activations = [_normalized_relu] * len(activations)
+        if self.layer_norm:
+            return self._normalized_layers(x, params)
         if self.share_params:  # one product over the agent-flattened batch: h [in, prod(B) * N]
             h = x.reshape(-1, x.shape[-1]).T
             for i, (weight, bias) in enumerate(params):
@@ -176,6 +177,23 @@ class AgentMLP(nn.Module):
             h = torch.baddbmm(bias, weight, h)
             h = activations[i](h) if i < len(activations) else h
         return h.permute(2, 0, 1).reshape(*lead, n, h.shape[1])
+
+    def _normalized_layers(self, x: torch.Tensor, params: list) -> torch.Tensor:
+        """:meth:`_layers` with ``layer_norm``: row-major products ``h @ W.T``, each hidden one
+        through :func:`torch.nn.functional.layer_norm` over its features (last, where torch's
+        fused kernel wants them) and a ReLU in place."""
+        lead, n, hidden = x.shape[:-2], self.n_agents, len(self.activations)
+        if self.share_params:  # h [prod(B) * N, in]
+            h = x.reshape(-1, x.shape[-1])
+            for i, (weight, bias) in enumerate(params):
+                h = torch.addmm(bias.squeeze(-1), h, weight.T)
+                h = F.layer_norm(h, h.shape[-1:]).relu_() if i < hidden else h
+            return h.reshape(*lead, n, h.shape[-1])
+        h = x.reshape(-1, n, x.shape[-1]).transpose(0, 1)  # agent-major h [N, prod(B), in]
+        for i, (weight, bias) in enumerate(params):
+            h = torch.baddbmm(bias.transpose(-1, -2), h, weight.transpose(-1, -2))
+            h = F.layer_norm(h, h.shape[-1:]).relu_() if i < hidden else h
+        return h.transpose(0, 1).reshape(*lead, n, h.shape[-1])
 
     def hidden_and_head(
         self, observation: torch.Tensor
@@ -200,32 +218,6 @@ class AgentMLP(nn.Module):
         super()._load_from_state_dict(
             state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
         )
-
-
-class NormalizedReLU(torch.autograd.Function):
-    """``relu(layer_norm(h))`` over the features of a feature-major ``h [*S, features, rows]``
-    (no affine parameters), with its backward written out: torch's ``layer_norm`` wants the
-    features last, and its ops' autograd keeps three more tensors of ``h``'s size."""
-
-    @staticmethod
-    def forward(ctx, h: torch.Tensor, eps: float) -> torch.Tensor:
-        d = h - h.mean(-2, keepdim=True)
-        inv = torch.rsqrt((d * d).mean(-2, keepdim=True).add_(eps))
-        y = d.mul_(inv)  # the normalized features
-        ctx.save_for_backward(y, inv)
-        return y.clamp(min=0)
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        y, inv = ctx.saved_tensors
-        g = grad * (y > 0)
-        dy_mean = g.mean(-2, keepdim=True)
-        dy_y_mean = (g * y).mean(-2, keepdim=True)
-        return (g - dy_mean - y * dy_y_mean) * inv, None
-
-
-def _normalized_relu(h: torch.Tensor) -> torch.Tensor:
-    return NormalizedReLU.apply(h, 1e-5)
 
 
 class LayerParameters(nn.Module):

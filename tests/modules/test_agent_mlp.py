@@ -208,13 +208,19 @@ def test_layer_norm_is_torchs_layer_norm_before_each_hidden_relu(share_params):
         torch.testing.assert_close(g_ours, g_theirs, msg=f"{name}'s gradient")
 
 
-def test_the_normalized_relu_backward_is_its_forwards_derivative():
-    from marl_manip.modules.agent_mlp import NormalizedReLU
-
-    h = torch.randn(2, 6, 5, dtype=torch.float64, requires_grad=True)  # [S, features, rows]
-    assert torch.autograd.gradcheck(lambda x: NormalizedReLU.apply(x, 1e-5), (h,))
-
-
 def test_layer_norm_with_another_activation_is_refused():
     with pytest.raises(ValueError, match=r"layer_norm=True .*activation_class=.*Tanh"):
         AgentMLP(OBS_DIM, OUT, N_AGENTS, layer_norm=True, activation_class=torch.nn.Tanh)
+
+
+@pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per_agent"])
+def test_layer_norm_hidden_and_head_give_the_forward(share_params):
+    net = AgentMLP(OBS_DIM, OUT, N_AGENTS, share_params=share_params, num_cells=16, layer_norm=True)
+    obs = torch.randn(3, N_AGENTS, OBS_DIM)
+    hidden, weight, bias = net.hidden_and_head(obs)
+    head = (
+        (hidden @ weight.T + bias)
+        if share_params
+        else (torch.einsum("bnh,noh->bno", hidden, weight) + bias)
+    )
+    torch.testing.assert_close(net(obs), head)
