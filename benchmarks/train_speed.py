@@ -16,6 +16,11 @@ imports, config; ``outside_train``), as shares of the process's wall-clock; fram
 the training loop (the phases between start-up and shut-down) and learner updates per second of
 the learner phase.
 
+**Baseline.** ``--baseline-tree PATH`` (a checkout of an earlier revision, e.g. ``git worktree
+add /tmp/base <rev>``) also runs each reach job's seeds from that tree (``PYTHONPATH=PATH``), seed
+by seed alternating with this one, so both see the same machine and load; they are recorded as
+``<job>@<rev>`` and the table gives this tree's median over the baseline's.
+
 **Import time.** The median over ``--import-repeats`` processes of
 ``python -c "import marl_manip.trainers.train"``: what every ``marl-manip train`` pays first.
 
@@ -91,11 +96,20 @@ def _data_rows(path: Path) -> list[list[str]]:
     return [line.split(",") for line in lines[1:] if line]
 
 
-def watch(cmd: list[str], run_dir: Path, stop_at_reach: bool, poll_s: float = 0.1) -> dict:
-    """Run ``cmd``; the seconds from launch to its first finished episode, to its first evaluation
-    at :data:`REACH` (then stop it with SIGTERM when ``stop_at_reach``), and to its exit."""
+def watch(
+    cmd: list[str],
+    run_dir: Path,
+    stop_at_reach: bool,
+    poll_s: float = 0.1,
+    env: dict[str, str] | None = None,
+) -> dict:
+    """Run ``cmd`` (with ``env``: the process's environment, default this one's); the seconds from
+    launch to its first finished episode, to its first evaluation at :data:`REACH` (then stop it
+    with SIGTERM when ``stop_at_reach``), and to its exit."""
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env
+    )
     first_episode = reach = reach_episode = None
     while proc.poll() is None:
         now = time.perf_counter() - start
@@ -143,6 +157,29 @@ def speed_record(summary: dict, watched: dict) -> dict:
     }
 
 
+def tree_revision(tree: Path) -> str:
+    """The short git revision checked out at ``tree``."""
+    out = subprocess.run(
+        ["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return out.stdout.strip()
+
+
+def reach_record(seeds: list[int], budget: int, watched: list[dict]) -> dict:
+    """The reach runs of one job (and tree) over ``seeds``."""
+    times = [w["reach_s"] for w in watched]
+    return {
+        "seeds": seeds,
+        "budget_episodes": budget,
+        "reach_s": [None if t is None else round(t, 1) for t in times],
+        "reach_episode": [w["reach_episode"] for w in watched],
+        "median_s": median_reach(times),
+    }
+
+
 def median_reach(times: list[float | None]) -> float | None:
     """The median over seeds of the seconds to first reach, a run that never reached counting as
     longer than any; ``None`` when fewer than half reached."""
@@ -183,6 +220,14 @@ def render(payload: dict) -> str:
             episodes = ", ".join("-" if e is None else str(e) for e in r["reach_episode"])
             median = "not reached" if r["median_s"] is None else f"{r['median_s']:.0f}"
             lines.append(f"| {name} | {len(r['seeds'])} | {per_seed} | {episodes} | {median} |")
+        ratios = []
+        for name, r in results["reach"].items():
+            job, _, rev = name.partition("@")
+            ours = results["reach"].get(job)
+            if rev and ours and ours["median_s"] and r["median_s"]:
+                ratio = ours["median_s"] / r["median_s"]
+                ratios.append(f"- {job}: median s to first 0.9 {ratio:.2f}x that of {name}")
+        lines += ["", *ratios] if ratios else []
     lines += ["", f"load average: {payload['load_average']}"]
     return "\n".join(lines)
 
@@ -198,6 +243,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--notes", default="", help="a note kept in the results file")
     parser.add_argument("--summary", action="store_true", help="print the results file's tables")
     parser.add_argument("--quick", action="store_true", help="smoke run: one tiny planar job")
+    parser.add_argument(
+        "--baseline-tree",
+        default=None,
+        help="a checkout of an earlier revision: reach runs of it too",
+    )
     args = parser.parse_args(argv)
     path = Path(args.out_dir or RESULTS_DIR) / "train_speed.json"
     if args.summary:
@@ -219,22 +269,23 @@ def main(argv: list[str] | None = None) -> None:
             summary = json.loads((run / "summary.json").read_text())
             results["speed"][name] = speed_record(summary, watched)
         results["reach"] = {}
+        trees = {"": None}
+        if args.baseline_tree:
+            tree = Path(args.baseline_tree).resolve()
+            trees[f"@{tree_revision(tree)}"] = {**os.environ, "PYTHONPATH": str(tree)}
         for name, job in reach_jobs.items():
-            watched = []
-            for seed in seeds:
-                run = root / "reach" / name / f"s{seed}"
+            watched = {label: [] for label in trees}
+            for i, seed in enumerate(seeds):
                 overrides = (*job.overrides, f"seed={seed}", f"episodes={job.reach_episodes}")
                 if not args.quick:
                     overrides += ("eval_every_episodes=100", "eval_episodes=100")
-                watched.append(watch(train_command(overrides, run), run, stop_at_reach=True))
-            times = [w["reach_s"] for w in watched]
-            results["reach"][name] = {
-                "seeds": seeds,
-                "budget_episodes": job.reach_episodes,
-                "reach_s": [None if t is None else round(t, 1) for t in times],
-                "reach_episode": [w["reach_episode"] for w in watched],
-                "median_s": median_reach(times),
-            }
+                labels = list(trees) if i % 2 == 0 else list(trees)[::-1]  # alternating
+                for label in labels:
+                    run = root / "reach" / f"{name}{label}" / f"s{seed}"
+                    cmd = train_command(overrides, run)
+                    watched[label].append(watch(cmd, run, True, env=trees[label]))
+            for label, runs in watched.items():
+                results["reach"][f"{name}{label}"] = reach_record(seeds, job.reach_episodes, runs)
     if path.is_file() and not args.quick:  # the jobs and measurements not rerun this time stay
         kept = read_results(path)
         results = {

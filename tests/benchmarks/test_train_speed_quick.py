@@ -74,3 +74,20 @@ def test_quick_run_writes_the_results_file_and_its_table(tmp_path, capsys):
     assert payload["results"]["import"]["median_s"] > 0
     table = capsys.readouterr().out
     assert table == train_speed.render(payload) + "\n" and "| quick | " in table
+
+
+def test_render_gives_the_median_over_a_baseline_trees():
+    reach = {"seeds": [0, 1, 2], "budget_episodes": 30, "reach_episode": [10, 20, 30]}
+    payload = {
+        "results": {
+            "speed": {},
+            "reach": {
+                "default": {**reach, "reach_s": [5.0, 6.0, 7.0], "median_s": 6.0},
+                "default@abc1234": {**reach, "reach_s": [20.0, 24.0, 30.0], "median_s": 24.0},
+            },
+        },
+        "load_average": {"before": [0.1], "after": [0.2]},
+    }
+    assert "- default: median s to first 0.9 0.25x that of default@abc1234" in (
+        train_speed.render(payload)
+    )
