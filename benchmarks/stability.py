@@ -335,6 +335,9 @@ def main(argv: list[str] | None = None) -> None:
     for (name, variant, seed), record in zip(jobs, records, strict=True):
         block = results.setdefault(name, {}).setdefault(variant, {"runs": {}})
         block["runs"][str(seed)] = record
+    order = {variant: i for i, variant in enumerate(VARIANTS)}  # the rows in VARIANTS' order
+    for name, variants in results.items():
+        results[name] = dict(sorted(variants.items(), key=lambda kv: order.get(kv[0], len(order))))
     for name, cell in cells.items():
         cell_info[name] = {
             "overrides": list(cell.overrides),

@@ -51,7 +51,7 @@ class JointQNet(nn.Module):
             (default :data:`MAX_JOINT_ACTIONS` = 4096).
         **mlp_options: the keyword arguments of :class:`~marl_manip.modules.AgentMLP`
             (``share_params``, ``centralized``, ``agent_index``, ``depth``, ``num_cells``,
-            ``activation_class``, ``device``), with its defaults.
+            ``activation_class``, ``layer_norm``, ``device``), with its defaults.
 
     Examples:
         >>> import torch

@@ -65,7 +65,7 @@ class PairwiseQNet(nn.Module):
             an int ``R >= 1``: each is :math:`\sum_r l_r(a) m_r(b)`, rank at most ``R``.
         **mlp_options: the keyword arguments of :class:`~marl_manip.modules.AgentMLP`
             (``share_params``, ``centralized``, ``agent_index``, ``depth``, ``num_cells``,
-            ``activation_class``, ``device``), with its defaults.
+            ``activation_class``, ``layer_norm``, ``device``), with its defaults.
 
     Examples:
         >>> import torch

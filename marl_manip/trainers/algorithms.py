@@ -140,7 +140,7 @@ class JointActionDecoder(nn.Module):
 
 
 def _mlp_options(cfg: TrainConfig) -> dict:
-    """AgentMLP's keyword arguments from ``algo``: parameter sharing and hidden layers."""
+    """AgentMLP's keyword arguments from ``algo``: parameter sharing, hidden layers, layer norm."""
     a = cfg.algo
     return {
         "share_params": a.share_params,
