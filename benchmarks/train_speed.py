@@ -17,9 +17,10 @@ the training loop (the phases between start-up and shut-down) and learner update
 the learner phase.
 
 **Baseline.** ``--baseline-tree PATH`` (a checkout of an earlier revision, e.g. ``git worktree
-add /tmp/base <rev>``) also runs each reach job's seeds from that tree (``PYTHONPATH=PATH``), seed
-by seed alternating with this one, so both see the same machine and load; they are recorded as
-``<job>@<rev>`` and the table gives this tree's median over the baseline's.
+add /tmp/base <rev>``) also runs each reach job's seeds from that tree (started in it, with
+``PYTHONPATH=PATH``: its package, not this one), seed by seed alternating with this tree's, so both
+see the same machine and load; they are recorded as ``<job>@<rev>`` and the table gives this
+tree's median over the baseline's.
 
 **Import time.** The median over ``--import-repeats`` processes of
 ``python -c "import marl_manip.trainers.train"``: what every ``marl-manip train`` pays first.
@@ -101,14 +102,15 @@ def watch(
     run_dir: Path,
     stop_at_reach: bool,
     poll_s: float = 0.1,
-    env: dict[str, str] | None = None,
+    tree: Path | None = None,
 ) -> dict:
-    """Run ``cmd`` (with ``env``: the process's environment, default this one's); the seconds from
-    launch to its first finished episode, to its first evaluation at :data:`REACH` (then stop it
-    with SIGTERM when ``stop_at_reach``), and to its exit."""
+    """Run ``cmd`` (from ``tree``, a checkout whose package it imports, when given); the seconds
+    from launch to its first finished episode, to its first evaluation at :data:`REACH` (then stop
+    it with SIGTERM when ``stop_at_reach``), and to its exit."""
     start = time.perf_counter()
+    env = None if tree is None else {**os.environ, "PYTHONPATH": str(tree)}
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=tree
     )
     first_episode = reach = reach_episode = None
     while proc.poll() is None:
@@ -258,7 +260,7 @@ def main(argv: list[str] | None = None) -> None:
     seeds = args.seeds[:1] if args.quick else args.seeds
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as scratch:
-        root = Path(args.runs or scratch)
+        root = Path(args.runs or scratch).resolve()  # a baseline's runs start in its tree
         results = {"speed": {}}
         if args.import_repeats:
             results["import"] = import_seconds(1 if args.quick else args.import_repeats)
@@ -272,7 +274,7 @@ def main(argv: list[str] | None = None) -> None:
         trees = {"": None}
         if args.baseline_tree:
             tree = Path(args.baseline_tree).resolve()
-            trees[f"@{tree_revision(tree)}"] = {**os.environ, "PYTHONPATH": str(tree)}
+            trees[f"@{tree_revision(tree)}"] = tree
         for name, job in reach_jobs.items():
             watched = {label: [] for label in trees}
             for i, seed in enumerate(seeds):
@@ -283,7 +285,7 @@ def main(argv: list[str] | None = None) -> None:
                 for label in labels:
                     run = root / "reach" / f"{name}{label}" / f"s{seed}"
                     cmd = train_command(overrides, run)
-                    watched[label].append(watch(cmd, run, True, env=trees[label]))
+                    watched[label].append(watch(cmd, run, True, tree=trees[label]))
             for label, runs in watched.items():
                 results["reach"][f"{name}{label}"] = reach_record(seeds, job.reach_episodes, runs)
     if path.is_file() and not args.quick:  # the jobs and measurements not rerun this time stay

@@ -91,3 +91,24 @@ def test_render_gives_the_median_over_a_baseline_trees():
     assert "- default: median s to first 0.9 0.25x that of default@abc1234" in (
         train_speed.render(payload)
     )
+
+
+def test_watch_runs_the_package_of_the_tree_it_is_given(tmp_path):
+    """A baseline tree's run imports that tree's ``marl_manip``, even when started from a checkout
+    of another (``python -m`` puts the working directory first on the path)."""
+    tree = tmp_path / "tree"
+    (tree / "marl_manip").mkdir(parents=True)
+    (tree / "marl_manip" / "__init__.py").write_text("")
+    (tree / "marl_manip" / "cli.py").write_text(
+        "import signal, sys, time\nfrom pathlib import Path\n"
+        f"signal.signal(signal.SIGTERM, lambda *_: sys.exit({train_speed.INTERRUPTED}))\n"
+        "run = Path(next(a for a in sys.argv if a.startswith('run_dir=')).partition('=')[2])\n"
+        "run.mkdir(parents=True)\n"
+        "(run / 'episodes.csv').write_text('episode,frames\\n1,40\\n')\n"
+        "header = 'episode,frames,success_ratio,system_return'\n"
+        "(run / 'eval.csv').write_text(header + '\\n7,0,1.0,0\\n')\n"
+        "time.sleep(60)\n"
+    )
+    run = tmp_path / "run"
+    watched = train_speed.watch(train_speed.train_command((), run), run, True, tree=tree)
+    assert watched["reach_episode"] == 7, "the run did not use the given tree's package"
