@@ -6,7 +6,8 @@
     python benchmarks/train_speed.py --quick --out-dir /tmp/train_speed   # smoke run (tiny)
 
 **Speed runs.** Each job (:data:`JOBS`: the default job, DA-RL with RS-1 on two kinematic Sawyers;
-GT-RL on six; DA-RL on ``sawyer2_dynamic``) trains for a fixed budget of episodes (the config's
+GT-RL on six; DA-RL on ``sawyer2_dynamic``; ``default_b256``, the default job with minibatches of
+256 at a constant rate, is a reach job only unless ``--jobs`` names it) trains for a fixed budget of episodes (the config's
 unit; the frames it took are recorded) as ``marl-manip train ...`` in its own process, with the
 config's evaluation and checkpoint cadence. Per run: the process's wall-clock, the time from launch
 to the first finished episode (the first row of ``episodes.csv``), the seconds per phase that
@@ -72,6 +73,8 @@ JOBS = {
     "default": Job((), 600, 3000),
     "gt_rl_sawyer6": Job(("env=sawyer6_kinematic", "algo=gt_rl"), 200, 5000),
     "sawyer2_dynamic": Job(("env=sawyer2_dynamic",), 100, 1500),
+    # the default job with the learner the defaults replaced (minibatches of 256, a constant rate)
+    "default_b256": Job(("algo.batch_size=256", "algo.lr_end=null"), 600, 3000),
 }
 QUICK_JOB = Job(("env=planar2", *QUICK, "eval_every_episodes=4", "eval_episodes=4"), 8, 8)
 
@@ -236,7 +239,8 @@ def render(payload: dict) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", nargs="*", choices=sorted(JOBS), default=list(JOBS))
+    speed_jobs = ["default", "gt_rl_sawyer6", "sawyer2_dynamic"]
+    parser.add_argument("--jobs", nargs="*", choices=sorted(JOBS), default=speed_jobs)
     parser.add_argument("--reach-jobs", nargs="*", choices=sorted(JOBS), default=["default"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="reach seeds")
     parser.add_argument("--import-repeats", type=int, default=3, help="0: keep the file's")
