@@ -7,15 +7,15 @@
 
 **Speed runs.** Each job (:data:`JOBS`: the default job, DA-RL with RS-1 on two kinematic Sawyers;
 GT-RL on six; DA-RL on ``sawyer2_dynamic``; ``default_b256``, the default job with minibatches of
-256 at a constant rate, is a reach job only unless ``--jobs`` names it) trains for a fixed budget of episodes (the config's
-unit; the frames it took are recorded) as ``marl-manip train ...`` in its own process, with the
-config's evaluation and checkpoint cadence. Per run: the process's wall-clock, the time from launch
-to the first finished episode (the first row of ``episodes.csv``), the seconds per phase that
-``train()`` writes into ``summary.json`` (``timing``: start-up, collection, learner, evaluation,
-checkpoint, logging, shut-down) and what the process spent outside ``train()`` (interpreter,
-imports, config; ``outside_train``), as shares of the process's wall-clock; frames per second of
-the training loop (the phases between start-up and shut-down) and learner updates per second of
-the learner phase.
+256 at a constant rate, is a reach job only unless ``--jobs`` names it) trains for a fixed budget of
+episodes (the config's unit; the frames it took are recorded) as ``marl-manip train ...`` in its own
+process, with the config's evaluation and checkpoint cadence. Per run: the process's wall-clock, the
+time from launch to the first finished episode (the first row of ``episodes.csv``), the seconds per
+phase that ``train()`` writes into ``summary.json`` (``timing``: start-up, collection, learner,
+evaluation, checkpoint, logging, shut-down) and what the process spent outside ``train()``
+(interpreter, imports, config; ``outside_train``), as shares of the process's wall-clock; frames per
+second of the training loop (the phases between start-up and shut-down) and learner updates per
+second of the learner phase.
 
 **Baseline.** ``--baseline-tree PATH`` (a checkout of an earlier revision, e.g. ``git worktree
 add /tmp/base <rev>``) also runs each reach job's seeds from that tree (started in it, with
