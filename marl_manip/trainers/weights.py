@@ -19,7 +19,7 @@ from torchrl.objectives import LossModule
 
 from marl_manip.trainers.config import ConfigError, TrainConfig
 
-__all__ = ["network_weights", "check_compatible", "init_weights"]
+__all__ = ["network_weights", "check_compatible", "check_same_function", "init_weights"]
 
 
 def network_weights(loss_state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -72,17 +72,38 @@ def check_compatible(
     )
 
 
+# Settings that change what the networks compute but not their weights' shapes: a saved config
+# without one ran with the value given here (the networks before the setting existed).
+FUNCTION_SETTINGS = {"layer_norm": False}
+
+
+def check_same_function(source_config: dict | None, cfg: TrainConfig, origin: str) -> None:
+    """Raise a one-line :class:`ConfigError` when the checkpoint's networks compute another
+    function than this run's from the same weights (a :data:`FUNCTION_SETTINGS` entry differs)."""
+    saved = (source_config or {}).get("algo", {})
+    for key, before in FUNCTION_SETTINGS.items():
+        there, here = saved.get(key, before), getattr(cfg.algo, key)
+        if there != here:
+            raise ConfigError(
+                f"checkpoint {origin!r} was trained with algo.{key}={there!r}, this run has "
+                f"algo.{key}={here!r}: the same weights compute another function; expected "
+                f"algo.{key}={there!r}"
+            )
+
+
 def init_weights(loss: LossModule, checkpoint: dict, cfg: TrainConfig, origin: str) -> list[str]:
     """Copy the network and target-network weights of ``checkpoint`` (a loaded checkpoint dict)
     into ``loss``; returns the keys copied.
 
     Raises:
         ConfigError: the checkpoint's networks do not have this run's keys and shapes (the message
-            names the first mismatch and the ``algo.*``/``env.*`` settings that differ).
+            names the first mismatch and the ``algo.*``/``env.*`` settings that differ), or compute
+            another function from them (:func:`check_same_function`).
     """
     own = loss.state_dict()
     source = network_weights(checkpoint["loss"])
     target = network_weights(own)
     check_compatible(source, target, origin, checkpoint.get("config"), dataclasses.asdict(cfg))
+    check_same_function(checkpoint.get("config"), cfg, origin)
     loss.load_state_dict({**own, **{k: source[k] for k in target}})
     return sorted(target)

@@ -82,6 +82,23 @@ def test_another_algorithm_fails_naming_it(source):
     env.close()
 
 
+def test_a_network_with_layer_norm_refuses_weights_trained_without_it(source):
+    """Same shapes, another function: a checkpoint whose config predates ``algo.layer_norm`` (the
+    key removed) ran without it, as one that says false did."""
+    state = load_checkpoint(source["checkpoint"])
+    cfg, env, alg = _built(["algo.layer_norm=true"])
+    for saved in (
+        state["config"],
+        {
+            **state["config"],
+            "algo": {k: v for k, v in state["config"]["algo"].items() if k != "layer_norm"},
+        },
+    ):
+        with pytest.raises(ConfigError, match=r"algo\.layer_norm=False, this run has .*=True"):
+            init_weights(alg.loss, {**state, "config": saved}, cfg, source["checkpoint"])
+    env.close()
+
+
 def test_training_with_init_from_starts_from_the_source_policy(source, tmp_path):
     """The new run's first greedy evaluation (before any update, on the eval env's first episodes)
     is the source checkpoint's greedy return on those episodes; a fresh run's first one is not."""
