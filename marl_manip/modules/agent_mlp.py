@@ -155,16 +155,17 @@ class AgentMLP(nn.Module):
         The products run feature-major, ``W @ h`` on ``h [in, rows]``: with a narrow output (a
         15-action head) this is about twice as fast as ``h @ W.T`` with torch's CPU kernels, and
         no slower for the wide layers. A ``ReLU`` runs in place on the product it follows (the
-        same values, without a module call and a new tensor per layer).
+        same values, without a module call and a new tensor per layer). With ``layer_norm``:
+        :meth:`_normalized_layers`.
         """
         lead, n = x.shape[:-2], self.n_agents
         params = [(layer.weight, layer.bias.unsqueeze(-1)) for layer in self.layers][:count]
+        if self.layer_norm:
+            return self._normalized_layers(x, params)
         activations = [  # one per hidden layer: none after the head
             torch.relu_ if type(activation) is nn.ReLU else activation
             for activation in self.activations
         ]
-        if self.layer_norm:
-            return self._normalized_layers(x, params)
         if self.share_params:  # one product over the agent-flattened batch: h [in, prod(B) * N]
             h = x.reshape(-1, x.shape[-1]).T
             for i, (weight, bias) in enumerate(params):
