@@ -178,8 +178,9 @@ class AlgoConfig:
     batch_size: int = 2048
     utd: int = 8
     # Each hidden layer of the Q networks normalized (LayerNorm without affine parameters) before
-    # its ReLU (AgentMLP's layer_norm). On two Sawyers DA-RL and GT-RL hold with it on 7 and 8 of
-    # 10 seeds, as without it (BENCHMARKS.md, section "Reach and hold"): off by default.
+    # its ReLU (AgentMLP's layer_norm). On two Sawyers GT-RL and DA-RL hold with it on 18 and 16 of
+    # 20 seeds, 14 and 15 without (BENCHMARKS.md, section "Reach and hold"): within chance, and
+    # not measured on the other tasks, so off by default.
     layer_norm: bool = False
     loss_function: str = "smooth_l1"
     # DA-RL: the loss's weight on negative TD errors (hysteretic Q-learning, IndependentQLoss's
