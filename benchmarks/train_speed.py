@@ -76,6 +76,7 @@ JOBS = {
     # the default job with the learner the defaults replaced (minibatches of 256, a constant rate)
     "default_b256": Job(("algo.batch_size=256", "algo.lr_end=null"), 600, 3000),
 }
+REACH_ONLY = ("default_b256",)  # jobs that --jobs (the speed runs) leaves out unless named
 QUICK_JOB = Job(("env=planar2", *QUICK, "eval_every_episodes=4", "eval_episodes=4"), 8, 8)
 
 
@@ -239,7 +240,7 @@ def render(payload: dict) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    speed_jobs = ["default", "gt_rl_sawyer6", "sawyer2_dynamic"]
+    speed_jobs = [name for name in JOBS if name not in REACH_ONLY]
     parser.add_argument("--jobs", nargs="*", choices=sorted(JOBS), default=speed_jobs)
     parser.add_argument("--reach-jobs", nargs="*", choices=sorted(JOBS), default=["default"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="reach seeds")
